@@ -1,0 +1,50 @@
+"""The ``umca`` command line: one sub-command per job, each in its own module.
+
+Every sub-command module exposes ``configure(parser)`` (adds its arguments) and
+``run(args) -> int`` (the exit code). The modules import their heavy dependencies
+(MAVSDK, matplotlib, ...) inside ``run`` so that ``umca --help`` and ``umca plan`` stay fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "plan": ("agent.plan_cli", "plan a mission file offline: .plan, plan.json, map and tree"),
+    "run": ("agent.run_cli", "run the onboard agent against an autopilot and an MQTT broker"),
+    "demo": ("agent.demo_cli", "fly a demo: embedded broker, simulated vehicle, agent, events"),
+    "sim": ("sitl_scripts.sim_cli", "run the built-in simulated vehicle (MAVLink over UDP)"),
+    "inject": ("sitl_scripts.inject_cli", "publish one operator event over MQTT"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="umca",
+        description="UMCA onboard mission agent for mini-UAVs (PX4 / ArduPilot via MAVSDK 4).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        module = importlib.import_module(module_name)
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        module.configure(sub_parser)
+        sub_parser.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args))
+    except KeyboardInterrupt:
+        print("umca: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

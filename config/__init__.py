@@ -1,0 +1,1 @@
+"""Example configuration, example missions and the goal/task domain (data files only)."""

@@ -1,0 +1,55 @@
+"""WGS84 <-> local ENU conversion, used only at the boundaries (reading missions, writing items).
+
+pymap3d does the exact ellipsoidal conversion (no flat-earth approximation), vectorised over
+numpy arrays, so a 500-item mission converts in one call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pymap3d
+
+from modules.mission import GeoPoint, Point
+
+
+@dataclass(frozen=True, slots=True)
+class LocalFrame:
+    """The planar ENU frame about a mission origin."""
+
+    origin: GeoPoint
+
+    def to_local(self, lat_deg: float, lon_deg: float) -> Point:
+        east, north, _ = pymap3d.geodetic2enu(
+            lat_deg, lon_deg, self.origin.alt_m,
+            self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m,
+        )
+        return (float(east), float(north))
+
+    def to_geodetic(self, point: Point) -> tuple[float, float]:
+        lat, lon, _ = pymap3d.enu2geodetic(
+            point[0], point[1], 0.0, self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m
+        )
+        return (float(lat), float(lon))
+
+    def to_geodetic_many(self, points: Sequence[Point]) -> np.ndarray:
+        """``(N, 2)`` array of ``[lat_deg, lon_deg]`` for ``N`` local points."""
+        if len(points) == 0:
+            return np.zeros((0, 2))
+        xy = np.asarray(points, dtype=np.float64)
+        lat, lon, _ = pymap3d.enu2geodetic(
+            xy[:, 0], xy[:, 1], np.zeros(len(xy)),
+            self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m,
+        )
+        return np.column_stack([lat, lon])
+
+    def to_local_many(self, lat_lon: np.ndarray) -> np.ndarray:
+        """``(N, 2)`` array of local ``[x, y]`` for ``N`` ``[lat, lon]`` rows."""
+        ll = np.asarray(lat_lon, dtype=np.float64).reshape(-1, 2)
+        east, north, _ = pymap3d.geodetic2enu(
+            ll[:, 0], ll[:, 1], np.full(len(ll), self.origin.alt_m),
+            self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m,
+        )
+        return np.column_stack([east, north])
