@@ -1,0 +1,260 @@
+"""PPM geometry: collision-free shortest paths among inflated obstacles and no-fly zones.
+
+The paper routes through obstacle corners; we do it exactly: shortest paths on the reduced
+visibility graph of the inflated polygons' convex corners (the only places a shortest path can
+bend), solved with Dijkstra.
+
+Clearance, precisely. For a safety margin ``m`` every node and every edge of the graph keeps a
+distance of at least ``m + slack/2`` from every original polygon (checked with exact
+segment-to-polygon distances, not with buffered approximations), so any route built from it clears
+``m``. Corners are the vertices of a polygon that circumscribes the round buffer of radius
+``m + slack``, so routes hug the margin closely.
+
+The corner graph (corners and the visibility among them) depends only on the world, and is built
+once per world (:func:`build_free_space`); stops are connected to it per query
+(:func:`connect_stops`), which is what makes in-flight replanning cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+from modules.mission import Point, Polygon
+
+QUAD_SEGS = 2  # arc segments per quarter circle of the inflated corners
+
+
+def slack_for(margin_m: float) -> float:
+    """Extra clearance beyond the margin that absorbs floating-point error at tangent corners."""
+    return max(0.05, 0.01 * margin_m)
+
+
+@dataclass(frozen=True, slots=True)
+class Keepout:
+    """One polygon the route must keep ``margin_m`` away from (obstacle or no-fly zone)."""
+
+    id: str
+    kind: str  # "obstacle" | "no-fly zone"
+    polygon: Polygon
+
+
+@dataclass(frozen=True, eq=False)
+class FreeSpace:
+    """The world as the router sees it: keep-outs, their corners and the corner visibility graph."""
+
+    keepouts: tuple[Keepout, ...]
+    margin_m: float
+    clearance_m: float  # what every graph node and edge keeps from every keep-out
+    originals: np.ndarray  # shapely polygons, one per keep-out
+    tree: shapely.STRtree | None
+    corners: np.ndarray  # (C, 2) float64
+    corner_prev: np.ndarray  # (C, 2) neighbouring ring vertices, for the tangency test
+    corner_next: np.ndarray
+    corner_edges: tuple[np.ndarray, np.ndarray, np.ndarray]  # (i, j, length) visible corner pairs
+
+    @property
+    def corner_count(self) -> int:
+        return len(self.corners)
+
+    def blocked(self, segments: np.ndarray) -> np.ndarray:
+        """For ``(N, 2, 2)`` segments, True where a segment comes closer than the clearance."""
+        hit = np.zeros(len(segments), dtype=bool)
+        if self.tree is None or len(segments) == 0:
+            return hit
+        lines = shapely.linestrings(segments)
+        pairs = self.tree.query(lines, predicate="dwithin", distance=self.clearance_m)
+        hit[pairs[0]] = True
+        return hit
+
+    def points_clear(self, points: np.ndarray) -> np.ndarray:
+        """True where a point keeps the clearance from every keep-out."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        ok = np.ones(len(pts), dtype=bool)
+        if self.tree is None or len(pts) == 0:
+            return ok
+        pairs = self.tree.query(shapely.points(pts), predicate="dwithin", distance=self.clearance_m)
+        ok[pairs[0]] = False
+        return ok
+
+    def nearest_keepouts(self, point: Point, within_m: float) -> list[Keepout]:
+        """The keep-outs within ``within_m`` of ``point``, nearest first."""
+        if self.tree is None:
+            return []
+        idx = self.tree.query(shapely.Point(point), predicate="dwithin", distance=within_m)
+        dists = shapely.distance(self.originals[idx], shapely.Point(point))
+        return [self.keepouts[i] for i in idx[np.argsort(dists)]]
+
+
+def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Polygon:
+    """A polygon containing the round buffer of ``radius``: its arc chords are tangent to it."""
+    if radius <= 0:
+        return polygon
+    scale = 1.0 / math.cos(math.pi / (4 * QUAD_SEGS))
+    return shapely.buffer(polygon, radius * scale, quad_segs=QUAD_SEGS, join_style="round")
+
+
+def _convex_corners(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Convex vertices of a closed ring (counter-clockwise or not), with their neighbours."""
+    pts = ring[:-1]
+    prev = np.roll(pts, 1, axis=0)
+    nxt = np.roll(pts, -1, axis=0)
+    cross = (pts[:, 0] - prev[:, 0]) * (nxt[:, 1] - pts[:, 1]) - (pts[:, 1] - prev[:, 1]) * (nxt[:, 0] - pts[:, 0])
+    area2 = np.sum(pts[:, 0] * nxt[:, 1] - nxt[:, 0] * pts[:, 1])
+    convex = cross * np.sign(area2) > 1e-12
+    return pts[convex], prev[convex], nxt[convex]
+
+
+def _tangent_at(origin: np.ndarray, prev: np.ndarray, nxt: np.ndarray, other: np.ndarray) -> np.ndarray:
+    """True where the line origin->other leaves both ring neighbours on one side (a tangent)."""
+    d = other - origin
+    a = prev - origin
+    b = nxt - origin
+    ca = d[..., 0] * a[..., 1] - d[..., 1] * a[..., 0]
+    cb = d[..., 0] * b[..., 1] - d[..., 1] * b[..., 0]
+    return ca * cb >= -1e-9
+
+
+def build_free_space(keepouts: Sequence[Keepout], margin_m: float) -> FreeSpace:
+    """Inflate the keep-outs, find the usable corners and the visibility among them."""
+    slack = slack_for(margin_m)
+    clearance = margin_m + slack / 2
+    originals = shapely.polygons([list(k.polygon) for k in keepouts]) if keepouts else np.empty(0, dtype=object)
+    tree = shapely.STRtree(originals) if len(originals) else None
+    corner_list, prev_list, next_list = [], [], []
+    for poly in originals:
+        inflated = _circumscribed_buffer(poly, margin_m + slack)
+        parts = inflated.geoms if isinstance(inflated, shapely.MultiPolygon) else [inflated]
+        for part in parts:
+            c, p, n = _convex_corners(np.asarray(part.exterior.coords))
+            corner_list.append(c)
+            prev_list.append(p)
+            next_list.append(n)
+    if corner_list:
+        corners = np.concatenate(corner_list)
+        prev = np.concatenate(prev_list)
+        nxt = np.concatenate(next_list)
+    else:
+        corners = prev = nxt = np.zeros((0, 2))
+    space = FreeSpace(tuple(keepouts), margin_m, clearance, originals, tree, corners, prev, nxt,
+                      (np.zeros(0, int), np.zeros(0, int), np.zeros(0)))
+    usable = space.points_clear(corners)  # corners swallowed by a neighbouring keep-out are useless
+    corners, prev, nxt = corners[usable], prev[usable], nxt[usable]
+    edges = _corner_visibility(space, corners, prev, nxt)
+    return FreeSpace(tuple(keepouts), margin_m, clearance, originals, tree, corners, prev, nxt, edges)
+
+
+def _corner_visibility(space: FreeSpace, corners: np.ndarray, prev: np.ndarray,
+                       nxt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = len(corners)
+    if n < 2:
+        return (np.zeros(0, int), np.zeros(0, int), np.zeros(0))
+    i, j = np.triu_indices(n, k=1)
+    ci, cj = corners[i], corners[j]
+    # A shortest path only bends at a corner it is tangent to, at both ends.
+    keep = _tangent_at(ci, prev[i], nxt[i], cj) & _tangent_at(cj, prev[j], nxt[j], ci)
+    i, j = i[keep], j[keep]
+    segments = np.stack([corners[i], corners[j]], axis=1)
+    visible = ~space.blocked(segments)
+    i, j = i[visible], j[visible]
+    return (i, j, np.hypot(*(corners[i] - corners[j]).T))
+
+
+@dataclass(frozen=True, eq=False)
+class StopGraph:
+    """Shortest paths between the stops of one query (start first), over the corner graph."""
+
+    points: np.ndarray  # (S, 2) the stops, in the order given
+    distance: np.ndarray  # (S, S) shortest obstacle-aware distances (inf = no path)
+    predecessors: np.ndarray  # (S, S + C) Dijkstra predecessors from each stop
+    node_points: np.ndarray  # (S + C, 2) stops then corners
+    clear: np.ndarray  # (S,) stop keeps the clearance
+    component: np.ndarray  # (S,) connected-component label of each stop
+
+    def path(self, a: int, b: int) -> list[Point]:
+        """The polyline from stop ``a`` to stop ``b`` (both included)."""
+        if not math.isfinite(self.distance[a, b]):
+            raise ValueError(f"no path from stop {a} to stop {b}")
+        nodes = [b]
+        while nodes[-1] != a:
+            nodes.append(int(self.predecessors[a, nodes[-1]]))
+        return [(float(self.node_points[k, 0]), float(self.node_points[k, 1])) for k in reversed(nodes)]
+
+
+def connect_stops(space: FreeSpace, stops: Sequence[Point]) -> StopGraph:
+    """Connect the stops to the corner graph and solve all stop-to-stop shortest paths."""
+    pts = np.asarray(stops, dtype=np.float64).reshape(-1, 2)
+    s, c = len(pts), space.corner_count
+    clear = space.points_clear(pts)
+    rows, cols, weights = [space.corner_edges[0] + s], [space.corner_edges[1] + s], [space.corner_edges[2]]
+    # stop <-> stop
+    si, sj = np.triu_indices(s, k=1)
+    # stop <-> corner, only where tangent at the corner
+    sc_s, sc_c = np.meshgrid(np.arange(s), np.arange(c), indexing="ij")
+    sc_s, sc_c = sc_s.ravel(), sc_c.ravel()
+    if c:
+        tangent = _tangent_at(space.corners[sc_c], space.corner_prev[sc_c], space.corner_next[sc_c], pts[sc_s])
+        sc_s, sc_c = sc_s[tangent], sc_c[tangent]
+    a = np.concatenate([si, sc_s])
+    b = np.concatenate([sj, sc_c + s])
+    node_points = np.concatenate([pts, space.corners]) if c else pts
+    usable = clear[a] & np.where(b < s, clear[np.minimum(b, s - 1)], True)
+    a, b = a[usable], b[usable]
+    segments = np.stack([node_points[a], node_points[b]], axis=1)
+    visible = ~space.blocked(segments)
+    a, b = a[visible], b[visible]
+    rows.append(a)
+    cols.append(b)
+    weights.append(np.hypot(*(node_points[a] - node_points[b]).T))
+    r, q, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
+    # Zero-length edges would vanish from a sparse matrix; keep them as a tiny positive length.
+    w = np.maximum(w, 1e-9)
+    total = s + c
+    graph = csr_matrix((w, (r, q)), shape=(total, total))
+    dist, pred = dijkstra(graph, directed=False, indices=np.arange(s), return_predecessors=True)
+    _, labels = connected_components(graph, directed=False)
+    stop_dist = dist[:, :s]
+    np.fill_diagonal(stop_dist, 0.0)
+    return StopGraph(pts, stop_dist, pred, node_points, clear, labels[:s])
+
+
+def why_unreachable(space: FreeSpace, graph: StopGraph, stop: int, origin: int = 0) -> str:
+    """A reason, in the operator's terms, why ``stop`` cannot be reached from ``origin``."""
+    point = (float(graph.points[stop, 0]), float(graph.points[stop, 1]))
+    if not graph.clear[stop]:
+        near = space.nearest_keepouts(point, space.clearance_m)
+        first = near[0]
+        inside = shapely.contains_xy(space.originals[space.keepouts.index(first)], *point)
+        if inside:
+            return f"inside {first.kind} {first.id}"
+        return f"within the {space.margin_m:g} m safety margin of {first.kind} {first.id}"
+    enclosers = _enclosing_keepouts(space, point)
+    if enclosers:
+        names = ", ".join(f"{k.kind} {k.id}" for k in enclosers)
+        return f"enclosed by {names}"
+    return "no collision-free path"
+
+
+def _enclosing_keepouts(space: FreeSpace, point: Point) -> list[Keepout]:
+    """The keep-outs whose inflated union forms a ring around ``point``."""
+    if not space.keepouts:
+        return []
+    inflated = shapely.buffer(space.originals, space.clearance_m, quad_segs=4)
+    union = shapely.union_all(inflated)
+    parts = union.geoms if isinstance(union, shapely.MultiPolygon) else [union]
+    p = shapely.Point(point)
+    for part in parts:
+        for hole in part.interiors:
+            if shapely.Polygon(hole).contains(p):
+                ring = shapely.LinearRing(hole)
+                touching = shapely.intersects(inflated, ring.buffer(1e-6))
+                return [k for k, t in zip(space.keepouts, touching, strict=True) if t]
+    # Not in a hole of one piece: the stop is cut off by several pieces together (or the world
+    # edge never closes); name the nearest ones.
+    return space.nearest_keepouts(point, 4 * space.clearance_m + 1.0)[:3]

@@ -1,0 +1,135 @@
+"""The planning chain, end to end: MissionSpec -> DMM -> TPM -> PPM -> TGM -> validated items.
+
+``plan_mission`` runs the stages in the paper's order. It is pure; the caller may pass ``stage``,
+a context-manager factory called with each stage's name, to measure the stages (the agent times
+them with a clock; this module has none). For in-flight replanning the caller passes the
+vehicle's state and a cached world (``space``), so the obstacle graph is not rebuilt when only
+targets or priorities changed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable, Iterable
+from contextlib import AbstractContextManager
+from dataclasses import dataclass, field, replace
+
+from modules.decision import DecisionContext, GoalTree, build_goal_tree
+from modules.domain import Domain
+from modules.mission import Finish, MissionSpec, Point
+from modules.path_planning import FreeSpace
+from modules.routing import Reachability, Route, RoutingError, plan_route, reachability, world_of
+from modules.task_planning import TaskPlan, plan_tasks
+from modules.trajectory import FlightPlan, generate_items
+from modules.validation import validate_items
+
+StageTimer = Callable[[str], AbstractContextManager[object]]
+
+
+def _no_timer(_: str) -> AbstractContextManager[object]:
+    return contextlib.nullcontext()
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSituation:
+    """Where planning starts from: home on the ground, or the vehicle's current state in flight."""
+
+    position: Point | None = None  # None: home
+    airborne: bool = False
+    done_stops: frozenset[str] = frozenset()
+
+
+class PlanningFailure(ValueError):
+    """No safe plan exists. ``reason`` is one line naming the goal and why; ``tree`` if built."""
+
+    def __init__(self, reason: str, *, stage: str, tree: GoalTree | None = None,
+                 unreachable: dict[str, str] | None = None) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.stage = stage
+        self.tree = tree
+        self.unreachable = unreachable or {}
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    spec: MissionSpec
+    situation: VehicleSituation
+    space: FreeSpace
+    reach: Reachability
+    tree: GoalTree
+    tasks: TaskPlan
+    route: Route
+    flight: FlightPlan
+    dropped: dict[str, str] = field(default_factory=dict)  # targets left out as unreachable
+
+
+def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
+                 space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0) -> Plan:
+    """Plan ``spec`` from ``situation``; raise :class:`PlanningFailure` with the reason if impossible."""
+    start = situation.position if situation.position is not None else spec.home
+    with stage("world"):
+        space = space if space is not None else world_of(spec)
+        reach = reachability(spec, space, start, situation.done_stops)
+    with stage("decision"):
+        ctx = DecisionContext(spec, reach.unreachable, reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
+                              situation.airborne, situation.done_stops)
+        tree = build_goal_tree(domain, ctx)
+        if not tree.ok:
+            raise PlanningFailure("; ".join(tree.failures()), stage="decision", tree=tree,
+                                  unreachable=dict(reach.unreachable))
+    with stage("task_planning"):
+        tasks = plan_tasks(tree, domain, spec, situation.done_stops)
+    with stage("path_planning"):
+        try:
+            route = plan_route(reach, tasks.stops, tasks.precedence, spec.finish is Finish.RETURN_HOME, seed=seed)
+        except (RoutingError, ValueError) as exc:
+            raise PlanningFailure(str(exc), stage="path_planning", tree=tree) from exc
+    with stage("trajectory"):
+        flight = generate_items(spec, tasks, route)
+    with stage("validation"):
+        pending = [t.id for t in spec.targets if t.id not in situation.done_stops]
+        escaping = reach.escape.inside if reach.escape else ()
+        try:
+            validate_items(spec, flight.items, start=start, on_ground=not situation.airborne,
+                           pending_targets=pending, escaping=escaping)
+        except ValueError as exc:
+            raise PlanningFailure(f"plan failed validation: {exc}", stage="validation", tree=tree) from exc
+    return Plan(spec, situation, space, reach, tree, tasks, route, flight)
+
+
+def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
+                              space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0) -> Plan:
+    """As :func:`plan_mission`, but leave out targets that no path reaches, and say which.
+
+    This is the in-flight policy: a new no-fly zone that swallows a target must not ground the
+    rest of the mission. Waypoints are never dropped (the operator's route), nor are targets
+    that fail for any other reason.
+    """
+    try:
+        return plan_mission(spec, domain, situation, space=space, stage=stage, seed=seed)
+    except PlanningFailure as failure:
+        droppable = {t.id: failure.unreachable[t.id] for t in spec.targets if t.id in failure.unreachable}
+        if failure.stage != "decision" or not droppable or set(failure.unreachable) - set(droppable):
+            raise
+        kept = tuple(t for t in spec.targets if t.id not in droppable)
+        kept = tuple(replace(t, after=tuple(a for a in t.after if a not in droppable)) for t in kept)
+        reduced = replace(spec, targets=kept)
+        if not reduced.waypoints and not [t for t in kept if t.id not in situation.done_stops]:
+            raise
+        plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed)
+        return replace_dropped(plan, droppable)
+
+
+def replace_dropped(plan: Plan, dropped: dict[str, str]) -> Plan:
+    return Plan(plan.spec, plan.situation, plan.space, plan.reach, plan.tree, plan.tasks, plan.route,
+                plan.flight, dict(dropped))
+
+
+def stop_positions(spec: MissionSpec) -> dict[str, Point]:
+    return {w.id: w.at for w in spec.waypoints} | {t.id: t.at for t in spec.targets}
+
+
+def pending_targets(spec: MissionSpec, done: Iterable[str]) -> list[str]:
+    done = set(done)
+    return [t.id for t in spec.targets if t.id not in done]

@@ -1,0 +1,147 @@
+"""PPM stage: the world's keep-outs, stop reachability, and the optimal collision-free route.
+
+Phase 1 (the paper: "sort task locations by distance") is done exactly: the visiting order that
+minimises the obstacle-aware route length under the task plan's precedence constraints
+(:mod:`modules.ordering`). Phase 2 (the paper's "corner optimisation") is the shortest path
+around the inflated keep-outs for each leg (:mod:`modules.path_planning`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from modules.mission import MissionSpec, NoFlyZone, Obstacle, Point
+from modules.ordering import order_stops
+from modules.path_planning import FreeSpace, Keepout, StopGraph, build_free_space, connect_stops, why_unreachable
+
+CORNER_ALLOWANCE_M = 0.5
+"""Added to the safety margin for routing: a vehicle may turn up to this early at a corner."""
+
+HOME = "home"
+
+
+def keepouts_of(obstacles: tuple[Obstacle, ...], zones: tuple[NoFlyZone, ...]) -> tuple[Keepout, ...]:
+    return tuple(Keepout(o.id, "obstacle", o.polygon) for o in obstacles) + \
+        tuple(Keepout(z.id, "no-fly zone", z.polygon) for z in zones)
+
+
+def world_of(spec: MissionSpec) -> FreeSpace:
+    """The free space of a mission: blocking obstacles and every no-fly zone, inflated."""
+    return build_free_space(keepouts_of(spec.blocking_obstacles(), spec.no_fly_zones),
+                            spec.safety_margin_m + CORNER_ALLOWANCE_M)
+
+
+@dataclass(frozen=True, slots=True)
+class Escape:
+    """The shortest way out of a keep-out the vehicle finds itself in (e.g. a new no-fly zone)."""
+
+    inside: tuple[str, ...]  # ids of the keep-outs it is in or too close to
+    to: Point
+
+
+@dataclass(frozen=True, eq=False)
+class Reachability:
+    """Shortest paths from the start to every stop (and home), with the reason for each miss."""
+
+    stop_ids: tuple[str, ...]  # graph index k+1 is stop_ids[k]; index 0 is the start; last is home
+    graph: StopGraph
+    unreachable: Mapping[str, str]
+    home_unreachable: str | None
+    start: Point
+    escape: Escape | None = None
+
+    def index(self, stop_id: str) -> int:
+        if stop_id == HOME:
+            return len(self.stop_ids) + 1
+        return self.stop_ids.index(stop_id) + 1
+
+
+def escape_point(space: FreeSpace, point: Point) -> Escape | None:
+    """If ``point`` lacks clearance, the nearest point that has it (plus a little), else None."""
+    if space.points_clear(np.array([point]))[0]:
+        return None
+    near = space.nearest_keepouts(point, space.clearance_m)
+    region = shapely.union_all(shapely.buffer(space.originals, space.clearance_m * 1.02 + 0.2, quad_segs=16))
+    parts = region.geoms if isinstance(region, shapely.MultiPolygon) else [region]
+    p = shapely.Point(point)
+    part = min(parts, key=lambda g: g.distance(p))
+    exit_x, exit_y = shapely.shortest_line(part.boundary, p).coords[0]
+    return Escape(tuple(k.id for k in near), (float(exit_x), float(exit_y)))
+
+
+def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
+                 done_stops: frozenset[str] = frozenset()) -> Reachability:
+    """Connect start, pending stops and home; say which cannot be reached, and why."""
+    escape = escape_point(space, start)
+    origin = escape.to if escape else start
+    stops = [(w.id, w.at) for w in spec.waypoints if w.id not in done_stops]
+    stops += [(t.id, t.at) for t in spec.targets if t.id not in done_stops]
+    points = [origin] + [p for _, p in stops] + [spec.home]
+    graph = connect_stops(space, points)
+    ids = tuple(s for s, _ in stops)
+    unreachable = {sid: why_unreachable(space, graph, k + 1)
+                   for k, sid in enumerate(ids) if not math.isfinite(graph.distance[0, k + 1])}
+    home_k = len(points) - 1
+    home = None if math.isfinite(graph.distance[0, home_k]) else why_unreachable(space, graph, home_k)
+    return Reachability(ids, graph, unreachable, home, start, escape)
+
+
+@dataclass(frozen=True, slots=True)
+class Leg:
+    """The flown polyline from the previous stop to ``to`` (both ends included)."""
+
+    to: str
+    path: tuple[Point, ...]
+    length_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class Route:
+    start: Point
+    order: tuple[str, ...]  # stop ids in visiting order
+    legs: tuple[Leg, ...]  # one per stop, plus one to home when returning
+    length_m: float
+    exact: bool
+    escape: Escape | None = None
+    distances: Mapping[str, float] = field(default_factory=dict)  # stop -> along-route distance
+
+
+class RoutingError(ValueError):
+    """No route exists (an unreachable stop, or constraints that admit no order)."""
+
+
+def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[str, frozenset[str]],
+               return_home: bool, *, seed: int = 0) -> Route:
+    """The optimal visiting order and its collision-free legs."""
+    missing = [s for s in stops if s in reach.unreachable]
+    if missing:
+        raise RoutingError("; ".join(f"{s} unreachable: {reach.unreachable[s]}" for s in missing))
+    if return_home and reach.home_unreachable:
+        raise RoutingError(f"home unreachable: {reach.home_unreachable}")
+    g = reach.graph
+    visits = [reach.index(s) for s in stops]
+    before = {reach.index(s): {reach.index(p) for p in precedence.get(s, ())} for s in stops}
+    end = reach.index(HOME) if return_home else None
+    ordering = order_stops(g.distance, 0, visits, end, before, seed=seed)
+    names = {reach.index(s): s for s in stops}
+    order = tuple(names[k] for k in ordering.order)
+    legs: list[Leg] = []
+    previous = 0
+    along = 0.0
+    distances: dict[str, float] = {}
+    for k in [*ordering.order, *([end] if end is not None else [])]:
+        path = tuple(g.path(previous, k))
+        if previous == 0 and reach.escape is not None:
+            path = (reach.start, *path)
+        length = float(sum(math.dist(a, b) for a, b in zip(path, path[1:], strict=False)))
+        along += length
+        name = names.get(k, HOME)
+        distances[name] = along
+        legs.append(Leg(name, path, length))
+        previous = k
+    return Route(reach.start, order, tuple(legs), along, ordering.exact, reach.escape, distances)

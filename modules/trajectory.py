@@ -1,0 +1,174 @@
+"""TGM: route + task plan -> flyable MAVLink mission items, and the geofence.
+
+Items are autopilot-neutral ``MISSION_ITEM_INT`` values: seq 0 is the first real item (the
+vehicle adapter adds ArduPilot's home placeholder), positions in ``GLOBAL_RELATIVE_ALT_INT``
+(lat/lon as degrees x 1e7, altitude above home), non-positional commands in ``MAV_FRAME_MISSION``.
+Local ENU metres become WGS84 here, at the boundary, and nowhere earlier.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from modules.geodesy import LocalFrame
+from modules.mavlink_commands import (
+    FRAME_GLOBAL_INT,
+    FRAME_GLOBAL_RELATIVE_ALT_INT,
+    FRAME_MISSION,
+    MAV_CMD,
+    MISSION_TYPE_FENCE,
+    MISSION_TYPE_MISSION,
+    POSITIONAL,
+)
+from modules.mission import MissionSpec, Point
+from modules.routing import HOME, Route
+from modules.task_planning import Command, TaskPlan
+
+CLIMB_RATE_M_S = 2.5
+DESCENT_RATE_M_S = 1.5
+CORNER_ACCEPTANCE_M = 0.5
+PHOTO_SETTLE_S = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItem:
+    """A MAVLink ``MISSION_ITEM_INT``, plus ``tag``: what the item is for (not sent)."""
+
+    seq: int
+    frame: int
+    command: int
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int = 0
+    y: int = 0
+    z: float = 0.0
+    current: int = 0
+    autocontinue: int = 1
+    mission_type: int = MISSION_TYPE_MISSION
+    tag: str = ""
+
+    @property
+    def lat_deg(self) -> float:
+        return self.x / 1e7
+
+    @property
+    def lon_deg(self) -> float:
+        return self.y / 1e7
+
+    def to_dict(self) -> dict[str, object]:
+        return {
+            "seq": self.seq, "frame": self.frame, "command": self.command,
+            "params": [_json_float(p) for p in (self.param1, self.param2, self.param3, self.param4)],
+            "x": self.x, "y": self.y, "z": round(self.z, 3), "autocontinue": self.autocontinue,
+            "mission_type": self.mission_type, "tag": self.tag,
+        }
+
+
+def _json_float(value: float) -> float | None:
+    return None if math.isnan(value) else value
+
+
+@dataclass(frozen=True, slots=True)
+class FlightPlan:
+    items: tuple[MissionItem, ...]
+    fence: tuple[MissionItem, ...]
+    distance_m: float
+    flight_time_s: float
+    stop_items: dict[str, int]  # stop id -> seq of its arrival waypoint (for progress tracking)
+
+
+class _Builder:
+    def __init__(self, frame: LocalFrame, altitude_m: float) -> None:
+        self.frame = frame
+        self.altitude_m = altitude_m
+        self.items: list[MissionItem] = []
+
+    def add(self, command: int, params: tuple[float, float, float, float], *, at: Point | None = None,
+            altitude_m: float | None = None, tag: str = "") -> int:
+        if at is None:
+            item = MissionItem(len(self.items), FRAME_MISSION, command, *params, tag=tag)
+        else:
+            lat, lon = self.frame.to_geodetic(at)
+            item = MissionItem(len(self.items), FRAME_GLOBAL_RELATIVE_ALT_INT, command, *params,
+                               x=round(lat * 1e7), y=round(lon * 1e7),
+                               z=self.altitude_m if altitude_m is None else altitude_m, tag=tag)
+        self.items.append(item)
+        return item.seq
+
+    def waypoint(self, at: Point, *, hold_s: float, acceptance_m: float, tag: str) -> int:
+        return self.add(MAV_CMD["MAV_CMD_NAV_WAYPOINT"], (hold_s, acceptance_m, 0.0, math.nan), at=at, tag=tag)
+
+
+def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPlan:
+    """The mission items for ``route``, with each stop's task commands after its arrival."""
+    b = _Builder(LocalFrame(spec.origin), spec.cruise_altitude_m)
+    positions = {w.id: w.at for w in spec.waypoints} | {t.id: t.at for t in spec.targets}
+    targets = {t.id: t for t in spec.targets}
+    time_s = 0.0
+    if plan.start is not None:
+        for cmd in plan.start.commands:
+            b.add(cmd.command, cmd.params, at=route.start, altitude_m=spec.cruise_altitude_m, tag="takeoff")
+        time_s += spec.cruise_altitude_m / CLIMB_RATE_M_S
+    b.add(MAV_CMD["MAV_CMD_DO_CHANGE_SPEED"], (1.0, spec.cruise_speed_m_s, -1.0, 0.0), tag="speed")
+    stop_items: dict[str, int] = {}
+    legs = list(route.legs)
+    for leg in legs:
+        if leg.to == HOME:
+            break
+        for k, corner in enumerate(leg.path[1:-1]):
+            escape = route.escape is not None and leg is legs[0] and k == 0
+            b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M,
+                       tag="escape" if escape else f"corner:{leg.to}")
+        target = targets.get(leg.to)
+        hold = target.duration_s if target is not None and target.task in ("photo", "drop") else 0.0
+        if target is not None and target.task == "photo":
+            hold = max(hold, PHOTO_SETTLE_S)
+        stop_items[leg.to] = b.waypoint(positions[leg.to], hold_s=hold, acceptance_m=spec.acceptance_radius_m,
+                                        tag=f"stop:{leg.to}")
+        time_s += hold
+        for task in plan.service.get(leg.to, ()):
+            for cmd in task.commands:
+                _add_command(b, cmd, positions[leg.to], target.at if target else positions[leg.to], leg.to)
+                if cmd.command == MAV_CMD["MAV_CMD_NAV_LOITER_TIME"]:
+                    time_s += cmd.params[0]
+    time_s += route.length_m / spec.cruise_speed_m_s
+    if plan.finish is not None:
+        last_stop = route.order[-1] if route.order else None
+        if legs and legs[-1].to == HOME:
+            for corner in legs[-1].path[1:-1]:
+                b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M, tag="corner:home")
+            b.waypoint(spec.home, hold_s=0.0, acceptance_m=spec.acceptance_radius_m, tag="home")
+        for cmd in plan.finish.commands:
+            where = positions[last_stop] if last_stop else route.start
+            _add_command(b, cmd, where, where, "finish")
+        time_s += spec.cruise_altitude_m / DESCENT_RATE_M_S
+    fence = geofence_items(spec)
+    return FlightPlan(tuple(b.items), fence, route.length_m, time_s, stop_items)
+
+
+def _add_command(b: _Builder, cmd: Command, stop: Point, target: Point, subject: str) -> None:
+    tag = f"task:{subject}"
+    if cmd.at is None or cmd.command not in POSITIONAL:
+        b.add(cmd.command, cmd.params, tag=tag)
+    else:
+        b.add(cmd.command, cmd.params, at=stop if cmd.at == "stop" else target, altitude_m=cmd.altitude_m, tag=tag)
+
+
+def geofence_items(spec: MissionSpec) -> tuple[MissionItem, ...]:
+    """Each no-fly zone as an exclusion polygon (one item per vertex, param1 = vertex count)."""
+    frame = LocalFrame(spec.origin)
+    items: list[MissionItem] = []
+    for zone in spec.no_fly_zones:
+        geo = frame.to_geodetic_many(zone.polygon)
+        for lat, lon in geo:
+            items.append(MissionItem(len(items), FRAME_GLOBAL_INT, MAV_CMD["MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION"],
+                                     float(len(zone.polygon)), x=round(lat * 1e7), y=round(lon * 1e7),
+                                     mission_type=MISSION_TYPE_FENCE, tag=f"zone:{zone.id}"))
+    return tuple(items)
+
+
+def renumber(items: tuple[MissionItem, ...], first_seq: int = 0) -> tuple[MissionItem, ...]:
+    return tuple(replace(item, seq=first_seq + k) for k, item in enumerate(items))
