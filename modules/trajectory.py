@@ -81,25 +81,33 @@ class FlightPlan:
 
 
 class _Builder:
+    """Collects items with local positions; converts them all to WGS84 in one vectorised call."""
+
     def __init__(self, frame: LocalFrame, altitude_m: float) -> None:
         self.frame = frame
         self.altitude_m = altitude_m
         self.items: list[MissionItem] = []
+        self.local: list[tuple[int, Point]] = []
 
     def add(self, command: int, params: tuple[float, float, float, float], *, at: Point | None = None,
             altitude_m: float | None = None, tag: str = "") -> int:
+        seq = len(self.items)
         if at is None:
-            item = MissionItem(len(self.items), FRAME_MISSION, command, *params, tag=tag)
+            self.items.append(MissionItem(seq, FRAME_MISSION, command, *params, tag=tag))
         else:
-            lat, lon = self.frame.to_geodetic(at)
-            item = MissionItem(len(self.items), FRAME_GLOBAL_RELATIVE_ALT_INT, command, *params,
-                               x=round(lat * 1e7), y=round(lon * 1e7),
-                               z=self.altitude_m if altitude_m is None else altitude_m, tag=tag)
-        self.items.append(item)
-        return item.seq
+            z = self.altitude_m if altitude_m is None else altitude_m
+            self.items.append(MissionItem(seq, FRAME_GLOBAL_RELATIVE_ALT_INT, command, *params, z=z, tag=tag))
+            self.local.append((seq, at))
+        return seq
 
     def waypoint(self, at: Point, *, hold_s: float, acceptance_m: float, tag: str) -> int:
         return self.add(MAV_CMD["MAV_CMD_NAV_WAYPOINT"], (hold_s, acceptance_m, 0.0, math.nan), at=at, tag=tag)
+
+    def build(self) -> tuple[MissionItem, ...]:
+        geo = self.frame.to_geodetic_many([p for _, p in self.local])
+        for (seq, _), (lat, lon) in zip(self.local, geo, strict=True):
+            self.items[seq] = replace(self.items[seq], x=round(float(lat) * 1e7), y=round(float(lon) * 1e7))
+        return tuple(self.items)
 
 
 def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPlan:
@@ -146,7 +154,7 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
             _add_command(b, cmd, where, where, "finish")
         time_s += spec.cruise_altitude_m / DESCENT_RATE_M_S
     fence = geofence_items(spec)
-    return FlightPlan(tuple(b.items), fence, route.length_m, time_s, stop_items)
+    return FlightPlan(b.build(), fence, route.length_m, time_s, stop_items)
 
 
 def _add_command(b: _Builder, cmd: Command, stop: Point, target: Point, subject: str) -> None:

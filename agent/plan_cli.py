@@ -1,0 +1,91 @@
+"""``umca plan MISSION --out DIR``: plan offline and write the plan documents.
+
+Writes ``mission.plan`` (QGroundControl), ``plan.json`` (the full report), ``map.png``,
+``tree.png`` and ``tree.dot``. Exit 0 on success; 1 when the mission is infeasible (the reason
+on stderr, ``failure.json`` in DIR, and no stale success files left behind); 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+OUTPUTS = ("mission.plan", "plan.json", "map.png", "tree.png", "tree.dot")
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", help="mission file (YAML or JSON, see README)")
+    parser.add_argument("--out", default="out", metavar="DIR", help="output directory (default: ./out)")
+    parser.add_argument("--zones", action="append", default=[], metavar="GEOJSON",
+                        help="extra no-fly zones from a GeoJSON file (repeatable)")
+    parser.add_argument("--domain", metavar="FILE", help="goal/task domain (default: the packaged config/domain.yaml)")
+    parser.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                        help="firmware type recorded in mission.plan (default: px4)")
+    parser.add_argument("--no-images", action="store_true", help="skip map.png and tree.png (faster)")
+    parser.add_argument("--quiet", action="store_true", help="print nothing on success")
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
+def _fail(message: str, code: int) -> int:
+    print(f"umca plan: {message}", file=sys.stderr)
+    return code
+
+
+def run(args: argparse.Namespace) -> int:
+    from agent.mission_io import load_domain, load_mission
+    from agent.planner import timed_plan
+    from modules.domain import DomainError
+    from modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4
+    from modules.mission_schema import MissionError
+    from modules.plan_export import plan_report, qgc_plan
+    from modules.planning import PlanningFailure
+
+    out = Path(args.out)
+    try:
+        domain = load_domain(args.domain)
+        spec = load_mission(args.mission, zones_files=tuple(args.zones))
+    except (MissionError, DomainError) as exc:
+        return _fail(str(exc), 2)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        return _fail(f"--out {out}: cannot create directory: {exc.strerror}", 2)
+    try:
+        plan, times = timed_plan(spec, domain)
+    except PlanningFailure as failure:
+        for name in OUTPUTS:  # nothing that claims success may survive from an earlier run
+            (out / name).unlink(missing_ok=True)
+        report = {"version": 1, "ok": False, "mission": spec.name, "stage": failure.stage,
+                  "reason": failure.reason, "unreachable": failure.unreachable,
+                  "tree": failure.tree.to_dict() if failure.tree else None}
+        _write_atomic(out / "failure.json", json.dumps(report, indent=2).encode())
+        return _fail(f"infeasible mission {spec.name!r}: {failure.reason}", 1)
+    (out / "failure.json").unlink(missing_ok=True)
+    firmware = AUTOPILOT_ARDUPILOTMEGA if args.autopilot == "ardupilot" else AUTOPILOT_PX4
+    _write_atomic(out / "mission.plan", json.dumps(qgc_plan(plan, firmware_type=firmware), indent=2).encode())
+    _write_atomic(out / "plan.json", json.dumps(plan_report(plan, times.as_dict()), indent=2).encode())
+    _write_atomic(out / "tree.dot", plan.tree.to_dot().encode())
+    if not args.no_images:
+        from agent.render import render_map, render_tree
+        render_map(out / "map.png", spec, plan.route)
+        render_tree(out / "tree.png", plan.tree)
+    if not args.quiet:
+        s = plan.route
+        print(f"{spec.name}: {len(s.order)} stops in order {' '.join(s.order)}")
+        print(f"  route {s.length_m:.1f} m, est. flight {plan.flight.flight_time_s:.0f} s, "
+              f"{len(plan.flight.items)} mission items, {len(plan.flight.fence)} fence items")
+        print(f"  goal tree {plan.tree.size} nodes / {plan.tree.levels} levels; "
+              f"order {'optimal' if s.exact else 'near-optimal (local search)'}")
+        print("  planning " + ", ".join(f"{k} {v:.2f} ms" for k, v in times.as_dict().items()))
+        print(f"  wrote {', '.join(n for n in OUTPUTS if (out / n).exists())} in {out}")
+    return 0
