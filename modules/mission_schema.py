@@ -33,6 +33,7 @@ SCHEMA_VERSION = 1
 KNOWN_TASKS = frozenset(k.value for k in TaskKind)
 TASKS_NEEDING_DURATION = frozenset({TaskKind.VIDEO.value, TaskKind.INSPECT.value})
 MAX_ENTRIES = 2000  # per list; protects the planner from absurd inputs
+RESERVED_STOP_IDS = frozenset({"home", "finish"})  # the route's own names (leg to home, finish items)
 
 
 class MissionError(ValueError):
@@ -148,6 +149,8 @@ def parse_polygon(value: Any, field: str, frame: LocalFrame) -> Polygon:
         vertices.pop()  # a closed ring: drop the repeated first vertex
     if len(vertices) < 3:
         raise MissionError(field, f"a polygon needs at least 3 vertices, got {len(vertices)}")
+    if shapely.MultiPoint(vertices).convex_hull.area < 1e-6:  # collinear: shapely calls it invalid too
+        raise MissionError(field, "polygon has no area")
     shape = shapely.Polygon(vertices)
     if not shape.is_valid:
         raise MissionError(field, "self-intersecting polygon")
@@ -156,19 +159,26 @@ def parse_polygon(value: Any, field: str, frame: LocalFrame) -> Polygon:
     return tuple(vertices)
 
 
+def _stop_identifier(value: Any, field: str) -> str:
+    stop_id = _identifier(value, field)
+    if stop_id in RESERVED_STOP_IDS:
+        raise MissionError(field, f"{stop_id!r} is reserved (the planner's own name for a route part)")
+    return stop_id
+
+
 def parse_waypoint(value: Any, field: str, frame: LocalFrame) -> Waypoint:
     data = _mapping(value, field)
     _check_keys(data, {"id", "at"}, field)
     if "at" not in data:
         raise MissionError(f"{field}.at", "missing")
-    return Waypoint(id=_identifier(data.get("id"), f"{field}.id"),
+    return Waypoint(id=_stop_identifier(data.get("id"), f"{field}.id"),
                     at=parse_position(data["at"], f"{field}.at", frame))
 
 
 def parse_target(value: Any, field: str, frame: LocalFrame) -> Target:
     data = _mapping(value, field)
     _check_keys(data, {"id", "at", "task", "duration", "priority", "after"}, field)
-    target_id = _identifier(data.get("id"), f"{field}.id")
+    target_id = _stop_identifier(data.get("id"), f"{field}.id")
     if "at" not in data:
         raise MissionError(f"{field}.at", "missing")
     task = data.get("task")
