@@ -1,0 +1,48 @@
+"""Everything that parameterises one simulated flight, with the parsers the CLI uses."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .world import Obstacle
+
+DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    flavour: str = "px4"
+    speedup: float = 1.0
+    home: tuple[float, float, float] = DEFAULT_HOME
+    seed: int = 0
+    wind_speed: float = 0.0          # m/s, steady
+    wind_from_deg: float = 0.0       # where the wind blows from, degrees true
+    gust_sigma: float | None = None  # m/s; None: 30 % of the steady wind
+    gps_noise_m: float = 0.0         # 1-sigma horizontal noise on *reported* position
+    battery_wh: float = 80.0
+    hover_power_w: float = 180.0
+    ekf_delay_s: float | None = None  # None: the flavour default (PX4 1 s, ArduPilot 3 s)
+    physics_hz: float = 50.0
+    trace_hz: float = 5.0
+    world: tuple[Obstacle, ...] = field(default_factory=tuple)
+    world_file: str | None = None
+
+
+def parse_home(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise ValueError(f"--home wants LAT,LON,ALT, got {text!r}")
+    lat, lon, alt = (float(p) for p in parts)
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise ValueError(f"--home latitude/longitude out of range: {text!r}")
+    return lat, lon, alt
+
+
+def parse_wind(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"--wind wants SPEED_M_S,FROM_DEG, got {text!r}")
+    speed, direction = float(parts[0]), float(parts[1])
+    if speed < 0 or speed > 30:
+        raise ValueError(f"--wind speed must be within 0..30 m/s, got {speed}")
+    return speed, direction % 360.0

@@ -1,0 +1,229 @@
+"""What differs between the ``px4`` and the ``ardupilot`` flavour of the simulated vehicle.
+
+The vehicle asks its :class:`Flavour` instead of testing a name, so every PX4/ArduPilot
+difference is listed here: heartbeat identity, flight-mode encoding, parameters and their
+MAVLink types, stream defaults, mission item 0, upload atomicity, arming and takeoff rules.
+Modes are named as the autopilot names them; each maps to one *behaviour* the physics knows:
+``manual`` (no RC: sits on the ground, holds in the air), ``hold``, ``takeoff``, ``mission``,
+``rtl``, ``land`` and ``guided``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# MAV_PARAM_TYPE
+UINT8, INT8, UINT16, INT16, UINT32, INT32, REAL32 = 1, 2, 3, 4, 5, 6, 9
+
+# MAV_PROTOCOL_CAPABILITY bits
+CAP_MISSION_FLOAT = 1
+CAP_PARAM_FLOAT = 2
+CAP_MISSION_INT = 4
+CAP_COMMAND_INT = 8
+CAP_PARAM_ENCODE_BYTEWISE = 16
+CAP_SET_POSITION_TARGET_LOCAL_NED = 128
+CAP_SET_POSITION_TARGET_GLOBAL_INT = 256
+CAP_MAVLINK2 = 8192
+CAP_MISSION_FENCE = 16384
+CAP_MISSION_RALLY = 32768
+CAP_PARAM_ENCODE_C_CAST = 131072
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+
+
+@dataclass(frozen=True)
+class Mode:
+    name: str
+    custom_mode: int
+    behaviour: str
+
+
+@dataclass
+class Flavour:
+    name: str
+    autopilot: int  # MAV_AUTOPILOT in HEARTBEAT
+    modes: tuple[Mode, ...]
+    boot_mode: str
+    hold_mode: str
+    mission_mode: str
+    rtl_mode: str
+    land_mode: str
+    takeoff_mode: str
+    guided_mode: str
+    params: dict[str, tuple[float, int]] = field(default_factory=dict)
+    capabilities: int = 0
+    flight_sw_version: int = 0
+    streams_on_by_default: bool = True
+    home_is_item0: bool = False
+    atomic_upload: bool = True
+    arm_refused_result: int = DENIED
+    default_ekf_delay_s: float = 1.0
+
+    def mode(self, name: str) -> Mode:
+        for m in self.modes:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    def mode_from_custom(self, custom_mode: int) -> Mode | None:
+        for m in self.modes:
+            if m.custom_mode == custom_mode:
+                return m
+        return None
+
+    def mode_from_command(self, param2: float, param3: float) -> Mode | None:
+        """The mode asked for by MAV_CMD_DO_SET_MODE (param2 custom mode, param3 sub mode)."""
+        raise NotImplementedError
+
+    def encode_param(self, value: float, ptype: int) -> float:
+        """PARAM_VALUE.param_value for a parameter (bytewise for PX4, C cast for ArduPilot)."""
+        return float(value)
+
+    def decode_param(self, wire: float, ptype: int) -> float:
+        return float(wire)
+
+    def mission_current_total(self, count: int) -> int:
+        """MISSION_CURRENT.total for a plan of ``count`` items (ArduPilot leaves home out)."""
+        return count
+
+
+def _px4_custom(main: int, sub: int = 0) -> int:
+    return (main << 16) | (sub << 24)
+
+
+class PX4Flavour(Flavour):
+    def __init__(self) -> None:
+        modes = (
+            Mode("MANUAL", _px4_custom(1), "manual"),
+            Mode("ALTCTL", _px4_custom(2), "hold"),
+            Mode("POSCTL", _px4_custom(3), "hold"),
+            Mode("AUTO.READY", _px4_custom(4, 1), "hold"),
+            Mode("AUTO.TAKEOFF", _px4_custom(4, 2), "takeoff"),
+            Mode("AUTO.LOITER", _px4_custom(4, 3), "hold"),
+            Mode("AUTO.MISSION", _px4_custom(4, 4), "mission"),
+            Mode("AUTO.RTL", _px4_custom(4, 5), "rtl"),
+            Mode("AUTO.LAND", _px4_custom(4, 6), "land"),
+            Mode("ACRO", _px4_custom(5), "manual"),
+            Mode("OFFBOARD", _px4_custom(6), "guided"),
+            Mode("STABILIZED", _px4_custom(7), "manual"),
+        )
+        super().__init__(
+            name="px4", autopilot=12, modes=modes, boot_mode="AUTO.LOITER",
+            hold_mode="AUTO.LOITER", mission_mode="AUTO.MISSION", rtl_mode="AUTO.RTL",
+            land_mode="AUTO.LAND", takeoff_mode="AUTO.TAKEOFF", guided_mode="AUTO.LOITER",
+            params={
+                "MIS_TAKEOFF_ALT": (2.5, REAL32),
+                "MPC_XY_CRUISE": (5.0, REAL32),
+                "MPC_XY_VEL_MAX": (12.0, REAL32),
+                "MPC_ACC_HOR": (3.0, REAL32),
+                "MPC_Z_VEL_MAX_UP": (3.0, REAL32),
+                "MPC_Z_VEL_MAX_DN": (1.5, REAL32),
+                "MPC_LAND_SPEED": (0.7, REAL32),
+                "NAV_ACC_RAD": (2.0, REAL32),
+                "RTL_RETURN_ALT": (60.0, REAL32),
+                "RTL_DESCEND_ALT": (30.0, REAL32),
+                "GF_ACTION": (2, INT32),
+                "BAT_LOW_THR": (0.15, REAL32),
+                "BAT_CRIT_THR": (0.07, REAL32),
+                "COM_LOW_BAT_ACT": (3, INT32),
+                "COM_DISARM_PRFLT": (10.0, REAL32),
+                "COM_DISARM_LAND": (2.0, REAL32),
+                "CAL_ACC0_ID": (1310988, INT32),
+                "CAL_GYRO0_ID": (1310988, INT32),
+                "CAL_MAG0_ID": (197388, INT32),
+                "SYS_HITL": (0, INT32),
+                "SYS_AUTOSTART": (4001, INT32),
+                "MAV_SYS_ID": (1, INT32),
+            },
+            capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
+                          | CAP_PARAM_ENCODE_BYTEWISE | CAP_SET_POSITION_TARGET_LOCAL_NED
+                          | CAP_SET_POSITION_TARGET_GLOBAL_INT | CAP_MAVLINK2
+                          | CAP_MISSION_FENCE | CAP_MISSION_RALLY),
+            flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,
+            streams_on_by_default=True, home_is_item0=False, atomic_upload=True,
+            arm_refused_result=DENIED, default_ekf_delay_s=1.0,
+        )
+
+    def mode_from_command(self, param2: float, param3: float) -> Mode | None:
+        main, sub = int(param2), int(param3)
+        if main != 4:
+            sub = 0
+        return self.mode_from_custom(_px4_custom(main, sub))
+
+    def encode_param(self, value: float, ptype: int) -> float:
+        import struct
+
+        if ptype == REAL32:
+            return float(value)
+        fmt = {INT32: "<i", UINT32: "<I", INT16: "<h", UINT16: "<H", INT8: "<b", UINT8: "<B"}[ptype]
+        raw = struct.pack(fmt, int(value)).ljust(4, b"\0")
+        return struct.unpack("<f", raw)[0]
+
+    def decode_param(self, wire: float, ptype: int) -> float:
+        import struct
+
+        if ptype == REAL32:
+            return float(wire)
+        raw = struct.pack("<f", wire)
+        fmt = {INT32: "<i", UINT32: "<I", INT16: "<h", UINT16: "<H", INT8: "<b", UINT8: "<B"}[ptype]
+        return float(struct.unpack(fmt, raw[: struct.calcsize(fmt)])[0])
+
+
+# ArduCopter mode numbers (ArduCopter/mode.h)
+ARDUCOPTER_MODES = {
+    "STABILIZE": (0, "manual"), "ACRO": (1, "manual"), "ALT_HOLD": (2, "hold"),
+    "AUTO": (3, "mission"), "GUIDED": (4, "guided"), "LOITER": (5, "hold"), "RTL": (6, "rtl"),
+    "CIRCLE": (7, "hold"), "LAND": (9, "land"), "DRIFT": (11, "manual"), "SPORT": (13, "manual"),
+    "POSHOLD": (16, "hold"), "BRAKE": (17, "hold"), "SMART_RTL": (21, "rtl"),
+}
+
+
+class ArduPilotFlavour(Flavour):
+    def __init__(self) -> None:
+        modes = tuple(Mode(n, num, b) for n, (num, b) in ARDUCOPTER_MODES.items())
+        super().__init__(
+            name="ardupilot", autopilot=3, modes=modes, boot_mode="STABILIZE",
+            hold_mode="LOITER", mission_mode="AUTO", rtl_mode="RTL", land_mode="LAND",
+            takeoff_mode="GUIDED", guided_mode="GUIDED",
+            params={
+                "WPNAV_SPEED": (1000.0, REAL32),      # cm/s
+                "WPNAV_SPEED_UP": (250.0, REAL32),    # cm/s
+                "WPNAV_SPEED_DN": (150.0, REAL32),    # cm/s
+                "WPNAV_ACCEL": (250.0, REAL32),       # cm/s/s
+                "WPNAV_RADIUS": (200.0, REAL32),      # cm
+                "LAND_SPEED": (50.0, REAL32),         # cm/s
+                "RTL_ALT": (1500, INT32),             # cm
+                "RTL_ALT_FINAL": (0, INT32),          # cm
+                "AUTO_OPTIONS": (0, INT32),
+                "DISARM_DELAY": (10, INT8),           # s
+                "FENCE_ENABLE": (0, INT8),
+                "FENCE_ACTION": (1, INT8),
+                "BATT_FS_LOW_ACT": (2, INT8),         # 2 = RTL
+                "BATT_LOW_PCT": (15.0, REAL32),       # sim stand-in for BATT_LOW_MAH/VOLT
+                "SYSID_THISMAV": (1, INT16),
+                "FRAME_CLASS": (1, INT8),
+                "ARMING_CHECK": (1, INT32),
+            },
+            capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
+                          | CAP_PARAM_ENCODE_C_CAST | CAP_SET_POSITION_TARGET_LOCAL_NED
+                          | CAP_SET_POSITION_TARGET_GLOBAL_INT | CAP_MAVLINK2
+                          | CAP_MISSION_FENCE | CAP_MISSION_RALLY),
+            flight_sw_version=(4 << 24) | (7 << 16) | (0 << 8) | 0,
+            streams_on_by_default=False, home_is_item0=True, atomic_upload=False,
+            arm_refused_result=FAILED, default_ekf_delay_s=3.0,
+        )
+
+    def mode_from_command(self, param2: float, param3: float) -> Mode | None:
+        return self.mode_from_custom(int(param2))
+
+    def mission_current_total(self, count: int) -> int:
+        return max(count - 1, 0)
+
+
+def make_flavour(name: str) -> Flavour:
+    if name == "px4":
+        return PX4Flavour()
+    if name == "ardupilot":
+        return ArduPilotFlavour()
+    raise ValueError(f"unknown flavour {name!r} (px4 or ardupilot)")

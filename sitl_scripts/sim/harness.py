@@ -1,0 +1,100 @@
+"""Start the simulated vehicle as a subprocess for tests and tools.
+
+    async with running_sim(flavour="ardupilot", speedup=20, trace=tmp_path / "t.jsonl") as sim:
+        await mavsdk.add_any_connection(sim.connection_url)
+        ...
+    events = sim.events()   # the trace, after the vehicle has flushed it on SIGTERM
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import sys
+from collections.abc import AsyncIterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from .trace import read_trace
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_udp_port() -> int:
+    """A UDP port nobody is bound to right now on this host."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class SimHandle:
+    flavour: str
+    api_port: int
+    gcs_port: int
+    trace: Path | None
+    process: asyncio.subprocess.Process
+
+    @property
+    def connection_url(self) -> str:
+        """What MAVSDK (the agent) connects with: ``udpin://0.0.0.0:API_PORT``."""
+        return f"udpin://0.0.0.0:{self.api_port}"
+
+    @property
+    def gcs_url(self) -> str:
+        """pymavlink/MAVProxy address of the ground-station link: ``udpin:0.0.0.0:GCS_PORT``."""
+        return f"udpin:0.0.0.0:{self.gcs_port}"
+
+    def events(self, ev: str | None = None) -> list[dict]:
+        """Trace events so far (all, or those named ``ev``); complete once the sim has stopped."""
+        if self.trace is None or not self.trace.exists():
+            return []
+        try:
+            events = read_trace(str(self.trace))
+        except ValueError:  # a line half-written by the running vehicle
+            text = self.trace.read_text().rsplit("\n", 1)[0]
+            import json
+
+            events = [json.loads(line) for line in text.splitlines() if line.strip()]
+        return [e for e in events if ev is None or e["ev"] == ev]
+
+
+@contextlib.asynccontextmanager
+async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int | None = None,
+                      gcs_port: int | None = None, trace: str | os.PathLike | None = None,
+                      seed: int = 0, extra_args: Sequence[str] = (),
+                      startup_timeout: float = 10.0) -> AsyncIterator[SimHandle]:
+    """Run ``python -m sitl_scripts.sim_cli`` until the block exits, then SIGTERM it.
+
+    Ports default to free ones (never 14540/14550) so tests can run in parallel. ``extra_args``
+    are more ``umca sim`` options, e.g. ``("--wind", "5,270", "--ekf-delay", "0.5")``.
+    """
+    api_port = api_port or free_udp_port()
+    gcs_port = gcs_port or free_udp_port()
+    args = [sys.executable, "-m", "sitl_scripts.sim_cli", "--flavour", flavour,
+            "--speedup", str(speedup), "--api-port", str(api_port), "--gcs-port", str(gcs_port),
+            "--seed", str(seed), *extra_args]
+    trace_path = Path(trace) if trace is not None else None
+    if trace_path is not None:
+        args += ["--trace", str(trace_path)]
+    proc = await asyncio.create_subprocess_exec(
+        *args, cwd=str(REPO_ROOT), stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE)
+    try:
+        assert proc.stdout is not None
+        line = await asyncio.wait_for(proc.stdout.readline(), startup_timeout)
+        if not line.startswith(b"READY"):
+            err = (await proc.stderr.read()).decode() if proc.stderr else ""
+            raise RuntimeError(f"simulator did not start: {line.decode()}{err}".strip())
+        yield SimHandle(flavour, api_port, gcs_port, trace_path, proc)
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                await asyncio.wait_for(proc.wait(), 10)
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()

@@ -1,0 +1,131 @@
+"""``umca sim``: run the built-in simulated vehicle, or launch PX4/ArduPilot SITL.
+
+Prints one ``READY ...`` line on stdout once its sockets are open (the harness waits for it),
+runs until SIGINT/SIGTERM, then flushes the trace and exits 0. Bad arguments: one line on
+stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _one_line_error(parser: argparse.ArgumentParser):
+    def error(message: str):
+        print(f"{parser.prog}: {message}", file=sys.stderr)
+        sys.exit(2)
+
+    return error
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.error = _one_line_error(parser)  # type: ignore[method-assign]
+    parser.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
+                        help="which autopilot to behave like (default px4)")
+    parser.add_argument("--speedup", type=float, default=1.0, metavar="FACTOR",
+                        help="simulated seconds per wall second (default 1)")
+    parser.add_argument("--api-port", type=int, default=14540, metavar="PORT",
+                        help="UDP port the API link sends to (MAVSDK udpin://0.0.0.0:PORT)")
+    parser.add_argument("--gcs-port", type=int, default=14550, metavar="PORT",
+                        help="UDP port the ground-station link sends to (default 14550)")
+    parser.add_argument("--home", default=None, metavar="LAT,LON,ALT",
+                        help="home position, degrees and metres AMSL (default PX4's Zurich)")
+    parser.add_argument("--seed", type=int, default=0, metavar="N", help="random seed")
+    parser.add_argument("--trace", default=None, metavar="PATH",
+                        help="write the ground-truth trace (JSON lines) here")
+    parser.add_argument("--trace-hz", type=float, default=5.0, metavar="HZ",
+                        help="track samples per simulated second in the trace (default 5)")
+    parser.add_argument("--wind", default=None, metavar="SPEED_M_S,FROM_DEG",
+                        help="steady wind; gusts add 30%% of it (see --gusts)")
+    parser.add_argument("--gusts", type=float, default=None, metavar="SIGMA_M_S",
+                        help="gust strength, 1-sigma m/s (default 30%% of the wind speed)")
+    parser.add_argument("--gps-noise", type=float, default=0.0, metavar="SIGMA_M",
+                        help="1-sigma GPS error on reported positions (truth stays exact)")
+    parser.add_argument("--battery-wh", type=float, default=80.0, metavar="WH",
+                        help="battery energy (default 80 Wh, about 25 min hover)")
+    parser.add_argument("--ekf-delay", type=float, default=None, metavar="SECONDS",
+                        help="simulated seconds until the position estimate is ready and arming "
+                             "is allowed (default px4 1 s, ardupilot 3 s; a real ArduPilot "
+                             "takes ~40 s)")
+    parser.add_argument("--world", default=None, metavar="FILE",
+                        help="obstacles file (YAML/JSON, polygons in local metres about home)")
+    parser.add_argument("--external", choices=("px4", "ardupilot"), default=None,
+                        help="launch the real PX4 or ArduPilot SITL instead (see docs/simulator.md)")
+
+
+def _config(args: argparse.Namespace):
+    from .sim.config import DEFAULT_HOME, SimConfig, parse_home, parse_wind
+    from .sim.world import load_world
+
+    home = parse_home(args.home) if args.home else DEFAULT_HOME
+    wind = parse_wind(args.wind) if args.wind else (0.0, 0.0)
+    if args.speedup <= 0 or args.speedup > 1000:
+        raise ValueError(f"--speedup must be within (0, 1000], got {args.speedup}")
+    for name in ("api_port", "gcs_port"):
+        port = getattr(args, name)
+        if not 1 <= port <= 65535:
+            raise ValueError(f"--{name.replace('_', '-')} must be a UDP port, got {port}")
+    if args.gps_noise < 0 or args.gps_noise > 100:
+        raise ValueError(f"--gps-noise must be within 0..100 m, got {args.gps_noise}")
+    if args.battery_wh <= 0:
+        raise ValueError(f"--battery-wh must be positive, got {args.battery_wh}")
+    if args.ekf_delay is not None and args.ekf_delay < 0:
+        raise ValueError(f"--ekf-delay must be >= 0, got {args.ekf_delay}")
+    if args.trace_hz <= 0:
+        raise ValueError(f"--trace-hz must be positive, got {args.trace_hz}")
+    world = load_world(args.world) if args.world else ()
+    return SimConfig(flavour=args.flavour, speedup=args.speedup, home=home, seed=args.seed,
+                     wind_speed=wind[0], wind_from_deg=wind[1], gust_sigma=args.gusts,
+                     gps_noise_m=args.gps_noise, battery_wh=args.battery_wh,
+                     ekf_delay_s=args.ekf_delay, trace_hz=args.trace_hz, world=world,
+                     world_file=args.world)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.external:
+        from .external import launch
+
+        return launch(args)
+    try:
+        config = _config(args)
+    except ValueError as exc:  # WorldError is a ValueError
+        print(f"umca sim: {exc}", file=sys.stderr)
+        return 2
+    if args.trace:
+        try:
+            open(args.trace, "a").close()
+        except OSError as exc:
+            print(f"umca sim: cannot write trace {args.trace}: {exc.strerror}", file=sys.stderr)
+            return 2
+
+    import asyncio
+    import signal
+
+    from .sim.server import SimServer
+
+    async def main() -> None:
+        server = SimServer(config, args.api_port, args.gcs_port, args.trace)
+        stop, ready = asyncio.Event(), asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.add_signal_handler(sig, stop.set)
+        task = asyncio.create_task(server.run(stop, ready))
+        await ready.wait()
+        print(f"READY flavour={config.flavour} api=udp://127.0.0.1:{args.api_port} "
+              f"gcs=udp://127.0.0.1:{args.gcs_port} connect=udpin://0.0.0.0:{args.api_port} "
+              f"speedup={config.speedup:g}", flush=True)
+        await task
+
+    asyncio.run(main())
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="umca sim", description=__doc__.splitlines()[0])
+    configure(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
