@@ -1,0 +1,160 @@
+"""USEM: the vehicle's filtered state from noisy, irregular telemetry.
+
+A constant-velocity Kalman filter per axis group (east/north, and up) fuses position fixes and
+velocity reports; battery charge is smoothed and its drain rate estimated; every source carries
+its last-update time so staleness is a flag, not a guess. Time comes in with each observation
+(``t_s``): the estimator never reads a clock, so replaying a log gives the same estimates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from modules.mission import Point
+
+POSITION_STALE_S = 3.0
+BATTERY_STALE_S = 10.0
+LINK_STALE_S = 3.0
+
+
+@dataclass(frozen=True, slots=True)
+class Kalman:
+    """State ``[p, v]`` per axis (columns), shared 2x2 covariance (the axes are independent)."""
+
+    t_s: float
+    mean: np.ndarray  # (2, k): row 0 position, row 1 velocity; k axes
+    cov: np.ndarray  # (2, 2)
+    accel_sigma: float  # process noise: unmodelled acceleration, m/s^2
+
+    def predict(self, t_s: float) -> Kalman:
+        dt = max(0.0, t_s - self.t_s)
+        if dt == 0.0:
+            return self
+        f = np.array([[1.0, dt], [0.0, 1.0]])
+        q = self.accel_sigma**2 * np.array([[dt**4 / 4, dt**3 / 2], [dt**3 / 2, dt**2]])
+        return Kalman(t_s, f @ self.mean, f @ self.cov @ f.T + q, self.accel_sigma)
+
+    def update(self, row: int, measured: np.ndarray, sigma: float) -> Kalman:
+        """Fuse a measurement of the position (row 0) or the velocity (row 1) of every axis."""
+        h = np.zeros((1, 2))
+        h[0, row] = 1.0
+        s = float((h @ self.cov @ h.T)[0, 0]) + sigma**2
+        gain = (self.cov @ h.T) / s  # (2, 1)
+        innovation = measured - self.mean[row]
+        mean = self.mean + gain @ innovation[None, :]
+        cov = (np.eye(2) - gain @ h) @ self.cov
+        return Kalman(self.t_s, mean, cov, self.accel_sigma)
+
+
+def _new_filter(t_s: float, position: np.ndarray, sigma: float, accel_sigma: float) -> Kalman:
+    mean = np.vstack([position, np.zeros_like(position)])
+    return Kalman(t_s, mean, np.diag([sigma**2, 25.0]), accel_sigma)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """What the supervision modules know of the vehicle at ``t_s``."""
+
+    t_s: float
+    position: Point | None  # local ENU metres
+    altitude_m: float | None  # above home
+    velocity: Point  # east, north m/s
+    climb_m_s: float
+    position_sigma_m: float
+    battery_fraction: float | None
+    battery_drain_per_s: float  # fraction per second, >= 0
+    armed: bool
+    in_air: bool
+    mode: str
+    mission_seq: int | None  # the autopilot's current mission item (its own numbering)
+    position_stale: bool
+    battery_stale: bool
+    link_stale: bool
+
+    @property
+    def speed_m_s(self) -> float:
+        return math.hypot(*self.velocity)
+
+
+@dataclass(frozen=True, slots=True)
+class StateEstimator:
+    """Immutable: every ``with_*`` returns a new estimator."""
+
+    horizontal: Kalman | None = None
+    vertical: Kalman | None = None
+    battery_fraction: float | None = None
+    battery_drain_per_s: float = 0.0
+    battery_t_s: float | None = None
+    position_t_s: float | None = None
+    link_t_s: float | None = None
+    armed: bool = False
+    in_air: bool = False
+    mode: str = "unknown"
+    mission_seq: int | None = None
+    accel_sigma: float = 2.0
+
+    def with_position(self, t_s: float, xy: Point, altitude_m: float, sigma_m: float = 2.0) -> StateEstimator:
+        p = np.asarray(xy, dtype=np.float64)
+        h = self.horizontal
+        h = _new_filter(t_s, p, sigma_m, self.accel_sigma) if h is None else h.predict(t_s).update(0, p, sigma_m)
+        v = self.vertical
+        alt = np.array([altitude_m])
+        v = _new_filter(t_s, alt, sigma_m, self.accel_sigma) if v is None else v.predict(t_s).update(0, alt, sigma_m)
+        return replace(self, horizontal=h, vertical=v, position_t_s=t_s, link_t_s=t_s)
+
+    def with_velocity(self, t_s: float, east_m_s: float, north_m_s: float, up_m_s: float,
+                      sigma_m_s: float = 0.3) -> StateEstimator:
+        if self.horizontal is None or self.vertical is None:
+            return replace(self, link_t_s=t_s)
+        h = self.horizontal.predict(t_s).update(1, np.array([east_m_s, north_m_s]), sigma_m_s)
+        v = self.vertical.predict(t_s).update(1, np.array([up_m_s]), sigma_m_s)
+        return replace(self, horizontal=h, vertical=v, link_t_s=t_s)
+
+    def with_battery(self, t_s: float, fraction: float) -> StateEstimator:
+        fraction = min(1.0, max(0.0, fraction))
+        drain = self.battery_drain_per_s
+        smoothed = fraction
+        if self.battery_fraction is not None and self.battery_t_s is not None and t_s > self.battery_t_s:
+            dt = t_s - self.battery_t_s
+            smoothed = self.battery_fraction + 0.3 * (fraction - self.battery_fraction)
+            instant = max(0.0, (self.battery_fraction - fraction) / dt)
+            alpha = min(1.0, dt / 30.0)  # about a 30 s memory for the drain rate
+            drain = drain + alpha * (instant - drain)
+        return replace(self, battery_fraction=smoothed, battery_drain_per_s=drain, battery_t_s=t_s, link_t_s=t_s)
+
+    def with_status(self, t_s: float, *, armed: bool | None = None, in_air: bool | None = None,
+                    mode: str | None = None, mission_seq: int | None = None) -> StateEstimator:
+        return replace(
+            self,
+            armed=self.armed if armed is None else armed,
+            in_air=self.in_air if in_air is None else in_air,
+            mode=self.mode if mode is None else mode,
+            mission_seq=self.mission_seq if mission_seq is None else mission_seq,
+            link_t_s=t_s,
+        )
+
+    def estimate(self, t_s: float) -> VehicleState:
+        position = altitude = None
+        velocity = (0.0, 0.0)
+        climb = 0.0
+        sigma = math.inf
+        if self.horizontal is not None and self.vertical is not None:
+            h = self.horizontal.predict(t_s)
+            v = self.vertical.predict(t_s)
+            position = (float(h.mean[0, 0]), float(h.mean[0, 1]))
+            velocity = (float(h.mean[1, 0]), float(h.mean[1, 1]))
+            altitude = float(v.mean[0, 0])
+            climb = float(v.mean[1, 0])
+            sigma = math.sqrt(float(h.cov[0, 0]))
+        return VehicleState(
+            t_s=t_s, position=position, altitude_m=altitude, velocity=velocity, climb_m_s=climb,
+            position_sigma_m=sigma, battery_fraction=self.battery_fraction,
+            battery_drain_per_s=self.battery_drain_per_s, armed=self.armed, in_air=self.in_air,
+            mode=self.mode, mission_seq=self.mission_seq,
+            position_stale=self.position_t_s is None or t_s - self.position_t_s > POSITION_STALE_S,
+            battery_stale=self.battery_t_s is None or t_s - self.battery_t_s > BATTERY_STALE_S,
+            link_stale=self.link_t_s is None or t_s - self.link_t_s > LINK_STALE_S,
+        )
