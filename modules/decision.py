@@ -143,15 +143,15 @@ def _home_reachable(ctx: DecisionContext, _: str | None) -> str | None:
 
 
 def _has_camera(ctx: DecisionContext, _: str | None) -> str | None:
-    return None if ctx.spec.vehicle.has_camera else "the vehicle has no camera"
+    return None if ctx.spec.vehicle.has_camera else "needs a camera: the vehicle has none"
 
 
 def _has_gripper(ctx: DecisionContext, _: str | None) -> str | None:
-    return None if ctx.spec.vehicle.has_gripper else "the vehicle has no gripper"
+    return None if ctx.spec.vehicle.has_gripper else "needs a gripper: the vehicle has none"
 
 
 def _has_drop_servo(ctx: DecisionContext, _: str | None) -> str | None:
-    return None if ctx.spec.vehicle.drop_servo is not None else "the vehicle has no drop servo"
+    return None if ctx.spec.vehicle.drop_servo is not None else "needs a drop servo: the vehicle has none"
 
 
 def _airborne(ctx: DecisionContext, _: str | None) -> str | None:
@@ -234,10 +234,11 @@ def _extend(domain: Domain, ctx: DecisionContext, targets: Mapping[str, Target],
     if not rejected:
         kind = f" for a {target.task} task" if target else ""
         return GoalNode(goal, subject, NodeState.FAILED, reason=f"{who}: no task achieves {goal}{kind}")
-    # A single candidate's complaint is the reason; several are listed.
+    # A single candidate's complaint is the reason, a predicate of the subject ("target T4
+    # unreachable: ...", "target T1 needs a camera: ..."); several are listed.
     if len(rejected) == 1:
         detail = rejected[0].split(": ", 1)[1]
-        return GoalNode(goal, subject, NodeState.FAILED, reason=f"{who} {detail}")
+        return GoalNode(goal, subject, NodeState.FAILED, reason=f"{who} {detail}" if subject else detail)
     return GoalNode(goal, subject, NodeState.FAILED, reason=f"{who}: no feasible task ({'; '.join(rejected)})")
 
 

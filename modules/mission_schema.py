@@ -379,7 +379,7 @@ def _check_not_inside_obstacles(spec: MissionSpec) -> None:
     blocking = spec.blocking_obstacles()
     if not blocking:
         return
-    polygons = shapely.polygons([list(o.polygon) for o in blocking])
+    polygons = shapely.polygons([shapely.linearrings(o.polygon) for o in blocking])  # rings: vertex counts differ
     places = [("home", "home", spec.home)]
     places += [(f"waypoints[{i}]", w.id, w.at) for i, w in enumerate(spec.waypoints)]
     places += [(f"targets[{i}]", t.id, t.at) for i, t in enumerate(spec.targets)]

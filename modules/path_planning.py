@@ -125,7 +125,8 @@ def build_free_space(keepouts: Sequence[Keepout], margin_m: float) -> FreeSpace:
     """Inflate the keep-outs, find the usable corners and the visibility among them."""
     slack = slack_for(margin_m)
     clearance = margin_m + slack / 2
-    originals = shapely.polygons([list(k.polygon) for k in keepouts]) if keepouts else np.empty(0, dtype=object)
+    # One ring each (a plain coordinate list would need equal vertex counts across polygons).
+    originals = shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts]) if keepouts else np.empty(0, dtype=object)
     tree = shapely.STRtree(originals) if len(originals) else None
     corner_list, prev_list, next_list = [], [], []
     for poly in originals:
@@ -236,13 +237,19 @@ def why_unreachable(space: FreeSpace, graph: StopGraph, stop: int, origin: int =
         return f"within the {space.margin_m:g} m safety margin of {first.kind} {first.id}"
     enclosers = _enclosing_keepouts(space, point)
     if enclosers:
-        names = ", ".join(f"{k.kind} {k.id}" for k in enclosers)
-        return f"enclosed by {names}"
+        return "enclosed by " + ", ".join(f"{k.kind} {k.id}" for k in enclosers)
+    start = (float(graph.points[origin, 0]), float(graph.points[origin, 1]))
+    trapped = _enclosing_keepouts(space, start)
+    if trapped:  # the stop is fine; it is the start that is shut in
+        return "the start is enclosed by " + ", ".join(f"{k.kind} {k.id}" for k in trapped)
+    near = space.nearest_keepouts(point, 4 * space.clearance_m + 1.0)[:3]
+    if near:  # cut off by several pieces together (or the world edge never closes)
+        return "cut off by " + ", ".join(f"{k.kind} {k.id}" for k in near)
     return "no collision-free path"
 
 
 def _enclosing_keepouts(space: FreeSpace, point: Point) -> list[Keepout]:
-    """The keep-outs whose inflated union forms a ring around ``point``."""
+    """The keep-outs whose inflated union forms a ring around ``point`` (none if it is in no hole)."""
     if not space.keepouts:
         return []
     inflated = shapely.buffer(space.originals, space.clearance_m, quad_segs=4)
@@ -255,6 +262,4 @@ def _enclosing_keepouts(space: FreeSpace, point: Point) -> list[Keepout]:
                 ring = shapely.LinearRing(hole)
                 touching = shapely.intersects(inflated, ring.buffer(1e-6))
                 return [k for k, t in zip(space.keepouts, touching, strict=True) if t]
-    # Not in a hole of one piece: the stop is cut off by several pieces together (or the world
-    # edge never closes); name the nearest ones.
-    return space.nearest_keepouts(point, 4 * space.clearance_m + 1.0)[:3]
+    return []

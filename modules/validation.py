@@ -81,7 +81,7 @@ def leg_clearances(spec: MissionSpec, items: Sequence[MissionItem], start: Point
     legs = flown_legs(spec, items, start)
     if not keepouts or not legs:
         return []
-    polygons = shapely.polygons([list(p) for _, p in keepouts])
+    polygons = shapely.polygons([shapely.linearrings(p) for _, p in keepouts])  # vertex counts differ
     lines = shapely.linestrings([[a, b] if a != b else [a, (a[0] + 1e-9, a[1])] for _, _, a, b in legs])
     dist = shapely.distance(lines[:, None], polygons[None, :])
     out = []

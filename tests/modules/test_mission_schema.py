@@ -218,3 +218,14 @@ def test_stop_ids_that_collide_with_route_names_are_rejected(reserved: str) -> N
     assert err.field == "waypoints[0].id" and "reserved" in err.problem
     err = error_of(mission_data(targets=[{"id": reserved, "at": [0, 100], "task": "photo"}]))
     assert err.field == "targets[0].id" and "reserved" in err.problem
+
+
+def test_keepouts_with_different_vertex_counts() -> None:
+    """Regression: shapely.polygons over ragged coordinate lists raised a bare ValueError."""
+    spec = spec_of(obstacles=[{"id": "O1", "polygon": [[10, 10], [20, 10], [15, 20]]},
+                              {"id": "O2", "polygon": square(50, 50, 5)}],
+                   no_fly_zones=[{"id": "Z1", "polygon": [[300, 300], [320, 300], [330, 310], [320, 320], [300, 320]]}])
+    assert [len(o.polygon) for o in spec.obstacles] == [3, 4]
+    err = error_of(mission_data(obstacles=[{"id": "O1", "polygon": [[10, 10], [20, 10], [15, 20]]},
+                                           {"id": "O2", "polygon": square(100, 100, 5)}]))
+    assert (err.field, err.problem) == ("waypoints[1]", "W2 is inside obstacle O2")
