@@ -1,0 +1,386 @@
+"""Unit tests of the pure parts: geometry, flavours, missions, the vehicle in simulated time."""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from sitl_scripts.sim import missions as M
+from sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
+from sitl_scripts.sim.flavour import (
+    ACCEPTED, ArduPilotFlavour, INT32, PX4Flavour, REAL32, make_flavour,
+)
+from sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
+from sitl_scripts.sim.trace import Trace, read_trace
+from sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Vehicle
+from sitl_scripts.sim.world import WorldError, load_world, parse_world
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def local_item(v: Vehicle, seq: int, east: float, north: float, alt: float = 20.0,
+               command: int = M.NAV_WAYPOINT, frame: int = M.FRAME_GLOBAL_REL_INT,
+               mission_type: int = M.MISSION, **kw) -> M.MissionItem:
+    lat, lon = to_global(HOME[0], HOME[1], east, north)
+    return M.MissionItem(seq, frame, command, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)),
+                         z=alt, mission_type=mission_type, **kw)
+
+
+def make(flavour: str = "px4", **cfg) -> Vehicle:
+    return Vehicle(SimConfig(flavour=flavour, home=HOME, **cfg), make_flavour(flavour))
+
+
+def run(v: Vehicle, seconds: float, until=None) -> None:
+    for _ in range(int(seconds * 50)):
+        v.step(0.02)
+        if until is not None and until(v):
+            return
+
+
+def upload(v: Vehicle, items: list[M.MissionItem], marked: int = -1) -> None:
+    mtype = items[0].mission_type if items else M.MISSION
+    v.on_upload_begin(mtype, len(items))
+    for it in items:
+        v.on_upload_item(it)
+    v.on_upload_done(mtype, items, marked)
+
+
+def square(v: Vehicle, home0: bool) -> list[M.MissionItem]:
+    pts = [(0, 0, M.NAV_TAKEOFF), (0, 50, 16), (50, 50, 16), (50, 0, 16), (0, 0, 16)]
+    items = [local_item(v, 0, 0, 0, 0, frame=M.FRAME_GLOBAL_INT)] if home0 else []
+    for e, n, c in pts:
+        items.append(local_item(v, len(items), e, n, command=c))
+    return items
+
+
+# --------------------------------------------------------------------------- geometry, config
+@given(st.floats(-2000, 2000), st.floats(-2000, 2000))
+def test_local_global_round_trip(east, north):
+    lat, lon = to_global(HOME[0], HOME[1], east, north)
+    e2, n2 = to_local(HOME[0], HOME[1], lat, lon)
+    assert math.isclose(e2, east, abs_tol=1e-6) and math.isclose(n2, north, abs_tol=1e-6)
+
+
+def test_point_in_polygon():
+    square_ = [(0, 0), (10, 0), (10, 10), (0, 10)]
+    assert point_in_polygon(5, 5, square_)
+    assert not point_in_polygon(15, 5, square_)
+
+
+def test_cli_value_parsers():
+    assert parse_home("1.5,2.5,100") == (1.5, 2.5, 100.0)
+    assert parse_wind("5,450") == (5.0, 90.0)
+    for bad in ("1,2", "a,b,c", "95,0,0"):
+        with pytest.raises(ValueError):
+            parse_home(bad)
+    with pytest.raises(ValueError):
+        parse_wind("-1,0")
+
+
+def test_world_file(tmp_path):
+    f = tmp_path / "w.yaml"
+    f.write_text("obstacles:\n  - name: barn\n    polygon: [[0,0],[10,0],[10,10]]\n")
+    (obstacle,) = load_world(f)
+    assert obstacle.name == "barn" and len(obstacle.polygon) == 3
+    with pytest.raises(WorldError):
+        parse_world({"obstacles": [{"polygon": [[0, 0], [1, 1]]}]})
+    with pytest.raises(WorldError):
+        load_world(tmp_path / "missing.yaml")
+
+
+# --------------------------------------------------------------------------- flavours
+def test_px4_custom_mode_encoding():
+    px4 = PX4Flavour()
+    mission = px4.mode("AUTO.MISSION")
+    assert (mission.custom_mode >> 16) & 0xFF == 4 and (mission.custom_mode >> 24) & 0xFF == 4
+    assert px4.mode_from_command(4, 4) == mission
+    assert px4.mode_from_command(3, 7).name == "POSCTL"  # sub mode ignored outside AUTO
+
+
+def test_ardupilot_copter_mode_numbers():
+    ap = ArduPilotFlavour()
+    numbers = {m.name: m.custom_mode for m in ap.modes}
+    assert numbers["STABILIZE"] == 0 and numbers["ALT_HOLD"] == 2 and numbers["AUTO"] == 3
+    assert numbers["GUIDED"] == 4 and numbers["LOITER"] == 5 and numbers["RTL"] == 6
+    assert numbers["LAND"] == 9 and numbers["BRAKE"] == 17
+    assert ap.mode_from_command(6, 0).name == "RTL"
+
+
+def test_param_encodings():
+    px4, ap = PX4Flavour(), ArduPilotFlavour()
+    wire = px4.encode_param(1310988, INT32)  # PX4: int bits in the float
+    assert px4.decode_param(wire, INT32) == 1310988 and wire != 1310988.0
+    assert ap.encode_param(1500, INT32) == 1500.0  # ArduPilot: C cast
+    assert px4.encode_param(2.5, REAL32) == 2.5
+    assert ap.params["RTL_ALT"][1] == INT32
+
+
+# --------------------------------------------------------------------------- mission transfer
+def test_upload_in_order_with_current_marker():
+    up = M.Upload(M.MISSION, 3, (255, 190), 0.0, strict_frames=True)
+    assert up.start(0.0).request == 0
+    v = make()
+    items = [local_item(v, i, 0, 10 * i, current=int(i == 1)) for i in range(3)]
+    assert up.on_item(items[0], 0.01).request == 1
+    assert up.on_item(items[1], 0.02).request == 2
+    out = up.on_item(items[2], 0.03)
+    assert out.ack == M.ACCEPTED and out.current_seq == 1 and len(out.committed) == 3
+    assert all(it.current == 0 for it in out.committed)
+
+
+def test_upload_out_of_order_is_re_requested():
+    v = make()
+    up = M.Upload(M.MISSION, 3, (255, 190), 0.0, strict_frames=True)
+    up.start(0.0)
+    assert up.on_item(local_item(v, 2, 0, 0), 0.01).request == 0  # dropped, expected again
+    assert up.on_item(local_item(v, 0, 0, 0), 0.02).request == 1
+    assert up.expected == 1
+
+
+def test_upload_timeouts_retry_then_cancel():
+    up = M.Upload(M.MISSION, 2, (255, 190), 0.0, strict_frames=True)
+    up.start(0.0)
+    assert up.poll(0.1) is None
+    requests = [up.poll(0.3 * (i + 1)) for i in range(5)]
+    assert all(r is not None and r.request == 0 for r in requests)
+    final = up.poll(2.0)
+    assert final.ack == M.OPERATION_CANCELLED and final.failed and up.done
+
+
+@pytest.mark.parametrize("item, result", [
+    (M.MissionItem(0, 1, 16, x=1, y=1, z=10), M.UNSUPPORTED_FRAME),          # local NED frame
+    (M.MissionItem(0, 6, 9999, x=1, y=1, z=10), M.UNSUPPORTED),              # unknown command
+    (M.MissionItem(0, 6, 5002, x=1, y=1, z=10), M.UNSUPPORTED),              # fence in mission
+    (M.MissionItem(0, 6, 16, x=950_000_000, y=1, z=10), M.INVALID_PARAM5_X),
+    (M.MissionItem(0, 6, 178, param2=5), M.UNSUPPORTED_FRAME),               # PX4: DO needs MISSION
+])
+def test_item_validation(item, result):
+    assert M.validate_item(item, strict_frames=True) == result
+
+
+def test_fence_polygon_needs_three_vertices():
+    two = [M.MissionItem(i, 5, 5002, param1=2, x=i, y=i, mission_type=M.FENCE) for i in range(2)]
+    assert M.validate_plan(two) == M.INVALID_PARAM1
+    three = [M.MissionItem(i, 5, 5002, param1=3, x=i, y=i, mission_type=M.FENCE)
+             for i in range(3)]
+    assert M.validate_plan(three) == M.ACCEPTED
+
+
+def test_store_atomic_vs_in_place():
+    old = [M.MissionItem(i, 6, 16, x=i, y=i) for i in range(6)]
+    new0 = M.MissionItem(0, 6, 16, x=99, y=99)
+    px4, ap = M.MissionStore(atomic=True), M.MissionStore(atomic=False)
+    for store in (px4, ap):
+        store.commit(M.MISSION, old)
+        store.begin_upload(M.MISSION, 4)
+        store.write_item(new0)  # ... and then the client goes silent
+    assert px4.items(M.MISSION) == old
+    assert len(ap.items(M.MISSION)) == 4 and ap.items(M.MISSION)[0] == new0
+
+
+def test_plan_crc_changes_with_content():
+    a = [M.MissionItem(0, 6, 16, x=1, y=2, z=3)]
+    b = [M.MissionItem(0, 6, 16, x=1, y=2, z=4)]
+    assert M.plan_crc32(a) != M.plan_crc32(b) and M.plan_crc32([]) == 0
+
+
+# --------------------------------------------------------------------------- the vehicle
+def test_ardupilot_refuses_arming_until_position_estimate():
+    v = make("ardupilot", ekf_delay_s=3.0)
+    run(v, 1.0)
+    assert v.arm() == v.fl.arm_refused_result
+    assert any(o.args[1:] == ("Arm: Need Position Estimate",) for o in v.outbox
+               if o.kind == "statustext")
+    run(v, 2.5)
+    assert v.arm() == ACCEPTED and v.armed
+
+
+def test_ardupilot_arm_then_auto_sits_and_disarms():
+    v = make("ardupilot", ekf_delay_s=0.5)
+    run(v, 1.0)
+    upload(v, square(v, home0=True))
+    assert v.arm() == ACCEPTED
+    assert v.mission_start() == ACCEPTED and v.mode.name == "AUTO"
+    run(v, 9.0)
+    assert v.armed and v.pos[2] == 0.0  # sits at zero throttle
+    run(v, 2.0)
+    assert not v.armed  # DISARM_DELAY (10 s)
+
+
+def test_ardupilot_auto_options_allow_ground_start():
+    v = make("ardupilot", ekf_delay_s=0.5)
+    v.params["AUTO_OPTIONS"][0] = 3
+    run(v, 1.0)
+    upload(v, square(v, home0=True))
+    assert v.mission_start() == ACCEPTED
+    assert v.arm() == ACCEPTED  # arming in AUTO allowed by bit 0
+    run(v, 120.0, until=lambda v: v.mission_state == MS_COMPLETE)
+    assert v.mission_state == MS_COMPLETE and v.airborne
+
+
+def test_ardupilot_auto_without_takeoff_item_refused_on_ground():
+    v = make("ardupilot", ekf_delay_s=0.5)
+    run(v, 1.0)
+    items = square(v, home0=True)
+    del items[1]
+    items = [M.MissionItem(i, it.frame, it.command, x=it.x, y=it.y, z=it.z)
+             for i, it in enumerate(items)]
+    upload(v, items)
+    v.set_mode(v.fl.mode("GUIDED"), "test")
+    assert v.arm() == ACCEPTED
+    assert v.mission_start() != ACCEPTED
+    assert v.mode.name == "GUIDED"
+
+
+def test_px4_mission_from_ground_takes_off_and_ends_in_hold():
+    v = make("px4")
+    run(v, 1.5)
+    upload(v, [local_item(v, i, e, n) for i, (e, n) in enumerate([(0, 30), (30, 30)])])
+    assert v.arm() == ACCEPTED and v.mission_start() == ACCEPTED
+    run(v, 120.0, until=lambda v: v.mission_state == MS_COMPLETE)
+    assert v.mission_state == MS_COMPLETE and v.mode.name == "AUTO.LOITER"
+    assert math.hypot(v.pos[0] - 30, v.pos[1] - 30) < 3 and abs(v.pos[2] - 20) < 1.5
+
+
+def _fly_to_item(v: Vehicle, seq: int) -> None:
+    run(v, 200.0, until=lambda v: v.cur >= seq)
+    assert v.cur == seq
+
+
+def test_px4_in_flight_upload_continues_at_marked_item():
+    v = make("px4")
+    run(v, 1.5)
+    upload(v, [local_item(v, i, 0, 40 * i) for i in range(5)])
+    v.arm()
+    v.mission_start()
+    _fly_to_item(v, 2)
+    new = [local_item(v, i, 100 + 10 * i, 0) for i in range(4)]
+    upload(v, new, marked=3)
+    assert v.cur == 3 and v.active.seq == 3  # flies to the marked item at once
+    assert v.active.target[0] == pytest.approx(130, abs=0.5)
+
+
+def test_px4_in_flight_upload_without_marker_clamps_old_index():
+    v = make("px4")
+    run(v, 1.5)
+    upload(v, [local_item(v, i, 0, 40 * i) for i in range(6)])
+    v.arm()
+    v.mission_start()
+    _fly_to_item(v, 4)
+    upload(v, [local_item(v, i, 50, 10 * i) for i in range(3)])
+    assert v.cur == 2 and v.active.seq == 2
+
+
+def test_ardupilot_in_flight_upload_keeps_current_item_until_set():
+    v = make("ardupilot", ekf_delay_s=0.5)
+    run(v, 1.0)
+    v.params["AUTO_OPTIONS"][0] = 3
+    upload(v, [local_item(v, 0, 0, 0, 0, frame=0)] +
+           [local_item(v, i, 0, 40 * i, command=M.NAV_TAKEOFF if i == 1 else 16)
+            for i in range(1, 6)])
+    v.mission_start()
+    v.arm()
+    _fly_to_item(v, 3)
+    old_target = v.active.target
+    upload(v, [local_item(v, 0, 0, 0, 0, frame=0)] +
+           [local_item(v, i, -60, 10 * i) for i in range(1, 6)], marked=1)
+    assert v.cur == 3 and v.active.target == old_target  # the copy keeps flying
+    assert v.set_current(1) == ACCEPTED
+    assert v.active.seq == 1 and v.active.target[0] == pytest.approx(-60, abs=0.5)
+
+
+def test_fence_breach_recorded_and_px4_holds(tmp_path):
+    trace = Trace(str(tmp_path / "t.jsonl"))
+    v = Vehicle(SimConfig(home=HOME), PX4Flavour(), trace)
+    run(v, 1.5)
+    fence = [local_item(v, i, e, n, 0, command=M.FENCE_POLY_EXCLUSION, param1=4,
+                        mission_type=M.FENCE, frame=M.FRAME_GLOBAL_INT)
+             for i, (e, n) in enumerate([(-20, 40), (20, 40), (20, 60), (-20, 60)])]
+    upload(v, fence)
+    upload(v, [local_item(v, 0, 0, 100)])
+    v.arm()
+    v.mission_start()
+    run(v, 60.0, until=lambda v: v.in_breach)
+    run(v, 5.0)
+    trace.close()
+    breaches = [e for e in read_trace(str(tmp_path / "t.jsonl")) if e["ev"] == "fence_breach"]
+    assert len(breaches) == 1 and breaches[0]["action"] == "hold"
+    assert v.mode.name == "AUTO.LOITER" and 35 < v.pos[1] < 70
+
+
+def test_ardupilot_fence_only_enforced_when_enabled():
+    for enable, expect_mode in ((0, "AUTO"), (1, "LAND")):
+        v = make("ardupilot", ekf_delay_s=0.5)
+        v.params["FENCE_ENABLE"][0] = enable
+        v.params["AUTO_OPTIONS"][0] = 3
+        run(v, 1.0)
+        upload(v, [local_item(v, i, 0, 0, 0, command=M.FENCE_CIRCLE_EXCLUSION, param1=10,
+                              mission_type=M.FENCE, frame=M.FRAME_GLOBAL_INT)
+                   for i in range(1)])
+        v.fence[0].circle = (0.0, 40.0, 10.0)
+        upload(v, [local_item(v, 0, 0, 0, 0, frame=0), local_item(v, 1, 0, 0, 10, command=22),
+                   local_item(v, 2, 0, 80)])
+        v.mission_start()
+        v.arm()
+        run(v, 60.0, until=lambda v: v.in_breach)
+        assert v.in_breach and v.mode.name == expect_mode
+
+
+def test_low_battery_failsafe_returns_home():
+    v = make("px4", battery_wh=3.0)
+    run(v, 1.5)
+    upload(v, [local_item(v, 0, 0, 300)])
+    v.arm()
+    v.mission_start()
+    run(v, 300.0, until=lambda v: v.battery_failsafe)
+    assert v.battery_failsafe and v.mode.name == "AUTO.RTL"
+
+
+def test_gps_noise_only_on_reported_position_and_seeded():
+    def flight(seed):
+        v = make("px4", gps_noise_m=2.0, wind_speed=6.0, wind_from_deg=270, seed=seed)
+        run(v, 1.5)
+        upload(v, [local_item(v, 0, 0, 60)])
+        v.arm()
+        v.mission_start()
+        run(v, 20.0)
+        return v
+
+    a, b, c = flight(1), flight(1), flight(2)
+    assert a.pos == b.pos and a.reported_position() == b.reported_position()
+    assert a.pos != c.pos
+    lat, lon, *_ = a.reported_position()
+    x, y = to_local(HOME[0], HOME[1], lat, lon)
+    assert 0 < math.hypot(x - a.pos[0], y - a.pos[1]) < 12
+
+
+def test_mission_items_drive_camera_gripper_and_jump():
+    v = make("px4")
+    run(v, 1.5)
+    items = [
+        local_item(v, 0, 0, 20),
+        M.MissionItem(1, 2, M.IMAGE_START_CAPTURE, param3=1),
+        M.MissionItem(2, 2, M.VIDEO_START_CAPTURE),
+        M.MissionItem(3, 2, M.DO_GRIPPER, param1=1, param2=0),
+        M.MissionItem(4, 2, M.DO_JUMP, param1=0, param2=1),
+        M.MissionItem(5, 2, M.VIDEO_STOP_CAPTURE),
+    ]
+    upload(v, items)
+    v.arm()
+    v.mission_start()
+    run(v, 60.0, until=lambda v: v.mission_state == MS_COMPLETE)
+    assert v.camera.photos == 2 and not v.camera.video  # the jump flew the first leg twice
+
+
+def test_set_mode_needs_position_and_mission():
+    v = make("px4")
+    assert v.set_mode(v.fl.mode("AUTO.MISSION"), "t") != ACCEPTED  # no estimate yet
+    run(v, 1.5)
+    assert v.set_mode(v.fl.mode("AUTO.MISSION"), "t") != ACCEPTED  # no mission
+    assert v.mission_state != MS_ACTIVE and v.landed == ON_GROUND
