@@ -29,21 +29,28 @@ class LocalFrame:
         return (float(east), float(north))
 
     def to_geodetic(self, point: Point) -> tuple[float, float]:
-        lat, lon, _ = pymap3d.enu2geodetic(
-            point[0], point[1], 0.0, self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m
-        )
+        lat, lon = self.to_geodetic_many([point])[0]
         return (float(lat), float(lon))
 
     def to_geodetic_many(self, points: Sequence[Point]) -> np.ndarray:
-        """``(N, 2)`` array of ``[lat_deg, lon_deg]`` for ``N`` local points."""
+        """``(N, 2)`` array of ``[lat_deg, lon_deg]`` for ``N`` local points; inverse of :meth:`to_local`.
+
+        A local point is the east/north of a position at the origin's height, not on the tangent
+        plane (which rises d^2/2R above it); a plain ``enu2geodetic(x, y, 0)`` would come back
+        from :meth:`to_local` short by about d^3/2R^2 (1 mm at 4 km, 10 cm at 20 km). Two
+        fixed-point corrections make the pair exact to well below a micrometre.
+        """
         if len(points) == 0:
             return np.zeros((0, 2))
-        xy = np.asarray(points, dtype=np.float64)
-        lat, lon, _ = pymap3d.enu2geodetic(
-            xy[:, 0], xy[:, 1], np.zeros(len(xy)),
-            self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m,
-        )
-        return np.column_stack([lat, lon])
+        xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        o = self.origin
+        guess = xy.copy()
+        for _ in range(3):
+            lat, lon, _ = pymap3d.enu2geodetic(guess[:, 0], guess[:, 1], np.zeros(len(xy)),
+                                               o.lat_deg, o.lon_deg, o.alt_m)
+            guess += xy - self.to_local_many(np.column_stack([lat, lon]))
+        lat, lon, _ = pymap3d.enu2geodetic(guess[:, 0], guess[:, 1], np.zeros(len(xy)), o.lat_deg, o.lon_deg, o.alt_m)
+        return np.column_stack([np.asarray(lat, dtype=np.float64).reshape(-1), np.asarray(lon, dtype=np.float64).reshape(-1)])
 
     def to_local_many(self, lat_lon: np.ndarray) -> np.ndarray:
         """``(N, 2)`` array of local ``[x, y]`` for ``N`` ``[lat, lon]`` rows."""

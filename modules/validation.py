@@ -57,8 +57,12 @@ def _to_local(spec: MissionSpec, items: Sequence[MissionItem]) -> np.ndarray:
 
 
 def flown_legs(spec: MissionSpec, items: Sequence[MissionItem], start: Point) -> list[tuple[int | None, int, Point, Point]]:
-    """Straight segments the vehicle flies: from ``start`` through every navigation position."""
-    nav = [i for i in items if i.command in NAVIGATION and i.command in POSITIONAL]
+    """Straight segments the vehicle flies: from ``start`` through every navigation position.
+
+    Return-to-launch carries no position but is flown too: straight back to the mission's home.
+    """
+    rtl = MAV_CMD["MAV_CMD_NAV_RETURN_TO_LAUNCH"]
+    nav = [i for i in items if i.command in NAVIGATION and (i.command in POSITIONAL or i.command == rtl)]
     if not nav:
         return []
     local = _to_local(spec, nav)
@@ -66,7 +70,7 @@ def flown_legs(spec: MissionSpec, items: Sequence[MissionItem], start: Point) ->
     prev_seq: int | None = None
     prev = start
     for item, xy in zip(nav, local, strict=True):
-        here = (float(xy[0]), float(xy[1]))
+        here = spec.home if item.command == rtl else (float(xy[0]), float(xy[1]))
         if item.command == MAV_CMD["MAV_CMD_NAV_TAKEOFF"] and math.dist(prev, here) < 1.0:
             prev_seq = item.seq
             continue  # vertical climb
