@@ -1,0 +1,85 @@
+"""The agent's one exception family. Every error the runtime raises on purpose is an AgentError.
+
+::
+
+    AgentError                    anything the agent raises on purpose
+    ├── ConfigError               the configuration file or a command-line override is unusable
+    ├── LinkError                 a link to the outside world (autopilot, broker) misbehaves
+    │   ├── LinkTimeout           a bounded wait on the link ran out
+    │   └── LinkLost              the link went away (socket closed, heartbeat stopped)
+    ├── EventError(event_id, reason)
+    │                             an inbound MQTT event cannot be accepted as written
+    ├── CommandRejected(result, origin, params)
+    │                             the autopilot answered a command with something other than success
+    └── SafetyViolation           a plan or an action would break a safety rule (zone, fence, battery)
+
+Adapters translate vendor exceptions (aiomqtt, MAVSDK) into this tree at the boundary and keep
+the cause (``raise LinkLost(...) from exc``), so nothing above ``agent/`` needs to know which
+library is underneath. Recoverable link failures are handled inside their adapter's reconnect
+loop; only what the agent cannot work around reaches the root task group.
+
+Planning failures are not exceptions: the planners return a result with a reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+__all__ = [
+    "AgentError",
+    "CommandRejected",
+    "ConfigError",
+    "EventError",
+    "LinkError",
+    "LinkLost",
+    "LinkTimeout",
+    "SafetyViolation",
+]
+
+
+class AgentError(Exception):
+    """Root of the agent's exceptions; ``except* AgentError`` at the top exits non-zero."""
+
+
+class ConfigError(AgentError):
+    """One line naming the key and the problem, e.g. ``mqtt.port: must be 1..65535, got 0``."""
+
+
+class LinkError(AgentError):
+    """A link (MAVLink to the autopilot, MQTT to the broker) failed."""
+
+
+class LinkTimeout(LinkError):
+    """A bounded wait on a link expired (connect, command acknowledgement, upload)."""
+
+
+class LinkLost(LinkError):
+    """The peer went away: the connection closed or its heartbeat stopped."""
+
+
+class EventError(AgentError):
+    """An inbound event that cannot be accepted.
+
+    ``event_id`` is the event's id when it could be read from the payload, so the rejection can
+    be sent as a reply the operator can correlate; it is None when the payload was too broken to
+    carry one, and the rejection then goes to the errors topic instead.
+    """
+
+    def __init__(self, event_id: str | None, reason: str) -> None:
+        self.event_id = event_id
+        self.reason = reason
+        super().__init__(reason if event_id is None else f"event {event_id}: {reason}")
+
+
+class CommandRejected(AgentError):
+    """The autopilot refused a command: the machine-readable result, the call and its arguments."""
+
+    def __init__(self, result: object, origin: str, params: Sequence[object] = ()) -> None:
+        self.result = result
+        self.origin = origin
+        self.params = tuple(params)
+        super().__init__(f"{result}; origin: {origin}; params: {self.params}")
+
+
+class SafetyViolation(AgentError):
+    """A plan or action would cross a known zone or obstacle, leave the fence, or strand the vehicle."""

@@ -1,0 +1,43 @@
+# UMCA agent configuration (installed as /etc/umca/agent.yaml).
+# Every key is optional; the value shown is the default unless marked "example".
+# Command-line overrides: --vehicle-url, --vehicle-id, --mqtt-host, --mqtt-port, --state-dir.
+
+vehicle:
+  # MAVSDK 4 connection URL: udpin://HOST:PORT (listen; PX4 SITL sends to 14540),
+  # udpout://HOST:PORT, tcpin://HOST:PORT, tcpout://HOST:PORT (ArduPilot SITL: tcpout://127.0.0.1:5760),
+  # serial:///dev/ttyACM0:57600 (device and baud rate; the unit file adds the dialout group).
+  url: udpin://0.0.0.0:14540
+  # Vehicle id in MQTT topics ({prefix}/{id}/...) and the broker user name in the example ACLs.
+  # 1-64 characters of [A-Za-z0-9_-].
+  id: uav1
+  connect_timeout_s: 30      # wait this long for the autopilot's first heartbeat at start-up
+  heartbeat_timeout_s: 3     # no heartbeat for this long = link lost (reported, then reconnected)
+
+mqtt:
+  host: localhost
+  port: 1883                 # 8883 is the usual TLS port
+  tls:
+    enabled: false
+    ca_file: null            # example: /etc/umca/ca.crt (null = the system's trust store)
+    cert_file: null          # client certificate (needs key_file too), for certificate auth
+    key_file: null
+    insecure: false          # true skips certificate and host-name checks: bench use only
+  # Credentials: leave them out of this file and put them into /etc/umca/agent.env as
+  # UMCA_MQTT_USERNAME=uav1 and UMCA_MQTT_PASSWORD=... (the unit reads it; mode 0600).
+  # Values here win over the environment.
+  username: null
+  password: null
+  client_id: null            # null = "umca-<vehicle id>"
+  keepalive_s: 30            # the broker publishes the "offline" last will ~1.5x this after a silent death
+  prefix: umca               # topic prefix; topics are {prefix}/{vehicle id}/events, .../status, ...
+  reconnect_min_s: 0.5       # reconnect backoff doubles from min to max after each failed attempt
+  reconnect_max_s: 30
+
+agent:
+  state_dir: /var/lib/umca   # persisted mission state (systemd StateDirectory=umca)
+  domain_file: null          # goal/task domain; null = the packaged config/domain.yaml
+  no_safe_plan: hold         # when no safe plan exists: hold (loiter in place) or return_home
+  status_interval_s: 1.0     # period of the retained {prefix}/{id}/status message
+  max_event_bytes: 65536     # larger inbound events are rejected unread
+  upload_retries: 3          # failed mission uploads are retried this often (the old mission stays)
+  log_level: INFO            # DEBUG, INFO, WARNING, ERROR, CRITICAL
