@@ -117,7 +117,7 @@ def _section(data: Any, key: str, allowed: set[str]) -> Mapping[str, Any]:
     if data is None:
         return {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{key}: expected a mapping, got {type(data).__name__}")
+        raise ConfigError(f"{key or 'configuration'}: expected a mapping, got {type(data).__name__}")
     for name in data:
         if name not in allowed:
             where = f"{key}.{name}" if key else str(name)
