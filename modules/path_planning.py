@@ -93,11 +93,27 @@ class FreeSpace:
 
 
 def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Polygon:
-    """A polygon containing the round buffer of ``radius``: its arc chords are tangent to it."""
+    """A polygon containing the round buffer of ``radius`` whose boundary keeps ``radius`` from it.
+
+    Built as the Minkowski sum is: the polygon, a ``2 radius`` wide rectangle along each edge,
+    and at each vertex a regular polygon circumscribing the circle. (GEOS's own round buffer
+    cannot be scaled into a circumscribing one: it spans a small fillet with one chord of up
+    to 1.5 angle quanta, whose middle then comes up to 10% inside the margin.)
+    """
     if radius <= 0:
         return polygon
-    scale = 1.0 / math.cos(math.pi / (4 * QUAD_SEGS))
-    return shapely.buffer(polygon, radius * scale, quad_segs=QUAD_SEGS, join_style="round")
+    ring = np.asarray(polygon.exterior.coords)
+    a, b = ring[:-1], ring[1:]
+    d = b - a
+    d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
+    n = np.column_stack([-d[:, 1], d[:, 0]]) * radius
+    rects = shapely.polygons(np.stack([a + n, b + n, b - n, a - n], axis=1))
+    sides = 4 * QUAD_SEGS
+    angles = (2 * np.arange(sides) + 1) * np.pi / sides
+    gon = np.column_stack([np.cos(angles), np.sin(angles)]) * (radius / math.cos(math.pi / sides))
+    gons = shapely.polygons(a[:, None, :] + gon[None, :, :])
+    merged = shapely.union_all(np.concatenate([[polygon], rects, gons]))
+    return shapely.simplify(merged, 0.0) if isinstance(merged, shapely.Polygon) else merged
 
 
 def _convex_corners(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,166 @@
+"""PPM geometry: shortest collision-free paths on the visibility graph of the inflated keep-outs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from chain_helpers import square
+from modules.path_planning import Keepout, build_free_space, connect_stops, why_unreachable
+
+MARGIN = 5.0
+
+
+def keepout(kid: str, polygon, kind: str = "obstacle") -> Keepout:
+    return Keepout(kid, kind, tuple(tuple(map(float, p)) for p in polygon))
+
+
+def path_length(path) -> float:
+    return sum(math.dist(a, b) for a, b in zip(path, path[1:]))
+
+
+def clearance(path, polygons) -> float:
+    line = shapely.LineString(path) if len(path) > 1 else shapely.Point(path[0])
+    return min(line.distance(p) for p in polygons) if polygons else math.inf
+
+
+def reference_length(keepouts, margin: float, a, b) -> float:
+    """An independent shortest path: a fine round buffer's vertices, shapely visibility, Dijkstra."""
+    if not keepouts:
+        return math.dist(a, b)
+    polys = shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts])
+    nodes = [a, b]
+    for p in polys:
+        nodes += list(p.buffer(margin * 1.002, quad_segs=12).exterior.coords)[:-1]
+    pts = np.asarray(nodes, dtype=float)
+    i, j = np.triu_indices(len(pts), k=1)
+    lines = shapely.linestrings(np.stack([pts[i], pts[j]], axis=1))
+    near = shapely.STRtree(polys).query(lines, predicate="dwithin", distance=margin * 0.999)[0]
+    ok = np.ones(len(i), dtype=bool)
+    ok[near] = False
+    w = np.hypot(*(pts[i] - pts[j]).T)
+    graph = csr_matrix((w[ok], (i[ok], j[ok])), shape=(len(pts), len(pts)))
+    return float(dijkstra(graph, directed=False, indices=0)[1])
+
+
+def test_free_space_is_a_straight_line() -> None:
+    space = build_free_space((), MARGIN)
+    graph = connect_stops(space, [(0, 0), (30, 40), (-10, 0)])
+    assert graph.distance[0, 1] == pytest.approx(50.0)
+    assert graph.path(0, 1) == [(0.0, 0.0), (30.0, 40.0)]
+    assert graph.distance[1, 2] == pytest.approx(math.hypot(40, 40))
+
+
+def test_around_one_square() -> None:
+    ko = [keepout("O1", square(50, 0, 10))]
+    space = build_free_space(ko, MARGIN)
+    graph = connect_stops(space, [(0, 0), (100, 0)])
+    path = graph.path(0, 1)
+    assert len(path) > 2  # bends at the corners
+    assert clearance(path, [shapely.Polygon(ko[0].polygon)]) >= MARGIN
+    assert graph.distance[0, 1] == pytest.approx(path_length(path))
+    exact = reference_length(ko, MARGIN, (0, 0), (100, 0))
+    assert exact <= graph.distance[0, 1] <= exact * 1.01
+
+
+@st.composite
+def worlds(draw):
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    polys = []
+    for k in range(draw(st.integers(1, 5))):
+        c = rng.uniform(20, 180, 2)
+        sides = int(rng.integers(3, 8))
+        angles = np.sort(rng.uniform(0, 2 * np.pi, sides))
+        radii = rng.uniform(5, 25, sides)
+        polygon = shapely.Polygon(np.column_stack([c[0] + radii * np.cos(angles), c[1] + radii * np.sin(angles)]))
+        if polygon.is_valid and polygon.area > 1:
+            polys.append(keepout(f"K{k}", list(polygon.exterior.coords)[:-1], rng.choice(["obstacle", "no-fly zone"])))
+    stops = [tuple(rng.uniform(0, 200, 2)) for _ in range(draw(st.integers(2, 5)))]
+    return polys, stops
+
+
+@settings(max_examples=100, deadline=None)
+@given(worlds())
+def test_paths_are_clear_and_shortest(world) -> None:
+    keepouts, stops = world
+    space = build_free_space(keepouts, MARGIN)
+    graph = connect_stops(space, stops)
+    polys = [shapely.Polygon(k.polygon) for k in keepouts]
+    for i in range(len(stops)):
+        for j in range(i + 1, len(stops)):
+            d = graph.distance[i, j]
+            if not math.isfinite(d):
+                # a stop without clearance, or one really shut in: with 10% more clearance there is
+                # no path either (the corners sit up to 8% further out than the round margin)
+                if graph.clear[i] and graph.clear[j]:
+                    assert math.isinf(reference_length(keepouts, space.clearance_m * 1.1, stops[i], stops[j]))
+                continue
+            path = graph.path(i, j)
+            assert path[0] == pytest.approx(stops[i]) and path[-1] == pytest.approx(stops[j])
+            assert clearance(path, polys) >= MARGIN
+            assert d == pytest.approx(path_length(path), rel=1e-9)
+            assert d >= math.dist(stops[i], stops[j]) - 1e-9
+    # optimality against the independent reference, for the first pair
+    if math.isfinite(graph.distance[0, 1]) and graph.clear[0] and graph.clear[1]:
+        exact = reference_length(keepouts, space.clearance_m, stops[0], stops[1])
+        assert graph.distance[0, 1] <= exact * 1.01 + 0.1
+
+
+def test_stop_inside_or_near_a_keepout_is_explained() -> None:
+    ko = [keepout("Z1", square(50, 50, 10), "no-fly zone"), keepout("O1", square(150, 50, 10))]
+    space = build_free_space(ko, MARGIN)
+    graph = connect_stops(space, [(0, 0), (50, 50), (150, 63), (100, 100)])
+    assert not graph.clear[1] and not graph.clear[2] and graph.clear[3]
+    assert why_unreachable(space, graph, 1) == "inside no-fly zone Z1"
+    assert why_unreachable(space, graph, 2) == "within the 5 m safety margin of obstacle O1"
+    assert math.isinf(graph.distance[0, 1]) and math.isfinite(graph.distance[0, 3])
+
+
+def test_a_ring_of_zones_encloses_and_is_named() -> None:
+    # four bars around (100, 100) with 4 m gaps: closed by the 5 m margin
+    bars = [[[80, 80], [118, 80], [118, 84], [80, 84]], [[122, 80], [126, 80], [126, 118], [122, 118]],
+            [[82, 122], [126, 122], [126, 126], [82, 126]], [[74, 88], [78, 88], [78, 126], [74, 126]]]
+    ko = [keepout(f"Z{k + 1}", b, "no-fly zone") for k, b in enumerate(bars)] + [keepout("O9", square(300, 300, 5))]
+    space = build_free_space(ko, MARGIN)
+    graph = connect_stops(space, [(0, 0), (100, 100), (200, 0)])
+    assert graph.clear[1] and math.isinf(graph.distance[0, 1]) and math.isfinite(graph.distance[0, 2])
+    reason = why_unreachable(space, graph, 1)
+    assert reason.startswith("enclosed by ")
+    assert set(reason.removeprefix("enclosed by ").split(", ")) == {f"no-fly zone Z{k}" for k in range(1, 5)}
+
+
+def test_a_wide_gap_lets_the_route_in() -> None:
+    bars = [[[80, 80], [118, 80], [118, 84], [80, 84]], [[140, 80], [144, 80], [144, 118], [140, 118]]]
+    space = build_free_space([keepout(f"Z{k}", b, "no-fly zone") for k, b in enumerate(bars)], MARGIN)
+    graph = connect_stops(space, [(0, 0), (100, 100)])
+    assert math.isfinite(graph.distance[0, 1])
+
+
+def test_general_polygons_can_be_flown_around() -> None:
+    """Regression: GEOS spans a small fillet with one long chord, which came inside the margin, so
+    neighbouring corners of most non-rectangular polygons could not see each other and a stop
+    beside such a polygon looked unreachable (here: no path at all around one hexagon)."""
+    hexagon = [(123.28, 138.20), (103.03, 141.49), (111.58, 134.94), (108.83, 131.04), (104.70, 117.03), (127.81, 124.26)]
+    space = build_free_space([keepout("K1", hexagon, "no-fly zone")], MARGIN)
+    graph = connect_stops(space, [(112.88, 154.40), (168.56, 94.73)])
+    assert math.isfinite(graph.distance[0, 1])
+    assert graph.distance[0, 1] <= reference_length(space.keepouts, space.clearance_m, (112.88, 154.40), (168.56, 94.73)) * 1.01
+    i, j, _ = space.corner_edges
+    assert len(i) >= space.corner_count  # at least the hull's own sides
+
+
+def test_corner_graph_is_built_once_per_world() -> None:
+    space = build_free_space([keepout("O1", square(50, 0, 10)), keepout("O2", [[100, 40], [120, 40], [110, 60]])], MARGIN)
+    assert space.corner_count > 0
+    first = connect_stops(space, [(0, 0), (100, 0)])
+    second = connect_stops(space, [(0, 0), (100, 0), (110, 100)])
+    assert second.distance[0, 1] == pytest.approx(first.distance[0, 1])
+    assert space.clearance_m > MARGIN
