@@ -137,6 +137,7 @@ class SimServer:
         self.bind_host = bind_host
         self.boot_unix = time.time()
         self.dt = 1.0 / config.physics_hz
+        self._after_ack: list[tuple] = []
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self, stop: asyncio.Event, ready: asyncio.Event | None = None) -> None:
@@ -329,14 +330,20 @@ class SimServer:
     def _on_command_long(self, link: Link, msg) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         result = self.command(link, msg.command, p, None)
-        if result is not None:
-            self._ack(link, msg, msg.command, result)
+        self._ack(link, msg, msg.command, result)
+        self._flush_after_ack(link)
 
     def _on_command_int(self, link: Link, msg) -> None:
         p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
         result = self.command(link, msg.command, p, msg.frame)
-        if result is not None:
-            self._ack(link, msg, msg.command, result)
+        self._ack(link, msg, msg.command, result)
+        self._flush_after_ack(link)
+
+    def _flush_after_ack(self, link: Link) -> None:
+        """Messages a command asked for go out after its COMMAND_ACK, as PX4 orders them."""
+        while self._after_ack:
+            msg, ext = self._after_ack.pop(0)
+            self._send(link, msg, ext)
 
     def _position_from_params(self, p: tuple, frame: int | None) -> tuple[float, float, float]:
         """Local (x, y, z above home) from a command's lat/lon/alt (NaN = keep current)."""
@@ -359,7 +366,7 @@ class SimServer:
             z = alt if relative else alt - v.home_alt
         return x, y, z
 
-    def command(self, link: Link, command: int, p: tuple, frame: int | None) -> int | None:
+    def command(self, link: Link, command: int, p: tuple, frame: int | None) -> int:
         v = self.vehicle
         result = self._command(link, command, p, frame)
         if command not in (511, 512, 520, 510):
@@ -415,8 +422,8 @@ class SimServer:
             return self._set_interval(link, ip(p[0]), p[1])
         if command == 510:
             interval = link.intervals.get(ip(p[0]), 0.0)
-            self._send(link, link.mav.message_interval_encode(
-                ip(p[0]), int(interval * 1e6) if interval > 0 else -1))
+            self._after_ack.append((link.mav.message_interval_encode(
+                ip(p[0]), int(interval * 1e6) if interval > 0 else -1), b""))
             return ACCEPTED
         if command == 512:
             return self._request_message(link, ip(p[0]))
@@ -446,8 +453,7 @@ class SimServer:
         built = self.build(link, msgid)
         if built is None:
             return UNSUPPORTED if msgid not in (HOME_POSITION,) else FAILED
-        msg, ext = built if isinstance(built, tuple) else (built, b"")
-        self._send(link, msg, ext)
+        self._after_ack.append(built if isinstance(built, tuple) else (built, b""))
         return ACCEPTED
 
     def _on_set_mode(self, link: Link, msg) -> None:

@@ -1,0 +1,104 @@
+"""A small pymavlink ground station for protocol tests (blocking calls, real UDP)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+from .mavsdk_util import offset  # noqa: E402
+
+
+class GCS:
+    def __init__(self, port: int) -> None:
+        self.m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+                                            source_component=190, dialect="ardupilotmega")
+        self.mav = self.m.mav
+        assert self.m.wait_heartbeat(timeout=10) is not None
+
+    def close(self) -> None:
+        self.m.close()
+
+    def recv(self, types, timeout: float = 3.0, cond=None):
+        end = time.monotonic() + timeout
+        while (left := end - time.monotonic()) > 0:
+            msg = self.m.recv_match(type=types, blocking=True, timeout=left)
+            if msg is not None and (cond is None or cond(msg)):
+                return msg
+        return None
+
+    def drain(self) -> None:
+        while self.m.recv_match(blocking=False) is not None:
+            pass
+
+    def command(self, command: int, *params: float) -> int | None:
+        p = (list(params) + [0.0] * 7)[:7]
+        self.mav.command_long_send(1, 1, command, 0, *p)
+        ack = self.recv("COMMAND_ACK", 3.0, lambda m: m.command == command)
+        return None if ack is None else ack.result
+
+    def arm_when_ready(self, timeout: float = 10.0) -> None:
+        """Arm, retrying while the vehicle refuses (position estimate not ready yet)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.command(400, 1) == 0:
+                return
+            time.sleep(0.1)
+        raise AssertionError("vehicle never armed")
+
+    def item(self, seq: int, north: float, east: float, alt: float = 20.0, command: int = 16,
+             frame: int = 6, mission_type: int = 0, p1: float = 0.0):
+        lat, lon = offset(north, east)
+        return self.mav.mission_item_int_encode(1, 1, seq, frame, command, 0, 1, p1, 0, 0, 0,
+                                                int(lat * 1e7), int(lon * 1e7), alt, mission_type)
+
+    def upload(self, items, mission_type: int = 0, count: int | None = None,
+               answer: int | None = None, wrong_first: bool = False, timeout: float = 5.0):
+        """Upload ``items``; ``answer`` limits how many requests are answered, ``wrong_first``
+        answers the first request with the wrong item. Returns (ACK or None, requests seen)."""
+        self.drain()
+        self.mav.mission_count_send(1, 1, len(items) if count is None else count, mission_type)
+        answered, requests = 0, []
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            msg = self.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                            end - time.monotonic())
+            if msg is None:
+                return None, requests
+            if msg.get_type() == "MISSION_ACK":
+                return msg, requests
+            requests.append((time.monotonic(), msg.seq))
+            if answer is not None and answered >= answer:
+                continue  # went silent
+            if wrong_first and answered == 0:
+                wrong = items[(msg.seq + 1) % len(items)]
+                self.m.mav.send(wrong)
+                answered += 1
+                continue
+            self.m.mav.send(items[msg.seq % len(items)])
+            answered += 1
+        return None, requests
+
+    def download(self, mission_type: int = 0, legacy: bool = False):
+        self.drain()
+        self.mav.mission_request_list_send(1, 1, mission_type)
+        count = self.recv("MISSION_COUNT", 3.0)
+        assert count is not None
+        items = []
+        for seq in range(count.count):
+            if legacy:
+                self.mav.mission_request_send(1, 1, seq, mission_type)
+            else:
+                self.mav.mission_request_int_send(1, 1, seq, mission_type)
+            it = self.recv("MISSION_ITEM_INT", 3.0, lambda m, s=seq: m.seq == s)
+            assert it is not None, f"no item {seq}"
+            items.append(it)
+        self.mav.mission_ack_send(1, 1, 0, mission_type)
+        return items
+
+
+def key(items) -> list[tuple]:
+    return [(i.seq, i.command, i.x, i.y, round(i.z, 2)) for i in items]
