@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
 import shapely
@@ -57,12 +57,15 @@ def _keepouts(spec: MissionSpec) -> list[tuple[str, str, shapely.Polygon]]:
 
 def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequence[Point],
            remaining_m: float, battery_fraction: float | None, drain_per_s: float,
-           telemetry_stale: bool, leg_from: Point | None = None, escaping: Sequence[str] = ()) -> Situation:
+           telemetry_stale: bool, leg_from: Point | None = None, escaping: Sequence[str] = (),
+           planned_around: Collection[str] = ()) -> Situation:
     """Findings for a vehicle at ``position`` with ``remaining_path`` (its polyline) still to fly.
 
     ``leg_from`` is where the current leg began (for the deviation); ``remaining_m`` is the rest of the route including the way home; ``drain_per_s`` the battery
     fraction used per second of flight (from USEM); ``escaping``: keep-outs the current plan is
-    already leaving (no finding for being inside them).
+    already leaving (no finding for being inside them); ``planned_around``: keep-outs the plan
+    was built and validated against — its legs clear them, so only keep-outs the plan did not know
+    can block the route ahead (a vehicle cutting a corner is a deviation, not a blocked leg).
     """
     found: list[Observation] = []
     if telemetry_stale:
@@ -77,7 +80,7 @@ def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequenc
     if len(path) >= 2:
         line = shapely.LineString(path)
         for kid, kind, poly in keepouts:
-            if kid in escaping:
+            if kid in escaping or kid in planned_around:
                 continue
             if line.distance(poly) < spec.safety_margin_m - 0.05:
                 found.append(Observation(Finding.LEG_BLOCKED, f"the route ahead passes {kind} {kid}", kid))
@@ -85,7 +88,9 @@ def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequenc
         leg = shapely.LineString([leg_from, remaining_path[0]]) if leg_from != remaining_path[0] else shapely.Point(leg_from)
         deviation = leg.distance(shapely.Point(position))
         if deviation > DEVIATION_LIMIT_M:
-            found.append(Observation(Finding.OFF_ROUTE, f"{deviation:.0f} m off the planned route"))
+            found.append(Observation(Finding.OFF_ROUTE, f"{deviation:.0f} m off the planned route "
+                                     f"(at {position[0]:.0f}, {position[1]:.0f}; leg {leg_from[0]:.0f}, {leg_from[1]:.0f} -> "
+                                     f"{remaining_path[0][0]:.0f}, {remaining_path[0][1]:.0f})"))
     if battery_fraction is not None and drain_per_s > 0 and spec.cruise_speed_m_s > 0:
         need = drain_per_s * (remaining_m / spec.cruise_speed_m_s) + BATTERY_RESERVE
         if need > battery_fraction and not math.isclose(need, battery_fraction):

@@ -59,11 +59,21 @@ def done_stops(items: Sequence[MissionItem], current_index: int | None, finished
     return frozenset(s for s, k in last.items() if k < current_index)
 
 
-def expected_item_time_s(items: Sequence[MissionItem], index: int, leg_length_m: float, speed_m_s: float) -> float:
-    """How long item ``index`` should stay current: its leg plus its hold or loiter."""
+DESCENT_RATE_M_S = 1.0  # a slow landing, so that a normal one is never taken for a stall
+CLIMB_RATE_M_S = 1.0
+
+
+def expected_item_time_s(items: Sequence[MissionItem], index: int, leg_length_m: float, speed_m_s: float,
+                         altitude_m: float = 0.0) -> float:
+    """How long item ``index`` should stay current: its leg plus its hold, loiter, climb or descent."""
     item = items[index]
     hold = item.param1 if item.command in (16, 19) and math.isfinite(item.param1) else 0.0
-    return leg_length_m / max(speed_m_s, 0.1) + hold
+    vertical = 0.0
+    if item.command in (20, 21):  # return to launch, land: fly back, then descend
+        vertical = altitude_m / DESCENT_RATE_M_S
+    elif item.command == 22:
+        vertical = altitude_m / CLIMB_RATE_M_S
+    return leg_length_m / max(speed_m_s, 0.1) + hold + vertical
 
 
 @dataclass(frozen=True, slots=True)

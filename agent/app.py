@@ -1,0 +1,743 @@
+"""The onboard agent: one asyncio TaskGroup owns every long-lived loop.
+
+    vehicle   MAVSDK link (reconnected with backoff) -> telemetry samples -> USEM, progress
+    mqtt      broker link (reconnects itself) -> inbound events queue; replies, status, plan out
+    events    one event at a time: EPM change -> replan -> independent check -> upload -> reply
+    supervise 2 Hz: SAM findings + TSM progress -> continue / replan / hold / return home
+    status    1 Hz retained status, systemd watchdog
+
+Planning and uploading are serialised by one lock, so an event and a supervision replan never
+interleave. A failure inside a loop is logged and retried in that loop; it never takes the
+flight supervision down. The previous mission keeps flying until a new one is confirmed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from agent import events as ev
+from agent.config import AgentConfig
+from agent.errors import AgentError, CommandRejected, EventError, LinkError
+from agent.mqtt import MqttLink
+from agent.planner import timed_plan
+from agent.sdnotify import Notifier
+from agent.state_store import StateStore
+from agent.vehicle import (
+    BatterySample,
+    LinkSample,
+    MissionCurrentSample,
+    PositionSample,
+    Sample,
+    StatusSample,
+    StatusTextSample,
+    VehicleLink,
+)
+from modules.domain import Domain
+from modules.geodesy import LocalFrame
+from modules.mission import MissionSpec, Point
+from modules.mission_schema import MissionError, mission_to_dict, parse_mission
+from modules.path_planning import FreeSpace
+from modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World, apply_change
+from modules.plan_export import plan_report
+from modules.planning import Plan, PlanningFailure, VehicleSituation
+from modules.routing import world_of
+from modules.situation import Finding, assess
+from modules.state_estimation import StateEstimator, VehicleState
+from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
+from modules.validation import ValidationError, validate_items
+
+log = logging.getLogger("umca.agent")
+
+SUPERVISION_PERIOD_S = 0.5
+TELEMETRY_STALE_S = 3.0
+REPLAN_COOLDOWN_S = 3.0
+MISSION_COMPLETE = 5
+
+
+@dataclass
+class ReplanRecord:
+    """One replanning, for the status, the demo report and the latency benchmark."""
+
+    reason: str
+    event_id: str | None
+    event_type: str | None
+    received_t: float  # monotonic
+    planned_ms: float = 0.0
+    upload_ms: float = 0.0
+    accepted_ms: float = 0.0  # event received -> mission accepted and current item confirmed
+    result: str = ""
+    stage_ms: dict[str, float] = field(default_factory=dict)
+
+
+class VehicleClock:
+    """Our monotonic time -> the vehicle's boot time, learning the vehicle's rate.
+
+    A real vehicle's rate is 1; a simulator at speed-up runs faster. USEM and TSM work in the
+    vehicle's time, so filters and stall timers hold at any speed-up.
+    """
+
+    def __init__(self) -> None:
+        self.rate = 1.0
+        self._last: tuple[float, float] | None = None  # vehicle_t, wall_t
+        self._anchor: tuple[float, float] | None = None
+
+    def observe(self, vehicle_t: float, wall_t: float) -> None:
+        if self._last is not None and vehicle_t < self._last[0] - 1.0:
+            self._anchor = None  # the vehicle rebooted
+            self.rate = 1.0
+        if self._anchor is None:
+            self._anchor = (vehicle_t, wall_t)
+        elif wall_t - self._anchor[1] >= 0.5:
+            measured = (vehicle_t - self._anchor[0]) / (wall_t - self._anchor[1])
+            if measured > 0:
+                self.rate += 0.5 * (measured - self.rate)
+            self._anchor = (vehicle_t, wall_t)
+        self._last = (vehicle_t, wall_t)
+
+    def now(self, wall_t: float) -> float:
+        if self._last is None:
+            return wall_t
+        return self._last[0] + (wall_t - self._last[1]) * self.rate
+
+
+class Agent:
+    """The onboard mission agent. ``await Agent(config, domain).run()`` until cancelled."""
+
+    def __init__(self, config: AgentConfig, domain: Domain, *, mission: MissionSpec | None = None,
+                 logger: logging.Logger | None = None) -> None:
+        self.config = config
+        self.domain = domain
+        self.log = logger or log
+        self.store = StateStore(config.agent.state_dir)
+        self.notifier = Notifier()
+        self.initial_mission = mission
+        self.world: World | None = None
+        self.phase = "idle"
+        self.plan: Plan | None = None
+        self.items: tuple = ()
+        self.routes: list = []  # every route flown or planned, for reports
+        self.replans: list[ReplanRecord] = []
+        self.generation = 0
+        self.confirmed_generation = -1
+        self.estimator = StateEstimator()
+        self.clock = VehicleClock()
+        self._last_sample_wall = -math.inf
+        self.supervisor = TaskSupervisor()
+        self.vehicle: VehicleLink | None = None
+        self.vehicle_connected = False
+        self.mqtt: MqttLink | None = None
+        self.mission_current: MissionCurrentSample | None = None
+        self.mission_current_count = 0
+        self._confirmed_count = 0
+        self.last_position: PositionSample | None = None
+        self.status_text: list[str] = []
+        self._space_cache: tuple[tuple, FreeSpace] | None = None
+        self._plan_lock = asyncio.Lock()
+        self._current_changed = asyncio.Condition()
+        self._vehicle_ready = asyncio.Event()
+        self._inbox: asyncio.Queue[bytes] = asyncio.Queue(64)
+        self._last_replan_t = -math.inf
+        self.last_decision = ""
+
+    # -- lifecycle ---------------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        self._restore()
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(self._vehicle_loop(), name="vehicle")
+            tg.create_task(self._mqtt_loop(), name="mqtt")
+            tg.create_task(self._event_loop(), name="events")
+            tg.create_task(self._supervision_loop(), name="supervision")
+            tg.create_task(self._status_loop(), name="status")
+            tg.create_task(self._autostart(), name="autostart")
+
+    def _now(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    def _vehicle_now(self) -> float:
+        return self.clock.now(self._now())
+
+    def _estimate(self) -> VehicleState:
+        """USEM's estimate now, in the vehicle's time; stale when no telemetry came for 3 s of ours."""
+        state = self.estimator.estimate(self._vehicle_now())
+        stale = self._now() - self._last_sample_wall > TELEMETRY_STALE_S
+        return dataclasses.replace(state, link_stale=stale, position_stale=state.position is None or stale)
+
+    @property
+    def frame(self) -> LocalFrame | None:
+        return LocalFrame(self.world.spec.origin) if self.world is not None else None
+
+    # -- persistence -------------------------------------------------------------------------------
+
+    def _restore(self) -> None:
+        state = self.store.load()
+        if state is None or state["phase"] in ("idle", "finished"):
+            return
+        try:
+            spec = parse_mission(state["mission"])
+        except (MissionError, KeyError) as exc:
+            self.log.error("state: saved mission unusable (%s); ignored", exc)
+            return
+        known = set(spec.stop_ids())
+        done = frozenset(s for s in state.get("done", []) if s in known)
+        self.world = World(spec, done, dict(state.get("dropped", {})))
+        self.phase = state["phase"]
+        self.initial_mission = None
+        self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
+
+    def _persist(self) -> None:
+        if self.world is None:
+            return
+        self.store.save({"phase": self.phase, "mission": mission_to_dict(self.world.spec),
+                         "done": sorted(self.world.done), "dropped": dict(self.world.dropped),
+                         "generation": self.generation, "saved_t": time.time()})
+
+    # -- vehicle -----------------------------------------------------------------------------------
+
+    async def _vehicle_loop(self) -> None:
+        backoff = 1.0
+        while True:
+            try:
+                async with VehicleLink(self.config.vehicle.url, connect_timeout_s=self.config.vehicle.connect_timeout_s,
+                                       logger=self.log) as vehicle:
+                    self.vehicle = vehicle
+                    self.vehicle_connected = True
+                    backoff = 1.0
+                    self._vehicle_ready.set()
+                    await vehicle.stream(self._on_sample)
+            except* (LinkError, OSError) as group:
+                self.log.warning("vehicle: link failed (%s); reconnecting in %.0f s",
+                                 "; ".join(str(e) for e in group.exceptions), backoff)
+            except* Exception as group:  # a MAVSDK error inside a stream
+                self.log.error("vehicle: %s; reconnecting in %.0f s",
+                               "; ".join(repr(e) for e in group.exceptions), backoff)
+            finally:
+                self.vehicle_connected = False
+                self._vehicle_ready.clear()
+                self.vehicle = None
+            await asyncio.sleep(backoff)
+            backoff = min(backoff * 2, 30.0)
+
+    def _on_sample(self, sample: Sample) -> None:
+        now = self._now()
+        e = self.estimator
+        self._last_sample_wall = now
+        if isinstance(sample, PositionSample):
+            self.clock.observe(sample.time_s, now)
+            self.last_position = sample
+            frame = self.frame or (LocalFrame(self.initial_mission.origin) if self.initial_mission else None)
+            if frame is not None and math.isfinite(sample.lat_deg):
+                xy = frame.to_local(sample.lat_deg, sample.lon_deg)
+                t = sample.time_s
+                e = e.with_position(t, xy, sample.rel_alt_m).with_velocity(t, sample.east_m_s, sample.north_m_s,
+                                                                           -sample.down_m_s)
+            self.estimator = e
+            return
+        now = self.clock.now(now)
+        if isinstance(sample, BatterySample):
+            if math.isfinite(sample.fraction):
+                e = e.with_battery(now, sample.fraction)
+        elif isinstance(sample, StatusSample):
+            e = e.with_status(now, armed=sample.armed, in_air=sample.in_air, mode=sample.mode)
+            if sample.in_air and self.phase == "planned":
+                self.phase = "airborne"
+                self._persist()
+        elif isinstance(sample, MissionCurrentSample):
+            self.mission_current = sample
+            self.mission_current_count += 1
+            e = e.with_status(now, mission_seq=sample.seq)
+            self._track_progress(sample)
+            self._notify_current()
+        elif isinstance(sample, LinkSample):
+            self.vehicle_connected = sample.connected
+            if not sample.connected:
+                self.log.warning("vehicle: heartbeat lost")
+        elif isinstance(sample, StatusTextSample):
+            self.status_text = (self.status_text + [sample.text])[-10:]
+        self.estimator = e
+
+    def _notify_current(self) -> None:
+        async def notify() -> None:
+            async with self._current_changed:
+                self._current_changed.notify_all()
+        asyncio.get_running_loop().create_task(notify())  # noqa: RUF006 - done in microseconds
+
+    def _track_progress(self, sample: MissionCurrentSample) -> None:
+        if self.world is None or not self.items or self.confirmed_generation != self.generation:
+            return
+        offset = self.vehicle.dialect.offset if self.vehicle else 0
+        index = sample.seq - offset
+        finished = sample.state == MISSION_COMPLETE
+        done = done_stops(self.items, index, finished)
+        world = self.world.with_done(done)
+        if world is not self.world:
+            newly = sorted(world.done - self.world.done)
+            self.world = world
+            self.log.info("progress: done %s", ", ".join(newly))
+            self._persist()
+        if finished and self.phase != "finished":
+            self.phase = "finished"
+            self.log.info("mission %r finished", self.world.spec.name)
+            self._persist()
+        self.supervisor = self.supervisor.observe(self._vehicle_now(), index)
+
+    async def _wait_current(self, seq: int, total: int, after_count: int) -> None:
+        """Until MISSION_CURRENT (newer than ``after_count``) reports the new mission at ``seq`` or later."""
+        def ok() -> bool:
+            m = self.mission_current
+            return (m is not None and self.mission_current_count > after_count and m.seq >= seq
+                    and m.total in (total, total - 1))
+        async with self._current_changed:
+            await self._current_changed.wait_for(ok)
+
+    # -- MQTT --------------------------------------------------------------------------------------
+
+    async def _mqtt_loop(self) -> None:
+        async with MqttLink(self.config.mqtt, self.config.vehicle.id, logger=logging.getLogger("umca.mqtt")) as link:
+            self.mqtt = link
+            try:
+                async for payload in link.messages():
+                    if self._inbox.full():
+                        await self._publish_error("agent busy: event queue full, event dropped", payload)
+                        continue
+                    self._inbox.put_nowait(payload)
+            finally:
+                self.mqtt = None
+
+    async def _publish(self, suffix: str, payload: dict[str, Any], *, retain: bool = False) -> None:
+        if self.mqtt is not None:
+            try:
+                await self.mqtt.publish(suffix, payload, retain=retain)
+            except ValueError as exc:
+                self.log.error("mqtt: cannot publish on %s: %s", suffix, exc)
+
+    async def _publish_error(self, reason: str, payload: bytes) -> None:
+        self.log.warning("event rejected: %s", reason)
+        await self._publish(ev.ERRORS, ev.error_payload(reason, payload, t=time.time()))
+
+    async def _reply(self, event_id: str, result: ev.ReplyResult, reason: str | None = None,
+                     dropped: dict[str, str] | None = None) -> None:
+        plan = self._plan_summary() if result in (ev.ReplyResult.REPLANNED, ev.ReplyResult.REPLANNED_WITH_DROPS) else None
+        self.log.info("event %s: %s%s", event_id, result, f" ({reason})" if reason else "")
+        await self._publish(ev.REPLY, ev.reply_payload(event_id, result, t=time.time(), reason=reason,
+                                                       dropped=dropped or None, plan=plan))
+
+    # -- events ------------------------------------------------------------------------------------
+
+    async def _event_loop(self) -> None:
+        while True:
+            payload = await self._inbox.get()
+            received = self._now()
+            try:
+                event = ev.parse_event(payload, max_bytes=self.config.agent.max_event_bytes, frame=self.frame)
+            except EventError as exc:
+                if exc.event_id is None:
+                    await self._publish_error(exc.reason, payload)
+                else:
+                    await self._reply(exc.event_id, ev.ReplyResult.REJECTED, exc.reason)
+                continue
+            try:
+                await self._handle(event, received)
+            except AgentError as exc:
+                await self._reply(event.id, ev.ReplyResult.FAILED, str(exc))
+            except Exception as exc:  # a bug must not stop the agent: report it, keep flying
+                self.log.exception("event %s: internal error", event.id)
+                await self._reply(event.id, ev.ReplyResult.FAILED, f"internal error: {exc!r}")
+
+    async def _handle(self, event: ev.Event, received: float) -> None:
+        if isinstance(event, ev.StartMission):
+            await self._start_mission(event.mission, event_id=event.id, received=received)
+            return
+        if isinstance(event, ev.Pause | ev.Resume | ev.ReturnHome):
+            await self._command(event)
+            return
+        if self.world is None:
+            await self._reply(event.id, ev.ReplyResult.REJECTED, "no mission loaded (send start_mission first)")
+            return
+        change = _change_of(event)
+        try:
+            world, geometry = apply_change(self.world, change)
+        except MissionError as exc:
+            await self._reply(event.id, ev.ReplyResult.REJECTED, str(exc))
+            return
+        await self._replan(world, reason=event.type, event_id=event.id, event_type=event.type,
+                           received=received, geometry_changed=geometry)
+
+    async def _command(self, event: ev.Event) -> None:
+        vehicle = self.vehicle
+        if vehicle is None:
+            await self._reply(event.id, ev.ReplyResult.FAILED, "no vehicle connected")
+            return
+        if isinstance(event, ev.Pause):
+            await vehicle.hold()
+        elif isinstance(event, ev.Resume):
+            if self.world is not None and self.phase == "airborne" and not self.estimator.in_air:
+                await self._replan(self.world, reason="resume", event_id=event.id, event_type=event.type,
+                                   received=self._now(), geometry_changed=False)
+                return
+            await vehicle.resume()
+        else:
+            await self._return_home("operator request")
+        await self._reply(event.id, ev.ReplyResult.ACCEPTED)
+
+    async def _start_mission(self, spec: MissionSpec, *, event_id: str | None, received: float) -> None:
+        world = World(spec)
+        if self.world is not None and self.world.spec.origin != spec.origin:
+            self._space_cache = None
+        await self._replan(world, reason="start_mission", event_id=event_id, event_type="start_mission",
+                           received=received, geometry_changed=True, new_mission=True)
+
+    async def _autostart(self) -> None:
+        """Fly the configured or persisted mission as soon as the vehicle is ready."""
+        if self.initial_mission is None and self.world is None:
+            return
+        await self._wait_vehicle_state()
+        if self.initial_mission is not None:
+            await self._start_mission(self.initial_mission, event_id=None, received=self._now())
+        elif self.world is not None:
+            state = self._estimate()
+            if self.phase == "airborne" and not state.in_air:
+                self.log.warning("resume: the mission was airborne but the vehicle is on the ground; "
+                                 "waiting for a resume or start_mission event (no automatic second take-off)")
+                return
+            await self._replan(self.world, reason="restart", event_id=None, event_type=None,
+                               received=self._now(), geometry_changed=True)
+
+    async def _wait_vehicle_state(self) -> None:
+        while True:
+            await self._vehicle_ready.wait()
+            state = self._estimate()
+            if self.vehicle is not None and self.vehicle.home is not None and state.position is not None \
+                    and not state.position_stale:
+                return
+            await asyncio.sleep(0.2)
+
+    # -- replanning --------------------------------------------------------------------------------
+
+    def _space_for(self, spec: MissionSpec, geometry_changed: bool) -> FreeSpace:
+        key = (spec.safety_margin_m, spec.cruise_altitude_m, tuple(spec.blocking_obstacles()), spec.no_fly_zones)
+        if self._space_cache is not None and self._space_cache[0] == key:
+            return self._space_cache[1]
+        space = world_of(spec)
+        self._space_cache = (key, space)
+        return space
+
+    async def _replan(self, world: World, *, reason: str, event_id: str | None, event_type: str | None,
+                      received: float, geometry_changed: bool, new_mission: bool = False) -> None:
+        record = ReplanRecord(reason, event_id, event_type, received)
+        async with self._plan_lock:
+            if self.vehicle is None:
+                raise LinkError("no vehicle connected: cannot upload a plan")
+            state = self._estimate()
+            if new_mission:
+                world = World(world.spec)
+            # Stops the old plan has passed while we waited for the lock are done.
+            if not new_mission and self.world is not None:
+                world = dataclasses.replace(world, done=world.done | self.world.done)
+            airborne = state.in_air
+            situation = VehicleSituation(position=state.position if airborne else None, airborne=airborne,
+                                         done_stops=world.done)
+            t0 = self._now()
+            try:
+                space = self._space_for(world.spec, geometry_changed)
+                plan, times = timed_plan(world.spec, self.domain, situation, space=space, drop_unreachable=True)
+            except PlanningFailure as failure:
+                record.result = "failed"
+                self.replans.append(record)
+                await self._no_safe_plan(world, failure.reason, event_id)
+                return
+            record.planned_ms = (self._now() - t0) * 1e3
+            record.stage_ms = times.as_dict()
+            try:
+                self._check_before_upload(world.spec, plan, state)
+            except ValidationError as exc:
+                # The independent check caught what the planner missed: never upload it.
+                record.result = "rejected by pre-upload check"
+                self.replans.append(record)
+                await self._no_safe_plan(world, f"pre-upload check: {exc}", event_id)
+                return
+            t1 = self._now()
+            await self._upload(plan, in_flight=airborne)
+            record.upload_ms = (self._now() - t1) * 1e3
+            dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
+            self.world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
+            self.plan = plan
+            self.routes.append(plan.route)
+            if not airborne:
+                self.phase = "planned"
+                self._persist()
+                await self.vehicle.take_off_and_start(world.spec.cruise_altitude_m)
+            else:
+                self.phase = "airborne"
+                self._persist()
+            record.accepted_ms = (self._now() - received) * 1e3
+            record.result = "replanned_with_drops" if dropped else "replanned"
+            self.replans.append(record)
+            self._last_replan_t = self._now()
+            self.log.info("plan %d (%s): %d stops %s, %.0f m; planned in %.1f ms, uploaded in %.0f ms",
+                          self.generation, reason, len(plan.route.order), " ".join(plan.route.order),
+                          plan.route.length_m, record.planned_ms, record.upload_ms)
+        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
+        if event_id is not None:
+            result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
+            await self._reply(event_id, result, dropped=dropped)
+
+    def _check_before_upload(self, spec: MissionSpec, plan: Plan, state: VehicleState) -> None:
+        """Independent of the planner: every leg from where the vehicle is, against the world."""
+        start = plan.route.start
+        pending = [t.id for t in plan.spec.targets if t.id not in plan.situation.done_stops]
+        escaping = plan.reach.escape.inside if plan.reach.escape else ()
+        validate_items(spec if not plan.dropped else plan.spec, plan.flight.items, start=start,
+                       on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
+        if plan.dropped:
+            # Also against the full world: dropped targets change no keep-outs.
+            validate_items(dataclasses.replace(spec, targets=plan.spec.targets), plan.flight.items, start=start,
+                           on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
+
+    async def _upload(self, plan: Plan, *, in_flight: bool) -> None:
+        """Upload and confirm, retrying; the previous mission stays until this one is confirmed."""
+        assert self.vehicle is not None
+        vehicle = self.vehicle
+        items = plan.flight.items
+        attempts = max(1, self.config.agent.upload_retries)
+        total = len(items) + vehicle.dialect.offset
+        last_error: Exception | None = None
+        for attempt in range(1, attempts + 1):
+            self.generation += 1
+            count = self.mission_current_count
+            try:
+                await vehicle.upload(items, plan.flight.fence, resume=0 if in_flight else None, in_flight=in_flight,
+                                     wait_current=lambda seq, count=count: self._wait_current(seq, total, count))
+            except (LinkError, CommandRejected) as exc:
+                last_error = exc
+                self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
+                await asyncio.sleep(0.5 * attempt)
+                continue
+            self.items = items
+            self.confirmed_generation = self.generation
+            self._confirmed_count = self.mission_current_count
+            self.supervisor = TaskSupervisor()
+            return
+        if self.items and not vehicle.dialect.atomic_upload and self.plan is not None:
+            # ArduPilot may now hold a torn mission: put the previous one back.
+            with contextlib.suppress(LinkError, CommandRejected):
+                await vehicle.upload(self.items, self.plan.flight.fence, resume=None, in_flight=False)
+                self.log.warning("upload failed; previous mission restored")
+        raise LinkError(f"upload failed after {attempts} attempts: {last_error}")
+
+    async def _no_safe_plan(self, world: World, reason: str, event_id: str | None) -> None:
+        """No safe plan: keep the old one only if it is still safe; otherwise hold or go home."""
+        self.log.error("no safe plan: %s", reason)
+        current_unsafe = self.plan is not None and self._current_plan_blocked(world.spec)
+        action = ""
+        if current_unsafe and self.vehicle is not None and self.estimator.in_air:
+            if self.config.agent.no_safe_plan == "return_home":
+                action = await self._return_home(reason)
+            else:
+                await self.vehicle.hold()
+                action = "holding position"
+        if event_id is not None:
+            suffix = f"; {action}" if action else ("; the current mission is still safe and continues"
+                                                   if self.plan is not None else "")
+            await self._reply(event_id, ev.ReplyResult.FAILED, reason + suffix)
+        # The world still takes the change (a zone is real even if we cannot route around it),
+        # so that supervision keeps seeing it.
+        self.world = world
+        self._persist()
+
+    def _current_plan_blocked(self, spec: MissionSpec) -> bool:
+        situation = self._assess(spec)
+        return situation is not None and (situation.has(Finding.LEG_BLOCKED) or situation.has(Finding.INSIDE_ZONE))
+
+    async def _return_home(self, reason: str) -> str:
+        """Home by a planned, zone-free route when one exists; the autopilot's RTL otherwise."""
+        assert self.vehicle is not None
+        if self.world is not None and self.estimator.in_air:
+            spec = dataclasses.replace(self.world.spec, waypoints=(), targets=())
+            try:
+                state = self._estimate()
+                situation = VehicleSituation(position=state.position, airborne=True)
+                plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(spec, False))
+                self._check_before_upload(spec, plan, state)
+                await self._upload(plan, in_flight=True)
+                self.plan = plan
+                self.world = dataclasses.replace(self.world, dropped={
+                    t: f"returned home: {reason}" for t in self.world.pending_targets()})
+                self._persist()
+                return "returning home by a zone-free route"
+            except (PlanningFailure, ValidationError, LinkError, CommandRejected) as exc:
+                self.log.warning("return home: no planned route (%s); holding instead of a straight RTL", exc)
+                await self.vehicle.hold()
+                return "holding position: no zone-free way home"
+        await self.vehicle.return_home()
+        return "returning to launch"
+
+    # -- supervision -------------------------------------------------------------------------------
+
+    def _assess(self, spec: MissionSpec):  # type: ignore[no-untyped-def]
+        if not self.items:
+            return None
+        state = self._estimate()
+        offset = self.vehicle.dialect.offset if self.vehicle else 0
+        index = (self.mission_current.seq - offset) if self.mission_current else 0
+        index = max(0, min(index, len(self.items) - 1))
+        path = self._nav_path(index)
+        remaining = 0.0
+        if state.position is not None and path:
+            pts = [state.position, *path]
+            remaining = sum(math.dist(a, b) for a, b in zip(pts, pts[1:], strict=False))
+        leg_from = self._nav_before(index)
+        escaping = self.plan.reach.escape.inside if self.plan and self.plan.reach.escape else ()
+        known = {k.id for k in self.plan.space.keepouts} if self.plan else set()
+        # The autopilot's current item is only ours once the upload is confirmed and reported anew.
+        fresh = self.confirmed_generation == self.generation and self.mission_current_count > self._confirmed_count
+        return assess(spec, position=state.position if state.in_air else None, remaining_path=path,
+                      remaining_m=remaining, battery_fraction=state.battery_fraction,
+                      drain_per_s=state.battery_drain_per_s, telemetry_stale=state.link_stale,
+                      leg_from=leg_from if fresh else None, escaping=escaping, planned_around=known)
+
+    def _nav_points(self) -> list[tuple[int, Point]]:
+        if self.plan is None:
+            return []
+        frame = LocalFrame(self.plan.spec.origin)
+        nav = [(k, i) for k, i in enumerate(self.items) if i.command in (16, 19, 21) and i.frame in (5, 6)]
+        if not nav:
+            return []
+        geo = [(i.x / 1e7, i.y / 1e7) for _, i in nav]
+        local = frame.to_local_many(geo)
+        return [(k, (float(x), float(y))) for (k, _), (x, y) in zip(nav, local, strict=True)]
+
+    def _leg_length(self, index: int) -> float:
+        """Length of the leg that ends at item ``index`` (0 for commands that do not move)."""
+        points = self._nav_points()
+        for (k0, p0), (k1, p1) in zip(points, points[1:], strict=False):
+            if k1 == index:
+                return math.dist(p0, p1)
+        return 0.0
+
+    def _nav_path(self, index: int) -> list[Point]:
+        return [p for k, p in self._nav_points() if k >= index]
+
+    def _nav_before(self, index: int) -> Point | None:
+        before = [p for k, p in self._nav_points() if k < index]
+        return before[-1] if before else None
+
+    async def _supervision_loop(self) -> None:
+        while True:
+            await asyncio.sleep(SUPERVISION_PERIOD_S)
+            try:
+                await self._supervise()
+            except AgentError as exc:
+                self.log.warning("supervision: %s", exc)
+            except Exception:
+                self.log.exception("supervision: internal error (supervision continues)")
+
+    async def _supervise(self) -> None:
+        if self.world is None or self.plan is None or self.phase != "airborne" or self._plan_lock.locked():
+            return
+        now = self._now()
+        state = self._estimate()
+        if not state.in_air:
+            return
+        situation = self._assess(self.world.spec)
+        if situation is None:
+            return
+        index = self.supervisor.current_index
+        expected = 60.0
+        if index is not None and 0 <= index < len(self.items):
+            leg = self._leg_length(index)
+            if self.items[index].command == 20 and state.position is not None:
+                leg = math.dist(state.position, self.world.spec.home)
+            expected = expected_item_time_s(self.items, index, leg, self.world.spec.cruise_speed_m_s,
+                                            self.world.spec.cruise_altitude_m)
+        stalled = self.supervisor.stalled(self._vehicle_now(), expected)
+        finished = self.phase == "finished"
+        decision = decide(situation, stalled=stalled, stalls_so_far=self.supervisor.stalls, finished=finished)
+        self.last_decision = f"{decision.action}: {decision.reason}" if decision.reason else str(decision.action)
+        if decision.action is Action.CONTINUE:
+            return
+        if now - self._last_replan_t < REPLAN_COOLDOWN_S:
+            return
+        self._last_replan_t = now
+        self.log.warning("supervision: %s (%s)", decision.action, decision.reason)
+        if stalled:
+            self.supervisor = self.supervisor.after_stall(self._vehicle_now())
+        if decision.action is Action.REPLAN:
+            await self._replan(self.world, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
+                               received=now, geometry_changed=False)
+        elif decision.action is Action.RETURN:
+            await self._return_home(decision.reason)
+        elif decision.action is Action.HOLD and self.vehicle is not None:
+            await self.vehicle.hold()
+
+    # -- status ------------------------------------------------------------------------------------
+
+    def _plan_summary(self, detail: bool = False) -> dict[str, Any]:
+        if self.plan is None:
+            return {}
+        report = plan_report(self.plan)
+        summary: dict[str, Any] = {"generation": self.generation, "mission": self.plan.spec.name,
+                                   **report["summary"], "dropped": dict(self.world.dropped) if self.world else {}}
+        if detail:
+            summary["route"] = {"order": report["route"]["order"], "length_m": report["route"]["length_m"],
+                                "legs": [{"to": leg["to"], "path": leg["path"], "path_geo": leg["path_geo"]}
+                                         for leg in report["route"]["legs"]]}
+            summary["stop_items"] = self.plan.flight.stop_items
+            summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]} for z in self.plan.spec.no_fly_zones]
+        return summary
+
+    def status(self) -> dict[str, Any]:
+        state = self._estimate()
+        pos = self.last_position
+        position = None if pos is None else {"lat": pos.lat_deg, "lon": pos.lon_deg, "rel_alt_m": round(pos.rel_alt_m, 2)}
+        if position is not None and state.position is not None:
+            position["x_m"], position["y_m"] = round(state.position[0], 2), round(state.position[1], 2)
+        battery = None if state.battery_fraction is None else {
+            "remaining": round(state.battery_fraction, 4), "drain_per_min": round(state.battery_drain_per_s * 60, 5)}
+        progress = None
+        if self.world is not None:
+            offset = self.vehicle.dialect.offset if self.vehicle else 0
+            progress = {"phase": self.phase, "mission": self.world.spec.name,
+                        "current_item": None if self.mission_current is None else self.mission_current.seq - offset,
+                        "items": len(self.items), "done": sorted(self.world.done),
+                        "pending_targets": [t for t in self.world.pending_targets() if t not in self.world.dropped],
+                        "dropped": dict(self.world.dropped), "replans": len(self.replans),
+                        "supervision": self.last_decision}
+        link = {"vehicle": {"connected": self.vehicle_connected,
+                            "autopilot": self.vehicle.autopilot if self.vehicle else None},
+                "mqtt": self.mqtt.state.as_dict() if self.mqtt else None}
+        plan = self._plan_summary() or None
+        return ev.status_payload(t=time.time(), link=link, mode=state.mode, armed=state.armed, position=position,
+                                 battery=battery, progress=progress, plan=plan)
+
+    async def _status_loop(self) -> None:
+        self.notifier.ready()
+        period = self.config.agent.status_interval_s
+        while True:
+            try:
+                await self._publish(ev.STATUS, self.status(), retain=True)
+            except Exception:
+                self.log.exception("status: could not build the status")
+            self.notifier.watchdog()
+            await asyncio.sleep(period)
+
+
+def _change_of(event: ev.Event) -> Change:
+    if isinstance(event, ev.AddTarget):
+        return AddTarget(event.target)
+    if isinstance(event, ev.RemoveTarget):
+        return RemoveTarget(event.target_id)
+    if isinstance(event, ev.AddNoFlyZone):
+        return AddZone(event.zone)
+    if isinstance(event, ev.RemoveNoFlyZone):
+        return RemoveZone(event.zone_id)
+    if isinstance(event, ev.SetPriority):
+        return SetPriorities(event.priorities)
+    raise TypeError(f"no world change for {event.type}")

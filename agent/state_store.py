@@ -1,0 +1,52 @@
+"""Persistence of the agent's mission state, so a restart (systemd, a crash) loses nothing.
+
+One JSON document in the state directory, replaced atomically (write, fsync, rename) on every
+change that matters: the mission as it now stands (events applied), the stops already done, the
+targets dropped, and the phase. A torn or foreign file is reported and ignored, never trusted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+STATE_VERSION = 1
+PHASES = ("idle", "planned", "airborne", "finished")
+
+log = logging.getLogger("umca.state")
+
+
+class StateStore:
+    def __init__(self, directory: Path) -> None:
+        self.path = Path(directory) / "agent-state.json"
+
+    def load(self) -> dict[str, Any] | None:
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError) as exc:
+            log.error("state: %s is unreadable (%s); starting without it", self.path, exc)
+            return None
+        if not isinstance(data, dict) or data.get("v") != STATE_VERSION or data.get("phase") not in PHASES:
+            log.error("state: %s is not an agent state of version %d; ignored", self.path, STATE_VERSION)
+            return None
+        return data
+
+    def save(self, state: dict[str, Any]) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        body = json.dumps({"v": STATE_VERSION, **state}, indent=1).encode()
+        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".agent-state.")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(body)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, self.path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
