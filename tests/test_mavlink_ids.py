@@ -35,8 +35,8 @@ def test_enum_value_matches_pymavlink(ours: str, theirs: str) -> None:
 
 def test_positional_and_navigation_sets_use_known_commands() -> None:
     known = set(mc.MAV_CMD.values())
-    assert mc.POSITIONAL <= known
-    assert mc.NAVIGATION <= known
+    assert known >= mc.POSITIONAL
+    assert known >= mc.NAVIGATION
     nav = {getattr(m, n) for n in ("MAV_CMD_NAV_WAYPOINT", "MAV_CMD_NAV_LOITER_TIME", "MAV_CMD_NAV_TAKEOFF",
                                     "MAV_CMD_NAV_LAND", "MAV_CMD_NAV_RETURN_TO_LAUNCH")}
     assert nav <= mc.NAVIGATION

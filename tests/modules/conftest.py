@@ -1,8 +1,8 @@
 from __future__ import annotations
 
 import pytest
-
 from chain_helpers import load_domain
+
 from modules.domain import Domain
 
 

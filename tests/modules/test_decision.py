@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 
 import pytest
-
 from chain_helpers import example, spec_of, square
+
 from modules.decision import MAX_DEPTH, DecisionContext, NodeState, build_goal_tree
 from modules.domain import parse_domain
 from modules.mission_schema import parse_mission

@@ -6,8 +6,8 @@ import math
 from typing import Any
 
 import pytest
-
 from chain_helpers import domain_data
+
 from modules.domain import DomainError, parse_domain
 from modules.mavlink_commands import MAV_CMD
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from chain_oracles import brute_force, tour_length
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from chain_oracles import brute_force, tour_length
 from modules.ordering import OrderingInfeasible, order_stops
 
 

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 import shapely
+from chain_helpers import square
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from chain_helpers import square
 from modules.path_planning import Keepout, build_free_space, connect_stops, why_unreachable
 
 MARGIN = 5.0

@@ -10,15 +10,14 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
-import numpy as np
 import pymap3d
 import pytest
 import shapely
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
 from chain_helpers import load_domain
 from chain_oracles import brute_force, order_violations
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
 from modules.mission import Finish, NoFlyZone
 from modules.planning import PlanningFailure, VehicleSituation, plan_dropping_unreachable, plan_mission
 from modules.scenarios import KINDS, random_mission, zone_across
@@ -156,6 +155,9 @@ def test_a_target_shut_in_or_covered_is_reported_and_never_flown(kind, seed, dat
         h = data.draw(st.floats(1, 6), label="half size")
         zones = (NoFlyZone("Z1", ((x - h, y - h), (x + h, y - h), (x + h, y + h), (x - h, y + h))),)
         expected = "inside no-fly zone Z1"
+    # home must stay outside (a start inside the ring would escape into it, next to the target)
+    assume(shapely.Point(spec.home).distance(shapely.MultiPolygon([shapely.Polygon(z.polygon) for z in zones]))
+           > 2 * spec.safety_margin_m)
     bad = replace(spec, no_fly_zones=zones)
     with pytest.raises(PlanningFailure) as info:
         plan_mission(bad, DOMAIN)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from chain_helpers import example, spec_of
+
 from modules.decision import DecisionContext, build_goal_tree
 from modules.mavlink_commands import MAV_CMD
 from modules.mission_schema import parse_mission, precedence

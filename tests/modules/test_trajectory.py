@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from chain_helpers import spec_of, square
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
-from chain_helpers import spec_of, square
 from modules.geodesy import LocalFrame
 from modules.mission import GeoPoint
 from modules.planning import VehicleSituation, plan_mission

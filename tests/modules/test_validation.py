@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from chain_helpers import spec_of, square
+
 from modules.geodesy import LocalFrame
 from modules.mavlink_commands import FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, MAV_CMD
 from modules.trajectory import MissionItem, renumber
