@@ -46,7 +46,7 @@ def find_mosquitto() -> str | None:
     return shutil.which("mosquitto")
 
 
-async def _wait_accepting(host: str, port: int, process: asyncio.subprocess.Process | None,
+async def _wait_accepting(host: str, port: int, process: asyncio.subprocess.Process,
                           timeout_s: float) -> None:
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
@@ -54,7 +54,7 @@ async def _wait_accepting(host: str, port: int, process: asyncio.subprocess.Proc
         try:
             _, writer = await asyncio.open_connection(host, port)
         except OSError:
-            if process is not None and process.returncode is not None:
+            if process.returncode is not None:
                 raise BrokerError(f"broker exited with code {process.returncode}") from None
             if loop.time() > deadline:
                 raise BrokerError(f"broker not accepting on {host}:{port} after {timeout_s:g} s") \
@@ -183,9 +183,8 @@ async def embedded_broker(port: int | None = None, host: str = LOOPBACK,
         "listeners": {"default": {"type": "tcp", "bind": f"{host}:{port}"}},
         "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}},
     })
-    await broker.start()
+    await broker.start()  # returns once the listener is bound
     try:
-        await _wait_accepting(host, port, None, _START_TIMEOUT_S)
         yield host, port
     finally:
         await broker.shutdown()

@@ -143,6 +143,7 @@ async def test_last_will_offline_when_the_agent_is_killed(mqtt_broker: tuple[str
     finally:
         process.kill()
         process.wait()
+        process.stdout.close()  # type: ignore[union-attr]
 
 
 async def test_survives_broker_restart_and_delivers_queued_messages() -> None:
