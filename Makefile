@@ -22,7 +22,15 @@ test: install
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
 	$(BIN)/python -m pytest -q
 
+# The peer pipeline (extremitypathfinder pins numpy<2) lives in its own venv, never in ours.
+PEERS ?= .venv-peers
+
 bench: install
+	@test -f $(PEERS)/.installed || ( $(PY) -m venv $(PEERS) \
+	  && $(PEERS)/bin/pip install --quiet --upgrade pip \
+	  && $(PEERS)/bin/pip install --quiet 'extremitypathfinder[numba]' 'numpy<2' shapely ortools pyyaml \
+	  && touch $(PEERS)/.installed ) \
+	  || echo "make bench: could not set up $(PEERS); the benchmark reports the peer pipeline as not run"
 	$(BIN)/python benchmarks/planning_bench.py
 
 clean:

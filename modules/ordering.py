@@ -81,45 +81,43 @@ def order_stops(dist: np.ndarray, start: int, visits: Sequence[int], end: int | 
 
 
 def _held_karp(local: np.ndarray, pred: np.ndarray) -> list[int]:
+    """Exact order by dynamic programming over the subsets that the precedence admits.
+
+    Layer by layer (subset size k), only the subsets reached from the previous layer are
+    expanded; with a waypoint chain that is a small fraction of all 2^n subsets. The order is
+    recovered by recomputing each step's minimum (the same float sums as the forward pass), so
+    no parent table is kept.
+    """
     n = len(pred)
     start, end = n, n + 1
     dv = local[:n, :n]
     size = 1 << n
     dp = np.full((size, n), np.inf)
-    parent = np.full((size, n), -1, dtype=np.int16)
     bits = 1 << np.arange(n, dtype=np.int64)
-    for j in range(n):
-        if pred[j] == 0:
-            dp[bits[j], j] = local[start, j]
-    masks = np.arange(size, dtype=np.int64)
-    popcount = np.zeros(size, dtype=np.int64)
-    for j in range(n):
-        popcount += (masks >> j) & 1
-    for k in range(1, n):
-        layer = masks[popcount == k]
+    first = np.flatnonzero((pred == 0) & np.isfinite(local[start, :n]))
+    dp[bits[first], first] = local[start, first]
+    layer = bits[first]
+    for _ in range(1, n):
+        if len(layer) == 0:
+            break
         vals = dp[layer]  # (m, n): best cost of visiting `layer`, ending at i
-        total = vals[:, :, None] + dv[None, :, :]  # (m, i, j)
-        best_i = total.argmin(axis=1)
-        best = np.take_along_axis(total, best_i[:, None, :], axis=1)[:, 0, :]
+        best = (vals[:, :, None] + dv[None, :, :]).min(axis=1)  # (m, j)
         free = (layer[:, None] & bits[None, :]) == 0
         ready = (layer[:, None] & pred[None, :]) == pred[None, :]
-        valid = free & ready & np.isfinite(best)
-        rows, js = np.nonzero(valid)
+        rows, js = np.nonzero(free & ready & np.isfinite(best))
         new_masks = layer[rows] | bits[js]
         dp[new_masks, js] = best[rows, js]
-        parent[new_masks, js] = best_i[rows, js]
+        layer = np.unique(new_masks)
     final = dp[size - 1] + local[:n, end]
     last = int(np.argmin(final))
     if not np.isfinite(final[last]):
         raise OrderingInfeasible("the precedence constraints admit no visiting order")
     order = [last]
     mask = size - 1
-    while True:
-        prev = int(parent[mask, order[-1]])
-        mask ^= 1 << order[-1]
-        if prev < 0:
-            break
-        order.append(prev)
+    while mask != 1 << order[-1]:
+        j = order[-1]
+        mask ^= 1 << j
+        order.append(int(np.argmin(dp[mask] + dv[:, j])))
     order.reverse()
     return order
 
