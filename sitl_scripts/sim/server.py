@@ -18,15 +18,15 @@ from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
-from pymavlink.generator.mavcrc import x25crc  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+from pymavlink.generator.mavcrc import x25crc
 
-from . import missions as M  # noqa: E402
-from .config import SimConfig  # noqa: E402
-from .flavour import ACCEPTED, DENIED, FAILED, UNSUPPORTED, make_flavour  # noqa: E402
-from .geo import ip  # noqa: E402
-from .trace import Trace  # noqa: E402
-from .vehicle import ON_GROUND, Vehicle  # noqa: E402
+from . import missions as M
+from .config import SimConfig
+from .flavour import ACCEPTED, DENIED, FAILED, UNSUPPORTED, make_flavour
+from .geo import ip
+from .trace import Trace
+from .vehicle import ON_GROUND, Vehicle
 
 SYSID, COMPID = 1, 1
 MIN_WALL_INTERVAL = 0.04  # never stream one message faster than 25 Hz wall, whatever the speed-up
@@ -177,10 +177,6 @@ class SimServer:
                 if link.transport is not None:
                     link.transport.close()
 
-    def local_ports(self) -> dict[str, int]:
-        return {l.name: l.transport.get_extra_info("sockname")[1]  # noqa: E741
-                for l in self.links if l.transport}
-
     # ------------------------------------------------------------------ sending
     def _send(self, link: Link, msg, extension: bytes = b"") -> None:
         link.send(pack(link.mav, msg, extension))
@@ -198,14 +194,14 @@ class SimServer:
             out = v.outbox.pop(0)
             if out.kind == "statustext":
                 sev, text = out.args
-                self._broadcast(lambda l, s=sev, t=text: l.mav.statustext_encode(
+                self._broadcast(lambda ln, s=sev, t=text: ln.mav.statustext_encode(
                     s, t.encode()[:50]))
             elif out.kind == "item_reached":
-                self._broadcast(lambda l, s=out.args[0]: l.mav.mission_item_reached_encode(s))
+                self._broadcast(lambda ln, s=out.args[0]: ln.mav.mission_item_reached_encode(s))
             elif out.kind == "mission_current":
-                self._broadcast(lambda l: self.build(l, MISSION_CURRENT))
+                self._broadcast(lambda ln: self.build(ln, MISSION_CURRENT))
             elif out.kind == "home":
-                self._broadcast(lambda l: self.build(l, HOME_POSITION))
+                self._broadcast(lambda ln: self.build(ln, HOME_POSITION))
 
     def _streams(self, now: float) -> None:
         for link in self.links:
@@ -517,10 +513,10 @@ class SimServer:
         if msg.param_type == entry[1]:
             value = self.flavour.decode_param(msg.param_value, entry[1])
             if entry[1] != 9:
-                value = int(round(value))
+                value = round(value)
             entry[0] = value
             self.vehicle.record("param_set", name=name, value=value)
-        self._broadcast(lambda l: self._param_value(l, name))
+        self._broadcast(lambda ln: self._param_value(ln, name))
 
     # mission protocol ------------------------------------------------------------------------
     def _mission_ack(self, link: Link, msg, mission_type: int, result: int,
@@ -561,7 +557,7 @@ class SimServer:
     def _on_mission_item(self, link: Link, msg) -> None:
         self._upload_item(link, msg, M.MissionItem(
             msg.seq, msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1,
-            msg.param2, msg.param3, msg.param4, int(round(msg.x * 1e7)), int(round(msg.y * 1e7)),
+            msg.param2, msg.param3, msg.param4, round(msg.x * 1e7), round(msg.y * 1e7),
             msg.z, getattr(msg, "mission_type", 0)))
 
     def _upload_item(self, link: Link, msg, item: M.MissionItem) -> None:
@@ -639,7 +635,7 @@ class SimServer:
         v = self.vehicle
         if self.flavour.home_is_item0 and mtype == M.MISSION and seq == 0:
             item = M.MissionItem(0, M.FRAME_GLOBAL, M.NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
-                                 int(round(v.home_lat * 1e7)), int(round(v.home_lon * 1e7)),
+                                 round(v.home_lat * 1e7), round(v.home_lon * 1e7),
                                  v.home_alt)
         elif seq < len(items):
             item = items[seq]
@@ -666,7 +662,7 @@ class SimServer:
 
     def _on_mission_set_current(self, link: Link, msg) -> None:
         if self.vehicle.set_current(msg.seq) != ACCEPTED:
-            self._broadcast(lambda l: self.build(l, MISSION_CURRENT))
+            self._broadcast(lambda ln: self.build(ln, MISSION_CURRENT))
 
 
 @dataclass
@@ -676,10 +672,10 @@ class _Src:
     sysid: int
     compid: int
 
-    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's spelling
+    def get_srcSystem(self) -> int:
         return self.sysid
 
-    def get_srcComponent(self) -> int:  # noqa: N802
+    def get_srcComponent(self) -> int:
         return self.compid
 
 
@@ -689,4 +685,4 @@ def _param_name(raw) -> str:
     return raw.split("\0", 1)[0]
 
 
-__all__ = ["ON_GROUND", "FAILED", "SimServer"]
+__all__ = ["FAILED", "ON_GROUND", "SimServer"]

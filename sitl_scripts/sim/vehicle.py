@@ -810,7 +810,6 @@ class Vehicle:
 
     def _fly_return_or_land(self, a: Active) -> bool:
         """Drive RTL (climb, return, descend) or LAND phases; True once landed."""
-        _, climb, _, _ = self.limits()
         if a.phase == "climb":
             if not self.airborne:
                 return True

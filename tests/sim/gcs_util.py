@@ -7,9 +7,9 @@ import time
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from .mavsdk_util import offset  # noqa: E402
+from .mavsdk_util import offset
 
 
 class GCS:

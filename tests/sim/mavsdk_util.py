@@ -94,7 +94,7 @@ def item(seq: int, command: int = 16, north: float = 0.0, east: float = 0.0, alt
         lat = lon = 0.0
     return MissionItem(seq=seq, frame=frame, command=command, current=current, autocontinue=1,
                        param1=params[0], param2=params[1], param3=params[2], param4=params[3],
-                       x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=alt,
+                       x=round(lat * 1e7), y=round(lon * 1e7), z=alt,
                        mission_type=mission_type)
 
 

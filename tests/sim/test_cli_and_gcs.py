@@ -42,7 +42,7 @@ def test_external_sitl_not_installed_is_a_clear_error():
     env = {k: v for k, v in os.environ.items()
            if k not in ("PX4_AUTOPILOT_DIR", "ARDUPILOT_DIR", "ARDUPILOT_BIN")}
     for which, var in (("px4", "PX4_AUTOPILOT_DIR"), ("ardupilot", "ARDUPILOT_DIR")):
-        done = subprocess.run(SIM + ["--external", which], cwd=REPO_ROOT, env=env,
+        done = subprocess.run([*SIM, "--external", which], cwd=REPO_ROOT, env=env,
                               capture_output=True, text=True, timeout=20)
         assert done.returncode == 3 and var in done.stderr
         assert len(done.stderr.strip().splitlines()) == 1
@@ -60,9 +60,9 @@ def test_signal_exits_cleanly_with_trace_flushed(tmp_path, sig):
     world.write_text(json.dumps({"obstacles": [
         {"name": "mast", "polygon": [[10, 10], [12, 10], [12, 12]], "height_m": 30}]}))
     trace = tmp_path / "trace.jsonl"
-    proc = subprocess.Popen(SIM + ["--speedup", "10", "--api-port", str(free_udp_port()),
-                                   "--gcs-port", str(free_udp_port()), "--trace", str(trace),
-                                   "--world", str(world), "--wind", "4,90", "--gps-noise", "1"],
+    proc = subprocess.Popen([*SIM, "--speedup", "10", "--api-port", str(free_udp_port()),
+                             "--gcs-port", str(free_udp_port()), "--trace", str(trace),
+                             "--world", str(world), "--wind", "4,90", "--gps-noise", "1"],
                             cwd=REPO_ROOT, stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().startswith("READY")
     time.sleep(0.5)

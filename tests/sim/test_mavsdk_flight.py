@@ -10,7 +10,7 @@ import pytest
 
 from sitl_scripts.sim.harness import running_sim
 
-from .mavsdk_util import HOME, connect, item, offset, ten_item_mission
+from .mavsdk_util import HOME, connect, item, ten_item_mission
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
 SPEEDUP = 30
@@ -46,50 +46,49 @@ async def collect_progress(d, total_expected: int, timeout: float) -> list[int]:
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 async def test_mavsdk_flies_ten_item_mission_and_returns(flavour, tmp_path):
     trace = tmp_path / "trace.jsonl"
-    async with running_sim(flavour=flavour, speedup=SPEEDUP, trace=trace) as sim:
-        async with connect(sim) as d:
-            assert int(await d.system.autopilot_type()) == (1 if flavour == "px4" else 2)
-            if flavour == "ardupilot":
-                await d.request_streams()  # streams are off until a client asks (notes 7.1)
-            await d.wait_healthy()
-            pos = await anext(d.telemetry.subscribe_position())
-            assert math.isclose(pos.latitude_deg, HOME[0], abs_tol=1e-5)
-            assert abs(pos.relative_altitude_m) < 0.5
-            battery = await anext(d.telemetry.subscribe_battery())
-            assert battery.remaining_percent > 90
+    async with running_sim(flavour=flavour, speedup=SPEEDUP, trace=trace) as sim, connect(sim) as d:
+        assert int(await d.system.autopilot_type()) == (1 if flavour == "px4" else 2)
+        if flavour == "ardupilot":
+            await d.request_streams()  # streams are off until a client asks (notes 7.1)
+        await d.wait_healthy()
+        pos = await anext(d.telemetry.subscribe_position())
+        assert math.isclose(pos.latitude_deg, HOME[0], abs_tol=1e-5)
+        assert abs(pos.relative_altitude_m) < 0.5
+        battery = await anext(d.telemetry.subscribe_battery())
+        assert battery.remaining_percent > 90
 
-            if flavour == "px4":  # warn only, so the breach is recorded and the flight goes on
-                await d.param.set_param_int("GF_ACTION", 1)
-                assert await d.param.get_param_int("GF_ACTION") == 1
-            mission = ten_item_mission(flavour)
-            await d.mission_raw.upload_mission(mission)
-            await d.mission_raw.upload_geofence(fence_across_route())
-            downloaded = await d.mission_raw.download_mission()
-            fence = await d.mission_raw.download_geofence()
-            if flavour == "ardupilot":  # seq 0 comes back as the vehicle's real home
-                assert downloaded[0].command == 16 and abs(downloaded[0].x - mission[0].x) < 20
-                assert same_items(downloaded[1:], mission[1:])
-            else:
-                assert same_items(downloaded, mission)
-            assert same_items(fence, fence_across_route())
+        if flavour == "px4":  # warn only, so the breach is recorded and the flight goes on
+            await d.param.set_param_int("GF_ACTION", 1)
+            assert await d.param.get_param_int("GF_ACTION") == 1
+        mission = ten_item_mission(flavour)
+        await d.mission_raw.upload_mission(mission)
+        await d.mission_raw.upload_geofence(fence_across_route())
+        downloaded = await d.mission_raw.download_mission()
+        fence = await d.mission_raw.download_geofence()
+        if flavour == "ardupilot":  # seq 0 comes back as the vehicle's real home
+            assert downloaded[0].command == 16 and abs(downloaded[0].x - mission[0].x) < 20
+            assert same_items(downloaded[1:], mission[1:])
+        else:
+            assert same_items(downloaded, mission)
+        assert same_items(fence, fence_across_route())
 
-            t_flight = time.monotonic()
-            await d.action.arm()
-            if flavour == "ardupilot":  # arm -> GUIDED takeoff -> start (notes 7.2)
-                await d.action.set_takeoff_altitude(10.0)
-                await d.action.takeoff()
-                await d.wait_altitude(8.0, 15)
-            progress = asyncio.create_task(collect_progress(d, len(mission), 30))
-            await asyncio.sleep(0.05)
-            await d.mission_raw.start_mission()
-            seen = await progress
-            first = 1 if flavour == "ardupilot" else 0
-            assert seen[0] <= first + 1 and seen[-1] == len(mission)
-            assert seen == sorted(seen)
-            assert len(seen) >= len(mission) - first - 2  # item by item (DO items may merge)
-            await d.action.return_to_launch()
-            await d.wait_disarmed(30)
-            flight_wall = time.monotonic() - t_flight
+        t_flight = time.monotonic()
+        await d.action.arm()
+        if flavour == "ardupilot":  # arm -> GUIDED takeoff -> start (notes 7.2)
+            await d.action.set_takeoff_altitude(10.0)
+            await d.action.takeoff()
+            await d.wait_altitude(8.0, 15)
+        progress = asyncio.create_task(collect_progress(d, len(mission), 30))
+        await asyncio.sleep(0.05)
+        await d.mission_raw.start_mission()
+        seen = await progress
+        first = 1 if flavour == "ardupilot" else 0
+        assert seen[0] <= first + 1 and seen[-1] == len(mission)
+        assert seen == sorted(seen)
+        assert len(seen) >= len(mission) - first - 2  # item by item (DO items may merge)
+        await d.action.return_to_launch()
+        await d.wait_disarmed(30)
+        flight_wall = time.monotonic() - t_flight
     print(f"{flavour}: mission + RTL flown in {flight_wall:.1f} s wall at {SPEEDUP}x")
     assert flight_wall < 12.0
 
@@ -128,40 +127,39 @@ async def test_in_flight_reupload_takes_effect_like_the_autopilot(flavour, tmp_p
     new_pts = [(0, 60), (40, 60), (80, 60), (120, 60)]
     args = ("--ekf-delay", "0.5")
     async with running_sim(flavour=flavour, speedup=SPEEDUP, trace=tmp_path / "t.jsonl",
-                           extra_args=args) as sim:
-        async with connect(sim) as d:
-            if flavour == "ardupilot":
-                await d.request_streams()
-            await d.wait_healthy()
-            first = 1 if flavour == "ardupilot" else 0
-            old = line(flavour, [(0, 0)] + old_pts[1:])
-            if flavour == "ardupilot":
-                old[1] = item(1, command=22, alt=20.0, current=1)
-            await d.mission_raw.upload_mission(old)
-            await d.action.arm()
-            if flavour == "ardupilot":
-                await d.action.set_takeoff_altitude(10.0)
-                await d.action.takeoff()
-                await d.wait_altitude(8.0, 15)
-            await d.mission_raw.start_mission()
+                           extra_args=args) as sim, connect(sim) as d:
+        if flavour == "ardupilot":
+            await d.request_streams()
+        await d.wait_healthy()
+        first = 1 if flavour == "ardupilot" else 0
+        old = line(flavour, [(0, 0), *old_pts[1:]])
+        if flavour == "ardupilot":
+            old[1] = item(1, command=22, alt=20.0, current=1)
+        await d.mission_raw.upload_mission(old)
+        await d.action.arm()
+        if flavour == "ardupilot":
+            await d.action.set_takeoff_altitude(10.0)
+            await d.action.takeoff()
+            await d.wait_altitude(8.0, 15)
+        await d.mission_raw.start_mission()
 
-            async def wait_current(seq):
-                async for prog in d.mission_raw.subscribe_mission_progress():
-                    if prog.current >= seq:
-                        return prog.current
+        async def wait_current(seq):
+            async for prog in d.mission_raw.subscribe_mission_progress():
+                if prog.current >= seq:
+                    return prog.current
 
-            await asyncio.wait_for(wait_current(first + 3), 20)  # flying towards (120, 0)
-            # the client marks where to resume: new item 2 (PX4 honours current=1)
-            new = line(flavour, new_pts, current=first + 2)
-            await d.mission_raw.upload_mission(new)
-            if flavour == "px4":
-                assert await asyncio.wait_for(wait_current(2), 5) == 2
-            else:
-                # ArduPilot keeps flying the old item, then goes on in the new list; the client
-                # must set the current item itself
-                await asyncio.wait_for(wait_current(first + 4), 20)
-                await d.mission_raw.set_current_mission_item(first + 2)
-            await asyncio.wait_for(wait_current(len(new)), 30)
+        await asyncio.wait_for(wait_current(first + 3), 20)  # flying towards (120, 0)
+        # the client marks where to resume: new item 2 (PX4 honours current=1)
+        new = line(flavour, new_pts, current=first + 2)
+        await d.mission_raw.upload_mission(new)
+        if flavour == "px4":
+            assert await asyncio.wait_for(wait_current(2), 5) == 2
+        else:
+            # ArduPilot keeps flying the old item, then goes on in the new list; the client
+            # must set the current item itself
+            await asyncio.wait_for(wait_current(first + 4), 20)
+            await d.mission_raw.set_current_mission_item(first + 2)
+        await asyncio.wait_for(wait_current(len(new)), 30)
 
     events = sim.events()
     i_upload = max(i for i, e in enumerate(events) if e["ev"] == "upload")

@@ -14,7 +14,12 @@ from hypothesis import strategies as st
 from sitl_scripts.sim import missions as M
 from sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
 from sitl_scripts.sim.flavour import (
-    ACCEPTED, ArduPilotFlavour, INT32, PX4Flavour, REAL32, make_flavour,
+    ACCEPTED,
+    INT32,
+    REAL32,
+    ArduPilotFlavour,
+    PX4Flavour,
+    make_flavour,
 )
 from sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
 from sitl_scripts.sim.trace import Trace, read_trace
@@ -28,7 +33,7 @@ def local_item(v: Vehicle, seq: int, east: float, north: float, alt: float = 20.
                command: int = M.NAV_WAYPOINT, frame: int = M.FRAME_GLOBAL_REL_INT,
                mission_type: int = M.MISSION, **kw) -> M.MissionItem:
     lat, lon = to_global(HOME[0], HOME[1], east, north)
-    return M.MissionItem(seq, frame, command, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)),
+    return M.MissionItem(seq, frame, command, x=round(lat * 1e7), y=round(lon * 1e7),
                          z=alt, mission_type=mission_type, **kw)
 
 
