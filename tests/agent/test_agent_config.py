@@ -119,3 +119,16 @@ def test_overrides() -> None:
         apply_overrides(base, mqtt_port=99999)
     with pytest.raises(ConfigError, match="--vehicle-id"):
         apply_overrides(base, vehicle_id="a b")
+
+
+def test_tls_context_from_config() -> None:
+    import ssl
+
+    from agent.config import TlsConfig
+    from agent.mqtt import tls_context
+
+    assert tls_context(TlsConfig()) is None
+    verified = tls_context(TlsConfig(enabled=True))
+    assert verified is not None and verified.verify_mode == ssl.CERT_REQUIRED and verified.check_hostname
+    insecure = tls_context(TlsConfig(enabled=True, insecure=True))
+    assert insecure is not None and insecure.verify_mode == ssl.CERT_NONE

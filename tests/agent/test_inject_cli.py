@@ -89,7 +89,7 @@ async def test_inject_waits_for_the_reply(mqtt_broker: tuple[str, int]) -> None:
         code, out, _ = await inject(port, "--type", "set_priority", "--priorities", '{"T1": 3}')
         assert code == 0 and out == ""  # without --wait: publish and go
 
-        code, out, err = await inject(port, "--type", "remove_target", "--target-id", "T404",
+        code, out, _ = await inject(port, "--type", "remove_target", "--target-id", "T404",
                                       "--wait", "10")
         assert code == 1
         assert json.loads(out)["reason"] == "unknown target T404"
