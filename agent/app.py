@@ -41,6 +41,7 @@ from agent.vehicle import (
 )
 from modules.domain import Domain
 from modules.geodesy import LocalFrame
+from modules.mavlink_commands import NAVIGATION
 from modules.mission import MissionSpec, Point
 from modules.mission_schema import MissionError, mission_to_dict, parse_mission
 from modules.path_planning import FreeSpace
@@ -508,13 +509,19 @@ class Agent:
         items = plan.flight.items
         attempts = max(1, self.config.agent.upload_retries)
         total = len(items) + vehicle.dialect.offset
+        # Resume at the first navigation item: a DO_ item made current is executed and left at
+        # once, so MISSION_CURRENT would never confirm it (and MAVSDK's set_current never returns).
+        resume = next((k for k, item in enumerate(items) if item.command in NAVIGATION), 0)
         last_error: Exception | None = None
         for attempt in range(1, attempts + 1):
             self.generation += 1
             count = self.mission_current_count
             try:
-                await vehicle.upload(items, plan.flight.fence, resume=0 if in_flight else None, in_flight=in_flight,
+                await vehicle.upload(items, plan.flight.fence, resume=resume if in_flight else None, in_flight=in_flight,
                                      wait_current=lambda seq, count=count: self._wait_current(seq, total, count))
+                if in_flight:
+                    # The skipped DO_CHANGE_SPEED, as a command.
+                    await vehicle.set_speed(plan.spec.cruise_speed_m_s)
             except (LinkError, CommandRejected) as exc:
                 last_error = exc
                 self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)

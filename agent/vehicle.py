@@ -276,6 +276,9 @@ class VehicleLink:
     async def return_home(self) -> None:
         await self._call("return_to_launch", self.action.return_to_launch())
 
+    async def set_speed(self, speed_m_s: float) -> None:
+        await self._call("set_current_speed", self.action.set_current_speed(speed_m_s))
+
     async def set_current(self, index: int) -> None:
         """Make our item ``index`` the current one (autopilot numbering handled here)."""
         await self._call("set_current_mission_item", self.mission.set_current_mission_item(index + self.dialect.offset))
