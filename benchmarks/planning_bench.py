@@ -97,7 +97,15 @@ def machine_info() -> list[str]:
     vers = ", ".join(f"{p} {version(p)}" for p in ("numpy", "shapely", "scipy", "ortools"))
     return [f"date: {dt.datetime.now().astimezone().isoformat(timespec='seconds')}",
             f"cpu: {cpu} ({os.cpu_count()} logical CPUs); {platform.system()} {platform.release()}",
-            f"python: {platform.python_version()} ({sys.executable}); {vers}"]
+            f"python: {platform.python_version()} ({sys.executable}); {vers}",
+            f"load average at start (1/5/15 min): {load()} - other processes share these CPUs"]
+
+
+def load() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "?"
 
 
 def indices(plan) -> tuple[list[int], dict[int, set[int]], int | None]:
@@ -311,7 +319,7 @@ def main() -> int:
             f"{fmt(max(allex, default=None), 4)}",
             f"  large vs OR-Tools GLS {ORTOOLS_LIMIT_S:g} s: gap median {fmt(med(gaps), 2)} %, max "
             f"{fmt(max(gaps, default=None), 2)} % (negative = ours shorter)",
-            f"benchmark wall time: {time.perf_counter() - started:.0f} s"]
+            f"benchmark wall time: {time.perf_counter() - started:.0f} s; load average at end: {load()}"]
     print("\n" + "\n".join(out))
     if args.json:
         args.json.write_text(json.dumps({"header": lines, "rows": rows, "peer_versions": peer_versions,
