@@ -1,0 +1,415 @@
+"""End-to-end harness: a real mosquitto, the simulated vehicle and the real agent process.
+
+    async with flight(tmp_path, "px4", mission=MISSION) as f:
+        await f.wait_status(lambda s: "T1" in done(s), timeout=30)
+        reply = await f.send({"type": "add_target", "target": {...}})
+        await f.wait_finished()
+    trace = f.trace            # the vehicle's ground truth, complete once the block has exited
+    f.statuses, f.plans, f.replies, f.errors   # everything the agent published
+
+The agent runs as ``python -m agent.cli run ...`` with its stdout/stderr in ``agent.log`` in the
+test's directory; ``f.log_tail()`` gives its end (the e2e conftest prints it when a test fails).
+The observer is a plain aiomqtt client on ``umca/uav1/#`` that reconnects by itself, so it
+survives a broker restart. Nothing here is mocked.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import signal
+import sys
+import time
+import uuid
+from collections.abc import AsyncIterator, Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import aiomqtt
+from shapely.geometry import Point as ShapelyPoint
+from shapely.geometry import Polygon
+
+from modules.geodesy import LocalFrame
+from modules.mission import GeoPoint
+from sitl_scripts.broker import MosquittoBroker
+from sitl_scripts.sim.harness import REPO_ROOT, SimHandle, running_sim
+from sitl_scripts.sim.trace import read_trace
+
+VID = "uav1"
+PREFIX = f"umca/{VID}"
+ORIGIN = {"lat": 47.397742, "lon": 8.545594, "alt": 488.0}  # the simulator's default home
+SPEEDUP = 20.0
+FRAME = LocalFrame(GeoPoint(ORIGIN["lat"], ORIGIN["lon"], ORIGIN["alt"]))
+
+# Test-friendly agent configuration: status 4 Hz (events are triggered from it at 20x speed-up),
+# quick MQTT reconnects (the broker-restart test), a short keepalive.
+AGENT_CONFIG = """\
+vehicle:
+  connect_timeout_s: 30
+mqtt:
+  keepalive_s: 5
+  reconnect_min_s: 0.2
+  reconnect_max_s: 1.0
+agent:
+  status_interval_s: 0.25
+  log_level: INFO
+"""
+
+
+class AgentDied(AssertionError):
+    pass
+
+
+# --- small helpers on payloads and traces --------------------------------------------------------
+
+def progress(status: dict[str, Any]) -> dict[str, Any]:
+    return status.get("progress") or {}
+
+
+def done(status: dict[str, Any]) -> list[str]:
+    return list(progress(status).get("done") or [])
+
+
+def local(e: dict[str, Any]) -> tuple[float, float]:
+    """A trace event's true position in the mission frame (from lat/lon, not the sim's x/y)."""
+    return FRAME.to_local(e["lat"], e["lon"])
+
+
+def track(trace: list[dict[str, Any]], airborne_only: bool = True) -> list[dict[str, Any]]:
+    return [e for e in trace if e["ev"] == "track" and (not airborne_only or e.get("alt", 0) > 1.0)]
+
+
+def of(trace: list[dict[str, Any]], ev: str) -> list[dict[str, Any]]:
+    return [e for e in trace if e["ev"] == ev]
+
+
+def track_points_inside(trace: list[dict[str, Any]], polygon: Iterable[Iterable[float]],
+                        buffer_m: float = 0.0) -> list[tuple[float, tuple[float, float]]]:
+    """Every track sample (time, local xy) inside ``polygon`` (grown by ``buffer_m``)."""
+    zone = Polygon([tuple(p) for p in polygon]).buffer(buffer_m)
+    hits = []
+    for e in trace:
+        if e["ev"] != "track":
+            continue
+        xy = local(e)
+        if zone.contains(ShapelyPoint(xy)):
+            hits.append((e["t"], xy))
+    return hits
+
+
+def services_near(trace: list[dict[str, Any]], at: tuple[float, float], radius_m: float = 5.0,
+                  kinds: tuple[str, ...] = ("photo", "video", "drop", "roi")) -> list[dict[str, Any]]:
+    """Task events (photo, video start, drop, ROI set on ``at``) taken within ``radius_m`` of ``at``.
+
+    ``roi`` events carry the region of interest, not the vehicle's position: they count when the
+    ROI is ``at`` and the vehicle (its last position in the trace) is within ``radius_m``.
+    """
+    out = []
+    here: tuple[float, float] | None = None
+    for e in trace:
+        if "lat" in e:
+            here = local(e)
+        if e["ev"] not in kinds:
+            continue
+        if e["ev"] == "video" and e.get("state") != "start":
+            continue
+        if e["ev"] == "roi":
+            if not e.get("roi") or here is None or math.dist(FRAME.to_local(e["roi"][0], e["roi"][1]), at) > 1.0:
+                continue
+            if math.dist(here, at) <= radius_m:
+                out.append({**e, "vehicle_xy": here})
+            continue
+        if math.dist(local(e), at) <= radius_m:
+            out.append(e)
+    return out
+
+
+# --- the MQTT observer ---------------------------------------------------------------------------
+
+class Observer:
+    """Records every message under ``umca/uav1/#``; publishes events; reconnects by itself."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.host, self.port = host, port
+        self.replies: dict[str, dict[str, Any]] = {}
+        self.errors: list[dict[str, Any]] = []
+        self.statuses: list[dict[str, Any]] = []
+        self.plans: list[dict[str, Any]] = []
+        self.connects = 0
+        self._client: aiomqtt.Client | None = None
+        self._connected = asyncio.Event()
+        self._changed = asyncio.Condition()
+        self._task: asyncio.Task[None] | None = None
+
+    async def start(self) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._run())
+        async with asyncio.timeout(10):
+            await self._connected.wait()
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+
+    async def _run(self) -> None:
+        while True:
+            try:
+                async with aiomqtt.Client(self.host, port=self.port, identifier=f"e2e-{uuid.uuid4().hex[:8]}",
+                                          keepalive=5) as client:
+                    await client.subscribe(f"{PREFIX}/#", qos=1)
+                    self._client = client
+                    self.connects += 1
+                    self._connected.set()
+                    async for message in client.messages:
+                        await self._record(str(message.topic), bytes(message.payload))  # type: ignore[arg-type]
+            except aiomqtt.MqttError:
+                pass
+            finally:
+                self._client = None
+                self._connected.clear()
+            await asyncio.sleep(0.2)
+
+    async def _record(self, topic: str, payload: bytes) -> None:
+        try:
+            data = json.loads(payload)
+        except ValueError:
+            return  # our own broken test payloads on .../events
+        data["_wall"] = time.monotonic()
+        suffix = topic[len(PREFIX) + 1:]
+        if suffix == "events/reply":
+            self.replies[data.get("id")] = data
+        elif suffix == "errors":
+            self.errors.append(data)
+        elif suffix == "status":
+            self.statuses.append(data)
+        elif suffix == "plan":
+            self.plans.append(data)
+        async with self._changed:
+            self._changed.notify_all()
+
+    async def wait_for(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+        try:
+            async with asyncio.timeout(timeout), self._changed:
+                while not (value := predicate()):
+                    await self._changed.wait()
+                return value
+        except TimeoutError:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}") from None
+
+    async def publish(self, payload: bytes, timeout: float = 10.0) -> None:
+        async with asyncio.timeout(timeout):
+            while True:
+                await self._connected.wait()
+                client = self._client
+                if client is None:
+                    continue
+                try:
+                    await client.publish(f"{PREFIX}/events", payload, qos=1)
+                    return
+                except aiomqtt.MqttError:
+                    await asyncio.sleep(0.1)
+
+
+# --- the flight ----------------------------------------------------------------------------------
+
+@dataclass
+class Flight:
+    directory: Path
+    flavour: str
+    broker: MosquittoBroker
+    sim: SimHandle
+    observer: Observer
+    mission_file: Path | None
+    state_dir: Path
+    config_file: Path
+    log_file: Path
+    agent: asyncio.subprocess.Process | None = None
+    agent_exits: list[int] = field(default_factory=list)
+    trace: list[dict[str, Any]] = field(default_factory=list)
+    _seq: int = 0
+
+    # agent process ------------------------------------------------------------------------------
+
+    async def start_agent(self, *, with_mission: bool = True) -> None:
+        args = [sys.executable, "-m", "agent.cli", "run", "--config", str(self.config_file),
+                "--vehicle-url", self.sim.connection_url, "--vehicle-id", VID,
+                "--mqtt-host", self.broker.host, "--mqtt-port", str(self.broker.port),
+                "--state-dir", str(self.state_dir)]
+        if with_mission and self.mission_file is not None:
+            args += ["--mission", str(self.mission_file)]
+        with self.log_file.open("a") as log:
+            log.write(f"===== e2e: starting agent: {' '.join(args[1:])}\n")
+            log.flush()
+            self.agent = await asyncio.create_subprocess_exec(
+                *args, cwd=str(REPO_ROOT), stdin=asyncio.subprocess.DEVNULL, stdout=log,
+                stderr=asyncio.subprocess.STDOUT)
+
+    async def stop_agent(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
+        """Signal the agent and wait for its exit code (killed after ``timeout``)."""
+        proc, self.agent = self.agent, None
+        if proc is None:
+            return 0
+        if proc.returncode is None:
+            proc.send_signal(sig)
+            try:
+                async with asyncio.timeout(timeout):
+                    await proc.wait()
+            except TimeoutError:
+                proc.kill()
+                await proc.wait()
+        code = proc.returncode
+        assert code is not None
+        self.agent_exits.append(code)
+        with self.log_file.open("a") as log:
+            log.write(f"===== e2e: agent exited with {code} after signal {sig}\n")
+        return code
+
+    def check_agent_alive(self) -> None:
+        if self.agent is not None and self.agent.returncode is not None:
+            raise AgentDied(f"the agent exited with code {self.agent.returncode}:\n{self.log_tail()}")
+
+    def log_tail(self, lines: int = 60) -> str:
+        try:
+            text = self.log_file.read_text(errors="replace").splitlines()
+        except OSError:
+            return "(no agent log)"
+        text = [line for line in text if "|Debug]" not in line]  # MAVSDK's chatter
+        return "\n".join(text[-lines:])
+
+    def log_text(self) -> str:
+        return self.log_file.read_text(errors="replace") if self.log_file.exists() else ""
+
+    # MQTT ---------------------------------------------------------------------------------------
+
+    @property
+    def replies(self) -> dict[str, dict[str, Any]]:
+        return self.observer.replies
+
+    @property
+    def statuses(self) -> list[dict[str, Any]]:
+        return self.observer.statuses
+
+    @property
+    def plans(self) -> list[dict[str, Any]]:
+        return self.observer.plans
+
+    @property
+    def errors(self) -> list[dict[str, Any]]:
+        return self.observer.errors
+
+    def new_id(self, kind: str = "ev") -> str:
+        self._seq += 1
+        return f"e2e-{kind}-{self._seq}-{uuid.uuid4().hex[:6]}"
+
+    async def send(self, event: dict[str, Any], timeout: float = 20.0) -> dict[str, Any]:
+        """Publish an event (``v`` and a fresh ``id`` added unless given) and return its reply."""
+        event = {"v": 1, **event}
+        event.setdefault("id", self.new_id(event.get("type", "ev")))
+        await self.send_raw(json.dumps(event).encode())
+        return await self.reply(event["id"], timeout)
+
+    async def send_raw(self, payload: bytes) -> None:
+        self.check_agent_alive()
+        await self.observer.publish(payload)
+
+    async def reply(self, event_id: str, timeout: float = 20.0) -> dict[str, Any]:
+        return await self._wait(lambda: self.replies.get(event_id), timeout, f"the reply to {event_id}")
+
+    async def _wait(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
+        def check() -> Any:
+            self.check_agent_alive()
+            return predicate()
+        # The condition is notified on every message (status at 4 Hz), so agent death is noticed.
+        return await self.observer.wait_for(check, timeout, what)
+
+    def status(self) -> dict[str, Any]:
+        """The latest online status (empty before the first)."""
+        for s in reversed(self.statuses):
+            if s.get("state") == "online":
+                return s
+        return {}
+
+    async def wait_status(self, predicate: Callable[[dict[str, Any]], Any], timeout: float = 30.0,
+                          what: str = "a status") -> dict[str, Any]:
+        """The first status published from now on for which ``predicate`` holds."""
+        start = len(self.statuses)
+
+        def check() -> dict[str, Any] | None:
+            for s in self.statuses[start:]:
+                if s.get("state") == "online" and predicate(s):
+                    return s
+            return None
+        return await self._wait(check, timeout, what)
+
+    async def wait_done(self, stop_id: str, timeout: float = 40.0) -> dict[str, Any]:
+        return await self.wait_status(lambda s: stop_id in done(s), timeout, f"stop {stop_id} done")
+
+    async def wait_airborne(self, timeout: float = 40.0) -> dict[str, Any]:
+        """Airborne above 10 m with a plan published (ArduPilot: after its GUIDED take-off)."""
+        return await self.wait_status(lambda s: progress(s).get("phase") == "airborne" and self.plans
+                                      and (s.get("position") or {}).get("rel_alt_m", 0) > 10,
+                                      timeout, "airborne above 10 m with a plan")
+
+    async def wait_finished(self, timeout: float = 90.0) -> dict[str, Any]:
+        """Mission finished (status phase) and the vehicle disarmed on the ground."""
+        await self.wait_status(lambda s: progress(s).get("phase") == "finished", timeout, "phase finished")
+        return await self.wait_status(lambda s: s.get("armed") is False
+                                      and (s.get("position") or {}).get("rel_alt_m", 99) < 1.0,
+                                      30, "disarmed on the ground")
+
+    def current_plan(self) -> dict[str, Any]:
+        return self.plans[-1]["plan"] if self.plans else {}
+
+    def position(self) -> tuple[float, float]:
+        p = self.status().get("position") or {}
+        return (p["x_m"], p["y_m"])
+
+    def live_trace(self, ev: str | None = None) -> list[dict[str, Any]]:
+        """The trace so far (the vehicle flushes it about once a wall second)."""
+        return self.sim.events(ev)
+
+
+def write_mission(directory: Path, mission: dict[str, Any]) -> Path:
+    path = directory / "mission.json"
+    path.write_text(json.dumps(mission, indent=1))
+    return path
+
+
+@contextlib.asynccontextmanager
+async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None = None, *,
+                 start_agent: bool = True, with_mission: bool = True, speedup: float = SPEEDUP,
+                 registry: list[Flight] | None = None, sim_args: tuple[str, ...] = ()) -> AsyncIterator[Flight]:
+    """mosquitto + the simulated vehicle + the agent (``--mission`` if given); SIGTERM at the end.
+
+    After the block: ``f.trace`` holds the complete trace, ``f.agent_exits`` the exit codes.
+    """
+    directory.mkdir(parents=True, exist_ok=True)
+    config = directory / "agent.yaml"
+    config.write_text(AGENT_CONFIG)
+    mission_file = write_mission(directory, mission) if mission is not None else None
+    broker = MosquittoBroker()
+    await broker.start()
+    try:
+        async with running_sim(flavour=flavour, speedup=speedup, trace=directory / "trace.jsonl",
+                               extra_args=sim_args) as sim:
+            observer = Observer(broker.host, broker.port)
+            await observer.start()
+            f = Flight(directory, flavour, broker, sim, observer, mission_file, directory / "state", config,
+                       directory / "agent.log")
+            if registry is not None:
+                registry.append(f)
+            try:
+                if start_agent:
+                    await f.start_agent(with_mission=with_mission)
+                yield f
+            finally:
+                await f.stop_agent()
+                await observer.stop()
+        f.trace = read_trace(str(directory / "trace.jsonl"))
+    finally:
+        await broker.stop()
+        broker.cleanup()
