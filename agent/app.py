@@ -145,6 +145,8 @@ class Agent:
         self._vehicle_ready = asyncio.Event()
         self._inbox: asyncio.Queue[bytes] = asyncio.Queue(64)
         self._last_replan_t = -math.inf
+        self._withheld_fence: set[str] = set()
+        self.paused = False
         self.last_decision = ""
 
     # -- lifecycle ---------------------------------------------------------------------------------
@@ -378,7 +380,9 @@ class Agent:
             return
         if isinstance(event, ev.Pause):
             await vehicle.hold()
+            self.paused = True
         elif isinstance(event, ev.Resume):
+            self.paused = False
             if self.world is not None and self.phase == "airborne" and not self.estimator.in_air:
                 await self._replan(self.world, reason="resume", event_id=event.id, event_type=event.type,
                                    received=self._now(), geometry_changed=False)
@@ -513,15 +517,22 @@ class Agent:
         # once, so MISSION_CURRENT would never confirm it (and MAVSDK's set_current never returns).
         resume = next((k for k, item in enumerate(items) if item.command in NAVIGATION), 0)
         last_error: Exception | None = None
+        # A zone the vehicle is inside stays out of the geofence until it has left: the autopilot's
+        # breach action (hold) would otherwise pin it inside, fighting the way out.
+        escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
+        fence = tuple(i for i in plan.flight.fence if i.tag.partition(":")[2] not in escaping)
         for attempt in range(1, attempts + 1):
             self.generation += 1
             count = self.mission_current_count
             try:
-                await vehicle.upload(items, plan.flight.fence, resume=resume if in_flight else None, in_flight=in_flight,
+                await vehicle.upload(items, fence, resume=resume if in_flight else None, in_flight=in_flight,
                                      wait_current=lambda seq, count=count: self._wait_current(seq, total, count))
                 if in_flight:
                     # The skipped DO_CHANGE_SPEED, as a command.
                     await vehicle.set_speed(plan.spec.cruise_speed_m_s)
+                    if not self.paused and self.estimator.mode != "mission":
+                        # PX4 holds after a fence breach or a failsafe; a new safe plan is flown.
+                        await vehicle.resume()
             except (LinkError, CommandRejected) as exc:
                 last_error = exc
                 self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
@@ -530,7 +541,8 @@ class Agent:
             self.items = items
             self.confirmed_generation = self.generation
             self._confirmed_count = self.mission_current_count
-            self.supervisor = TaskSupervisor()
+            self.supervisor = TaskSupervisor(stalls=self.supervisor.stalls)
+            self._withheld_fence = escaping & {i.tag.partition(":")[2] for i in plan.flight.fence}
             return
         if self.items and not vehicle.dialect.atomic_upload and self.plan is not None:
             # ArduPilot may now hold a torn mission: put the previous one back.
@@ -656,6 +668,8 @@ class Agent:
         situation = self._assess(self.world.spec)
         if situation is None:
             return
+        if self._withheld_fence and not situation.has(Finding.INSIDE_ZONE) and self._clear_of(self._withheld_fence, state):
+            await self._restore_fence()
         index = self.supervisor.current_index
         expected = 60.0
         if index is not None and 0 <= index < len(self.items):
@@ -683,6 +697,23 @@ class Agent:
             await self._return_home(decision.reason)
         elif decision.action is Action.HOLD and self.vehicle is not None:
             await self.vehicle.hold()
+
+    def _clear_of(self, zone_ids: set[str], state: VehicleState) -> bool:
+        if state.position is None or self.world is None:
+            return False
+        import shapely
+        p = shapely.Point(state.position)
+        return all(shapely.Polygon(z.polygon).distance(p) > self.world.spec.safety_margin_m
+                   for z in self.world.spec.no_fly_zones if z.id in zone_ids)
+
+    async def _restore_fence(self) -> None:
+        """The vehicle has left the zones it was caught in: now the geofence may guard them too."""
+        async with self._plan_lock:
+            if self.plan is None or self.vehicle is None:
+                return
+            await self.vehicle.upload_fence(self.plan.flight.fence)
+            self.log.info("fence: %s added back now that the vehicle is clear", ", ".join(sorted(self._withheld_fence)))
+            self._withheld_fence = set()
 
     # -- status ------------------------------------------------------------------------------------
 

@@ -291,12 +291,7 @@ class VehicleLink:
         if self.home is None:
             raise LinkError("upload: the vehicle has not reported a home position yet")
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
-        fence_wire = self.dialect.fence_to_wire(fence)
-        if fence_wire:
-            await self._call("upload_geofence", self.mission.upload_geofence(fence_wire))
-        elif self._fence_uploaded is not False:
-            await self._clear_fence()
-        self._fence_uploaded = bool(fence_wire)
+        await self.upload_fence(fence)
         await self._call("upload_mission", self.mission.upload_mission(wire))
         if not self.dialect.atomic_upload:
             await self._verify(wire)
@@ -316,6 +311,15 @@ class VehicleLink:
                             await wait_current(target_seq)
                     except TimeoutError:
                         raise LinkTimeout(f"upload: MISSION_CURRENT never reported item {target_seq}") from None
+
+    async def upload_fence(self, fence: Sequence[MissionItem]) -> None:
+        """Replace the vehicle's geofence (exclusion polygons); an empty fence clears it."""
+        fence_wire = self.dialect.fence_to_wire(fence)
+        if fence_wire:
+            await self._call("upload_geofence", self.mission.upload_geofence(fence_wire))
+        elif self._fence_uploaded is not False:
+            await self._clear_fence()
+        self._fence_uploaded = bool(fence_wire)
 
     async def _clear_fence(self) -> None:
         """MAVSDK will not upload an empty list: clear the fence plan with MISSION_CLEAR_ALL.

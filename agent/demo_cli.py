@@ -1,0 +1,386 @@
+"""``umca demo``: the whole system on one machine, with nothing else installed.
+
+Starts an MQTT broker (embedded amqtt, unless ``--mqtt-host`` names one), the built-in simulated
+vehicle at speed-up, and the real agent (``umca run``, a separate process as on a companion
+computer); then plays the operator: during the flight it injects a new target, a no-fly zone
+across the route ahead and a priority change, showing live status lines. It ends with a report
+(``report.md`` and ``report.png``: planned routes, the track the vehicle really flew, the zones)
+and exits 0 only if the mission completed and no zone was entered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import math
+import os
+import signal
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+DEFAULT_MISSION = "dynamic.yaml"
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--mission", help="mission file (default: the packaged config/missions/dynamic.yaml)")
+    parser.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="simulated autopilot (default px4)")
+    parser.add_argument("--speedup", type=float, default=20.0, help="simulation speed-up (default 20)")
+    parser.add_argument("--out", default="out/demo", metavar="DIR", help="where the report goes (default out/demo)")
+    parser.add_argument("--mqtt-host", help="use this broker instead of starting an embedded one")
+    parser.add_argument("--mqtt-port", type=int, default=1883, help="port of --mqtt-host (default 1883)")
+    parser.add_argument("--seed", type=int, default=1, help="simulator seed (wind gusts, GPS noise)")
+    parser.add_argument("--wind", default="3,270", help="steady wind SPEED_M_S,FROM_DEG for the simulator (default 3,270)")
+    parser.add_argument("--gps-noise", type=float, default=0.5, help="GPS noise sigma in metres (default 0.5)")
+    parser.add_argument("--timeout", type=float, default=240.0, help="give up after this many wall seconds (default 240)")
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.speedup <= 0 or args.speedup > 100:
+        print("umca demo: --speedup must be in (0, 100]", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(_demo(args))
+    except DemoError as exc:
+        print(f"umca demo: {exc}", file=sys.stderr)
+        return 1
+
+
+class DemoError(RuntimeError):
+    pass
+
+
+@dataclass
+class Observer:
+    """What the operator sees on MQTT."""
+
+    status: dict[str, Any] = field(default_factory=dict)
+    plans: list[dict[str, Any]] = field(default_factory=list)
+    replies: dict[str, dict[str, Any]] = field(default_factory=dict)
+    errors: list[dict[str, Any]] = field(default_factory=list)
+    sent_at: dict[str, float] = field(default_factory=dict)
+    reply_at: dict[str, float] = field(default_factory=dict)
+    changed: asyncio.Event = field(default_factory=asyncio.Event)
+
+    def progress(self) -> dict[str, Any]:
+        return self.status.get("progress") or {}
+
+
+async def _demo(args: argparse.Namespace) -> int:
+    from agent.mission_io import load_mission
+    from modules.mission_schema import MissionError
+
+    mission_path = Path(args.mission) if args.mission else _packaged_mission()
+    try:
+        spec = load_mission(mission_path)
+    except MissionError as exc:
+        raise DemoError(str(exc)) from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    async with contextlib.AsyncExitStack() as stack:
+        host, port = await _broker(stack, args)
+        sim = await _simulator(stack, args, spec, out)
+        agent = await _agent(stack, args, mission_path, sim.connection_url, host, port, out)
+        observer = Observer()
+        async with asyncio.TaskGroup() as tg:
+            client = await stack.enter_async_context(_mqtt_client(host, port))
+            watcher = tg.create_task(_watch(client, observer))
+            script = _Script(spec)
+            try:
+                completed = await _operate(client, observer, script, agent, args)
+            finally:
+                watcher.cancel()
+        await _stop_agent(agent)
+    # The simulator has stopped and flushed its trace: judge the flight from it, not from the agent.
+    return _report(out, script.mission_now(), observer, sim.trace, completed)
+
+
+def _packaged_mission() -> Path:
+    from importlib import resources
+    return Path(str(resources.files("config").joinpath("missions", DEFAULT_MISSION)))
+
+
+async def _broker(stack: contextlib.AsyncExitStack, args: argparse.Namespace) -> tuple[str, int]:
+    if args.mqtt_host:
+        return args.mqtt_host, args.mqtt_port
+    from sitl_scripts.broker import embedded_broker
+    host, port = await stack.enter_async_context(embedded_broker())
+    print(f"broker   embedded MQTT broker on {host}:{port}")
+    return host, port
+
+
+async def _simulator(stack: contextlib.AsyncExitStack, args: argparse.Namespace, spec, out: Path):  # type: ignore[no-untyped-def]
+    from sitl_scripts.sim.harness import running_sim
+    home = f"{spec.origin.lat_deg},{spec.origin.lon_deg},{spec.origin.alt_m}"
+    trace = out / "trace.jsonl"
+    trace.unlink(missing_ok=True)
+    extra = ("--home", home, "--wind", args.wind, "--gps-noise", str(args.gps_noise))
+    sim = await stack.enter_async_context(running_sim(flavour=args.flavour, speedup=args.speedup, trace=trace,
+                                                      seed=args.seed, extra_args=extra))
+    print(f"vehicle  simulated {args.flavour} vehicle at {args.speedup:g}x, MAVLink on {sim.connection_url}")
+    return sim
+
+
+async def _agent(stack: contextlib.AsyncExitStack, args: argparse.Namespace, mission: Path, url: str,
+                 host: str, port: int, out: Path) -> asyncio.subprocess.Process:
+    state = stack.enter_context(tempfile.TemporaryDirectory(prefix="umca-demo-"))
+    config = Path(state) / "agent.yaml"
+    config.write_text(json.dumps({
+        "vehicle": {"url": url, "id": "demo1", "connect_timeout_s": 30},
+        "mqtt": {"host": host, "port": port, "keepalive_s": 10},
+        "agent": {"state_dir": str(Path(state) / "state"), "status_interval_s": 0.5},
+    }))
+    log = (out / "agent.log").open("wb")
+    stack.callback(log.close)
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "agent.cli", "run", "--config", str(config), "--mission", str(mission),
+        stdout=log, stderr=asyncio.subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    print(f"agent    umca run (pid {proc.pid}), log in {out / 'agent.log'}")
+    stack.push_async_callback(_stop_agent, proc)
+    return proc
+
+
+async def _stop_agent(proc: asyncio.subprocess.Process) -> None:
+    if proc.returncode is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            await asyncio.wait_for(proc.wait(), 10)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+
+
+@contextlib.asynccontextmanager
+async def _mqtt_client(host: str, port: int):  # type: ignore[no-untyped-def]
+    import aiomqtt
+    async with aiomqtt.Client(host, port=port, identifier=f"umca-demo-operator-{os.getpid()}") as client:
+        await client.subscribe("umca/demo1/#", qos=1)
+        yield client
+
+
+async def _watch(client, observer: Observer) -> None:  # type: ignore[no-untyped-def]
+    async for message in client.messages:
+        try:
+            data = json.loads(message.payload)
+        except ValueError:
+            continue
+        topic = str(message.topic)
+        if topic.endswith("/status"):
+            observer.status = data
+        elif topic.endswith("/plan"):
+            observer.plans.append(data.get("plan", {}))
+        elif topic.endswith("/events/reply"):
+            observer.replies[data.get("id")] = data
+            observer.reply_at[data.get("id")] = time.monotonic()
+        elif topic.endswith("/errors"):
+            observer.errors.append(data)
+        observer.changed.set()
+
+
+async def _send(client, observer: Observer, event: dict[str, Any], timeout: float = 20.0) -> dict[str, Any]:  # type: ignore[no-untyped-def]
+    observer.sent_at[event["id"]] = time.monotonic()
+    await client.publish("umca/demo1/events", json.dumps(event), qos=1)
+    deadline = time.monotonic() + timeout
+    while event["id"] not in observer.replies:
+        if time.monotonic() > deadline:
+            raise DemoError(f"no reply to {event['type']} within {timeout:g} s (see agent.log)")
+        await _wait_change(observer, 0.5)
+    reply = observer.replies[event["id"]]
+    latency = (observer.reply_at[event["id"]] - observer.sent_at[event["id"]]) * 1e3
+    dropped = f", dropped {reply['dropped']}" if reply.get("dropped") else ""
+    print(f"operator {event['type']:<16} -> {reply['result']} in {latency:.0f} ms{dropped}"
+          + (f" ({reply['reason']})" if reply.get("reason") else ""))
+    return reply
+
+
+async def _wait_change(observer: Observer, timeout: float) -> None:
+    observer.changed.clear()
+    with contextlib.suppress(TimeoutError):
+        async with asyncio.timeout(timeout):
+            await observer.changed.wait()
+
+
+def _status_line(observer: Observer) -> str:
+    s = observer.status
+    p = observer.progress()
+    pos = s.get("position") or {}
+    battery = (s.get("battery") or {}).get("remaining")
+    where = f"({pos.get('x_m', 0):6.0f},{pos.get('y_m', 0):6.0f}) alt {pos.get('rel_alt_m', 0):4.0f} m" if pos else "no position"
+    done = ",".join(p.get("done", [])) or "-"
+    pending = ",".join(p.get("pending_targets", [])) or "-"
+    bat = f"{battery:.0%}" if isinstance(battery, float) else "?"
+    return (f"status   {p.get('phase', 'starting'):<9} {str(s.get('mode')):<17} {where}  battery {bat:>4}  "
+            f"item {p.get('current_item')}/{p.get('items')}  done {done}  pending {pending}")
+
+
+async def _operate(client, observer: Observer, script: _Script, agent: asyncio.subprocess.Process,  # type: ignore[no-untyped-def]
+                   args: argparse.Namespace) -> bool:
+    """Fly the mission as an operator would, injecting the three events of the paper's dynamic runs."""
+    deadline = time.monotonic() + args.timeout
+    last_line = 0.0
+    while time.monotonic() < deadline:
+        if agent.returncode is not None:
+            raise DemoError(f"the agent exited with code {agent.returncode} (see agent.log)")
+        await _wait_change(observer, 0.5)
+        if time.monotonic() - last_line >= 1.0 and observer.status:
+            print(_status_line(observer), flush=True)
+            last_line = time.monotonic()
+        progress = observer.progress()
+        if progress.get("phase") == "finished":
+            if (observer.status.get("armed") is False) or time.monotonic() > deadline - 5:
+                print(_status_line(observer))
+                return True
+            continue
+        event = script.next_event(observer)
+        if event is not None:
+            await _send(client, observer, event)
+    return False
+
+
+class _Script:
+    """The operator: a new target after the first stop, a zone across the route ahead after the
+    second, a priority change after the third."""
+
+    def __init__(self, spec) -> None:  # type: ignore[no-untyped-def]
+        self.spec = spec
+        self.step = 0
+        self.added_targets: list[dict[str, Any]] = []
+
+    def mission_now(self):  # type: ignore[no-untyped-def]
+        """The mission with the targets the operator added (for the report's map)."""
+        import dataclasses
+
+        from modules.mission_schema import parse_target
+        from modules.geodesy import LocalFrame
+        frame = LocalFrame(self.spec.origin)
+        extra = tuple(parse_target(t, "target", frame) for t in self.added_targets)
+        return dataclasses.replace(self.spec, targets=self.spec.targets + extra)
+
+    def next_event(self, observer: Observer) -> dict[str, Any] | None:
+        done = observer.progress().get("done", [])
+        phase = observer.progress().get("phase")
+        if phase != "airborne" or not observer.plans:
+            return None
+        plan = observer.plans[-1]
+        if self.step == 0 and len(done) >= 1:
+            self.step = 1
+            target = {"id": "T-new", "at": self._free_point(plan), "task": "photo", "priority": 0}
+            self.added_targets.append(target)
+            return {"v": 1, "id": "demo-new-target", "type": "add_target", "target": target}
+        if self.step == 1 and len(done) >= 2:
+            zone = self._zone_ahead(plan, observer)
+            if zone is None:
+                return None
+            self.step = 2
+            return {"v": 1, "id": "demo-no-fly-zone", "type": "add_no_fly_zone", "zone": zone}
+        if self.step == 2 and len(done) >= 3:
+            pending = observer.progress().get("pending_targets", [])
+            if not pending:
+                self.step = 3
+                return None
+            self.step = 3
+            return {"v": 1, "id": "demo-priority", "type": "set_priority", "priorities": {pending[-1]: 10}}
+        return None
+
+    def _free_point(self, plan: dict[str, Any]) -> list[float]:
+        """A target off the current route, clear of every keep-out: beside the longest leg ahead."""
+        import shapely
+        legs = plan.get("route", {}).get("legs", [])
+        keepouts = [shapely.Polygon(o.polygon).buffer(self.spec.safety_margin_m + 10) for o in self.spec.obstacles]
+        keepouts += [shapely.Polygon(z.polygon).buffer(self.spec.safety_margin_m + 10) for z in self.spec.no_fly_zones]
+        blocked = shapely.union_all(keepouts) if keepouts else shapely.Polygon()
+        for leg in sorted(legs, key=lambda g: -len(g.get("path", []))) + legs:
+            path = leg.get("path", [])
+            if len(path) < 2:
+                continue
+            (ax, ay), (bx, by) = path[0], path[-1]
+            mx, my = (ax + bx) / 2, (ay + by) / 2
+            dx, dy = bx - ax, by - ay
+            norm = max((dx * dx + dy * dy) ** 0.5, 1e-6)
+            for offset in (40, -40, 70, -70):
+                p = (mx - dy / norm * offset, my + dx / norm * offset)
+                if not blocked.contains(shapely.Point(p)):
+                    return [round(p[0], 1), round(p[1], 1)]
+        return [self.spec.home[0] + 30.0, self.spec.home[1] + 30.0]
+
+    def _zone_ahead(self, plan: dict[str, Any], observer: Observer) -> dict[str, Any] | None:
+        """A zone across the next leg the vehicle will fly (not the one it is on: fair warning)."""
+        from modules.scenarios import zone_across
+        import shapely
+        legs = [leg for leg in plan.get("route", {}).get("legs", []) if len(leg.get("path", [])) >= 2]
+        stops = {w.id: w.at for w in self.spec.waypoints} | {t.id: t.at for t in self.spec.targets}
+        pos = observer.status.get("position") or {}
+        vehicle = shapely.Point(pos.get("x_m", 0.0), pos.get("y_m", 0.0))
+        for leg in legs[1:]:
+            a, b = leg["path"][0], leg["path"][-1]
+            length = ((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) ** 0.5
+            if length < 60:
+                continue
+            zone = zone_across(self.spec, tuple(a), tuple(b), "Z-new", half_width_m=20.0, half_length_m=8.0)
+            poly = shapely.Polygon(zone.polygon).buffer(self.spec.safety_margin_m + 5)
+            if any(poly.contains(shapely.Point(p)) for p in stops.values()) or poly.contains(shapely.Point(self.spec.home)):
+                continue
+            if poly.distance(vehicle) < 60.0:  # across the route ahead, not on top of the vehicle
+                continue
+            return {"id": zone.id, "polygon": [[round(x, 1), round(y, 1)] for x, y in zone.polygon]}
+        return None
+
+
+def _report(out: Path, spec, observer: Observer, trace_path: Path | None, completed: bool) -> int:  # type: ignore[no-untyped-def]
+    import shapely
+
+    from agent.render import render_map
+    from modules.geodesy import LocalFrame
+    from modules.mission import NoFlyZone
+    from sitl_scripts.sim.trace import read_trace
+
+    events = read_trace(str(trace_path)) if trace_path and trace_path.exists() else []
+    frame = LocalFrame(spec.origin)
+    track = [frame.to_local(e["lat"], e["lon"]) for e in events if e["ev"] == "track" and e.get("alt", 0) > 0.5]
+    zones = [NoFlyZone(z.id, z.polygon) for z in spec.no_fly_zones]
+    for plan in observer.plans:
+        for z in plan.get("zones", []):
+            if z["id"] not in {q.id for q in zones}:
+                zones.append(NoFlyZone(z["id"], tuple(tuple(p) for p in z["polygon"])))
+    entered = sorted({z.id for z in zones for p in track if shapely.Polygon(z.polygon).contains(shapely.Point(p))})
+    breaches = [e for e in events if e["ev"] == "fence_breach"]
+    photos = [e for e in events if e["ev"] in ("photo", "video", "drop", "roi", "servo")]
+    complete = any(e["ev"] == "mission_complete" for e in events)
+    landed_home = any(e["ev"] == "landed" and math.hypot(*frame.to_local(e["lat"], e["lon"])) < 10 for e in events)
+    ok = completed and complete and not entered and not breaches
+
+    from modules.routing import Leg, Route
+    routes = []
+    for plan in observer.plans:
+        legs = tuple(Leg(leg["to"], tuple(tuple(p) for p in leg["path"]), 0.0) for leg in plan.get("route", {}).get("legs", []))
+        if legs:
+            routes.append(Route(legs[0].path[0], tuple(plan["route"]["order"]), legs, plan["route"]["length_m"], True))
+    extra = [(z.id, z.polygon) for z in zones if z.id not in {q.id for q in spec.no_fly_zones}]
+    if routes:
+        render_map(out / "report.png", spec, routes[-1], earlier_routes=routes[:-1], track=track,
+                   title=f"{spec.name}: {'COMPLETED' if ok else 'NOT COMPLETED'}", extra_zones=extra)
+    lines = [f"# UMCA demo: {spec.name}", "",
+             f"Result: **{'mission completed, no zone entered' if ok else 'FAILED'}**", "",
+             f"- mission complete in the vehicle's trace: {complete}; landed at home: {landed_home}",
+             f"- zones entered by the flown track: {', '.join(entered) or 'none'}; fence breaches: {len(breaches)}",
+             f"- plans published: {len(observer.plans)}; payload errors: {len(observer.errors)}",
+             f"- task actions in the trace: {len(photos)} ({', '.join(sorted({e['ev'] for e in photos}))})",
+             "", "## Operator events", "", "| event | result | reply latency (ms) | dropped | reason |", "|---|---|---|---|---|"]
+    for event_id, reply in observer.replies.items():
+        latency = (observer.reply_at[event_id] - observer.sent_at.get(event_id, observer.reply_at[event_id])) * 1e3
+        lines.append(f"| {event_id} | {reply['result']} | {latency:.0f} | {', '.join(reply.get('dropped', {}))} | "
+                     f"{reply.get('reason') or ''} |")
+    lines += ["", "## Plans", ""]
+    for k, plan in enumerate(observer.plans, start=1):
+        lines.append(f"{k}. {' '.join(plan.get('order', []))} — {plan.get('distance_m', 0):.0f} m, "
+                     f"{plan.get('items', 0)} items")
+    lines += ["", "![map](report.png)", ""]
+    (out / "report.md").write_text("\n".join(lines))
+    print(f"report   {out / 'report.md'}, {out / 'report.png'}")
+    print(f"result   {'OK: mission completed, no zone entered' if ok else 'FAILED'}")
+    return 0 if ok else 1
