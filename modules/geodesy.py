@@ -14,6 +14,8 @@ import pymap3d
 
 from modules.mission import GeoPoint, Point
 
+EARTH_RADIUS_M = 6_371_000.0  # only seeds the height estimate; the correction makes it exact
+
 
 @dataclass(frozen=True, slots=True)
 class LocalFrame:
@@ -36,21 +38,22 @@ class LocalFrame:
         """``(N, 2)`` array of ``[lat_deg, lon_deg]`` for ``N`` local points; inverse of :meth:`to_local`.
 
         A local point is the east/north of a position at the origin's height, not on the tangent
-        plane (which rises d^2/2R above it); a plain ``enu2geodetic(x, y, 0)`` would come back
-        from :meth:`to_local` short by about d^3/2R^2 (1 mm at 4 km, 10 cm at 20 km). Two
-        fixed-point corrections make the pair exact to well below a micrometre.
+        plane (which rises about d^2/2R above it); a plain ``enu2geodetic(x, y, 0)`` would come back
+        from :meth:`to_local` short by about d^3/2R^2 (1 mm at 4 km, 10 cm at 20 km). So the point
+        is put at the tangent-plane height that lands on the origin's height: first the spherical
+        estimate ``-d^2/2R``, then corrected once by the height error it leaves (sub-micrometre
+        within 20 km, two vectorised calls).
         """
         if len(points) == 0:
             return np.zeros((0, 2))
         xy = np.asarray(points, dtype=np.float64).reshape(-1, 2)
         o = self.origin
-        guess = xy.copy()
-        for _ in range(3):
-            lat, lon, _ = pymap3d.enu2geodetic(guess[:, 0], guess[:, 1], np.zeros(len(xy)),
-                                               o.lat_deg, o.lon_deg, o.alt_m)
-            guess += xy - self.to_local_many(np.column_stack([lat, lon]))
-        lat, lon, _ = pymap3d.enu2geodetic(guess[:, 0], guess[:, 1], np.zeros(len(xy)), o.lat_deg, o.lon_deg, o.alt_m)
-        return np.column_stack([np.asarray(lat, dtype=np.float64).reshape(-1), np.asarray(lon, dtype=np.float64).reshape(-1)])
+        up = -(xy[:, 0] ** 2 + xy[:, 1] ** 2) / (2 * EARTH_RADIUS_M)
+        _, _, height = pymap3d.enu2geodetic(xy[:, 0], xy[:, 1], up, o.lat_deg, o.lon_deg, o.alt_m)
+        up = up - (np.asarray(height, dtype=np.float64) - o.alt_m)
+        lat, lon, _ = pymap3d.enu2geodetic(xy[:, 0], xy[:, 1], up, o.lat_deg, o.lon_deg, o.alt_m)
+        return np.column_stack([np.asarray(lat, dtype=np.float64).reshape(-1),
+                                np.asarray(lon, dtype=np.float64).reshape(-1)])
 
     def to_local_many(self, lat_lon: np.ndarray) -> np.ndarray:
         """``(N, 2)`` array of local ``[x, y]`` for ``N`` ``[lat, lon]`` rows."""

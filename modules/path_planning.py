@@ -103,14 +103,17 @@ def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Po
     if radius <= 0:
         return polygon
     ring = np.asarray(polygon.exterior.coords)
+    sides = 4 * QUAD_SEGS
+    angles = (2 * np.arange(sides) + 1) * np.pi / sides
+    gon = np.column_stack([np.cos(angles), np.sin(angles)]) * (radius / math.cos(math.pi / sides))
+    if polygon.area >= shapely.convex_hull(polygon).area * (1 - 1e-9):
+        # Convex: the Minkowski sum is the hull of every vertex plus every gon vertex (fast path).
+        return shapely.convex_hull(shapely.multipoints((ring[:-1, None, :] + gon[None, :, :]).reshape(-1, 2)))
     a, b = ring[:-1], ring[1:]
     d = b - a
     d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
     n = np.column_stack([-d[:, 1], d[:, 0]]) * radius
     rects = shapely.polygons(np.stack([a + n, b + n, b - n, a - n], axis=1))
-    sides = 4 * QUAD_SEGS
-    angles = (2 * np.arange(sides) + 1) * np.pi / sides
-    gon = np.column_stack([np.cos(angles), np.sin(angles)]) * (radius / math.cos(math.pi / sides))
     gons = shapely.polygons(a[:, None, :] + gon[None, :, :])
     merged = shapely.union_all(np.concatenate([[polygon], rects, gons]))
     return shapely.simplify(merged, 0.0) if isinstance(merged, shapely.Polygon) else merged
