@@ -14,6 +14,7 @@ flight supervision down. The previous mission keeps flying until a new one is co
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import dataclasses
 import logging
@@ -59,6 +60,7 @@ log = logging.getLogger("umca.agent")
 SUPERVISION_PERIOD_S = 0.5
 TELEMETRY_STALE_S = 3.0
 REPLAN_COOLDOWN_S = 3.0
+REMEMBERED_REPLIES = 256
 MISSION_COMPLETE = 5
 
 
@@ -146,6 +148,7 @@ class Agent:
         self._inbox: asyncio.Queue[bytes] = asyncio.Queue(64)
         self._last_replan_t = -math.inf
         self._withheld_fence: set[str] = set()
+        self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
         self.paused = False
         self.last_decision = ""
 
@@ -329,8 +332,11 @@ class Agent:
                      dropped: dict[str, str] | None = None) -> None:
         plan = self._plan_summary() if result in (ev.ReplyResult.REPLANNED, ev.ReplyResult.REPLANNED_WITH_DROPS) else None
         self.log.info("event %s: %s%s", event_id, result, f" ({reason})" if reason else "")
-        await self._publish(ev.REPLY, ev.reply_payload(event_id, result, t=time.time(), reason=reason,
-                                                       dropped=dropped or None, plan=plan))
+        payload = ev.reply_payload(event_id, result, t=time.time(), reason=reason, dropped=dropped or None, plan=plan)
+        self._replies[event_id] = payload
+        while len(self._replies) > REMEMBERED_REPLIES:
+            self._replies.popitem(last=False)
+        await self._publish(ev.REPLY, payload)
 
     # -- events ------------------------------------------------------------------------------------
 
@@ -345,6 +351,10 @@ class Agent:
                     await self._publish_error(exc.reason, payload)
                 else:
                     await self._reply(exc.event_id, ev.ReplyResult.REJECTED, exc.reason)
+                continue
+            if event.id in self._replies:
+                # QoS 1 is at-least-once: a redelivered event is answered again, not executed again.
+                await self._publish(ev.REPLY, self._replies[event.id])
                 continue
             try:
                 await self._handle(event, received)
@@ -636,6 +646,9 @@ class Agent:
     def _leg_length(self, index: int) -> float:
         """Length of the leg that ends at item ``index`` (0 for commands that do not move)."""
         points = self._nav_points()
+        if points and points[0][0] == index and self.plan is not None:
+            # The first leg starts where the plan does (home, or the vehicle in flight), not at 0 m.
+            return math.dist(self.plan.route.start, points[0][1])
         for (k0, p0), (k1, p1) in zip(points, points[1:], strict=False):
             if k1 == index:
                 return math.dist(p0, p1)
