@@ -10,7 +10,7 @@ targets or priorities changed.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 
@@ -118,18 +118,4 @@ def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: Vehi
         if not reduced.waypoints and not [t for t in kept if t.id not in situation.done_stops]:
             raise
         plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed)
-        return replace_dropped(plan, droppable)
-
-
-def replace_dropped(plan: Plan, dropped: dict[str, str]) -> Plan:
-    return Plan(plan.spec, plan.situation, plan.space, plan.reach, plan.tree, plan.tasks, plan.route,
-                plan.flight, dict(dropped))
-
-
-def stop_positions(spec: MissionSpec) -> dict[str, Point]:
-    return {w.id: w.at for w in spec.waypoints} | {t.id: t.at for t in spec.targets}
-
-
-def pending_targets(spec: MissionSpec, done: Iterable[str]) -> list[str]:
-    done = set(done)
-    return [t.id for t in spec.targets if t.id not in done]
+        return replace(plan, dropped=droppable)
