@@ -17,6 +17,8 @@ import asyncio
 import collections
 import contextlib
 import dataclasses
+import hashlib
+import json
 import logging
 import math
 import time
@@ -121,6 +123,7 @@ class Agent:
         self.store = StateStore(config.agent.state_dir)
         self.notifier = Notifier()
         self.initial_mission = mission
+        self._source_digest: str | None = None
         self.world: World | None = None
         self.phase = "idle"
         self.plan: Plan | None = None
@@ -183,8 +186,24 @@ class Agent:
     # -- persistence -------------------------------------------------------------------------------
 
     def _restore(self) -> None:
+        """Pick up the saved mission after a restart.
+
+        ``--mission`` on the command line (as in a systemd unit) names the mission to fly once: if
+        the saved state came from the same file content, the state wins (resume it, or do nothing if
+        it was finished); a different file is a new mission.
+        """
         state = self.store.load()
-        if state is None or state["phase"] in ("idle", "finished"):
+        self._source_digest = _digest(self.initial_mission) if self.initial_mission is not None else None
+        if state is None:
+            return
+        same_source = self._source_digest is not None and state.get("source") == self._source_digest
+        if self.initial_mission is not None and not same_source:
+            return  # a different mission was asked for: it replaces the saved one
+        if state["phase"] in ("idle", "finished"):
+            if same_source:
+                self.log.info("state: mission %r was already flown; send start_mission to fly it again",
+                              state["mission"].get("name"))
+                self.initial_mission = None
             return
         try:
             spec = parse_mission(state["mission"])
@@ -195,6 +214,7 @@ class Agent:
         done = frozenset(s for s in state.get("done", []) if s in known)
         self.world = World(spec, done, dict(state.get("dropped", {})))
         self.phase = state["phase"]
+        self._source_digest = state.get("source")
         self.initial_mission = None
         self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
 
@@ -203,7 +223,7 @@ class Agent:
             return
         self.store.save({"phase": self.phase, "mission": mission_to_dict(self.world.spec),
                          "done": sorted(self.world.done), "dropped": dict(self.world.dropped),
-                         "generation": self.generation, "saved_t": time.time()})
+                         "generation": self.generation, "source": self._source_digest, "saved_t": time.time()})
 
     # -- vehicle -----------------------------------------------------------------------------------
 
@@ -404,6 +424,8 @@ class Agent:
 
     async def _start_mission(self, spec: MissionSpec, *, event_id: str | None, received: float) -> None:
         world = World(spec)
+        if event_id is not None:
+            self._source_digest = None  # no longer the command line's mission
         if self.world is not None and self.world.spec.origin != spec.origin:
             self._space_cache = None
         await self._replan(world, reason="start_mission", event_id=event_id, event_type="start_mission",
@@ -778,6 +800,12 @@ class Agent:
                 self.log.exception("status: could not build the status")
             self.notifier.watchdog()
             await asyncio.sleep(period)
+
+
+def _digest(spec: MissionSpec) -> str:
+    """Identifies a mission by its content (what ``--mission`` named), across restarts."""
+    body = json.dumps(mission_to_dict(spec), sort_keys=True, separators=(",", ":")).encode()
+    return hashlib.sha256(body).hexdigest()
 
 
 def _change_of(event: ev.Event) -> Change:
