@@ -394,6 +394,11 @@ class Agent:
         if self.world is None:
             await self._reply(event.id, ev.ReplyResult.REJECTED, "no mission loaded (send start_mission first)")
             return
+        if self.phase == "finished" and not self._estimate().in_air:
+            # Changing a flown mission must not launch the vehicle again by surprise.
+            await self._reply(event.id, ev.ReplyResult.REJECTED,
+                              f"mission {self.world.spec.name!r} is finished; send start_mission for a new flight")
+            return
         change = _change_of(event)
         try:
             world, geometry = apply_change(self.world, change)
