@@ -497,16 +497,15 @@ class Agent:
                 return
             record.planned_ms = (self._now() - t0) * 1e3
             record.stage_ms = times.as_dict()
+            t1 = self._now()
             try:
-                self._check_before_upload(world.spec, plan, state)
+                await self._upload(plan, in_flight=airborne, world_spec=world.spec)
             except ValidationError as exc:
                 # The independent check caught what the planner missed: never upload it.
                 record.result = "rejected by pre-upload check"
                 self.replans.append(record)
                 await self._no_safe_plan(world, f"pre-upload check: {exc}", event_id)
                 return
-            t1 = self._now()
-            await self._upload(plan, in_flight=airborne)
             record.upload_ms = (self._now() - t1) * 1e3
             dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
             self.world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
@@ -531,7 +530,7 @@ class Agent:
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
 
-    def _check_before_upload(self, spec: MissionSpec, plan: Plan, state: VehicleState) -> None:
+    def _check_before_upload(self, spec: MissionSpec, plan: Plan) -> None:
         """Independent of the planner: every leg from where the vehicle is, against the world."""
         start = plan.route.start
         pending = [t.id for t in plan.spec.targets if t.id not in plan.situation.done_stops]
@@ -543,9 +542,14 @@ class Agent:
             validate_items(dataclasses.replace(spec, targets=plan.spec.targets), plan.flight.items, start=start,
                            on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
 
-    async def _upload(self, plan: Plan, *, in_flight: bool) -> None:
-        """Upload and confirm, retrying; the previous mission stays until this one is confirmed."""
+    async def _upload(self, plan: Plan, *, in_flight: bool, world_spec: MissionSpec) -> None:
+        """Check, upload and confirm, retrying; the previous mission stays until this one is confirmed.
+
+        The independent check runs here, right before the transfer, against ``world_spec`` (the
+        world as it is now), so no path to the vehicle can skip it. Raises ValidationError.
+        """
         assert self.vehicle is not None
+        self._check_before_upload(world_spec, plan)
         vehicle = self.vehicle
         items = plan.flight.items
         attempts = max(1, self.config.agent.upload_retries)
@@ -582,11 +586,22 @@ class Agent:
             self._withheld_fence = escaping & {i.tag.partition(":")[2] for i in plan.flight.fence}
             return
         if self.items and not vehicle.dialect.atomic_upload and self.plan is not None:
-            # ArduPilot may now hold a torn mission: put the previous one back.
-            with contextlib.suppress(LinkError, CommandRejected):
-                await vehicle.upload(self.items, self.plan.flight.fence, resume=None, in_flight=False)
-                self.log.warning("upload failed; previous mission restored")
+            await self._restore_previous(world_spec)
         raise LinkError(f"upload failed after {attempts} attempts: {last_error}")
+
+    async def _restore_previous(self, world_spec: MissionSpec) -> None:
+        """ArduPilot may now hold a torn mission: put the previous one back, if it is still safe."""
+        assert self.vehicle is not None and self.plan is not None
+        try:
+            self._check_before_upload(world_spec, self.plan)
+        except ValidationError as exc:
+            self.log.error("upload failed and the previous mission is no longer safe (%s): holding", exc)
+            with contextlib.suppress(LinkError, CommandRejected):
+                await self.vehicle.hold()
+            return
+        with contextlib.suppress(LinkError, CommandRejected):
+            await self.vehicle.upload(self.items, self.plan.flight.fence, resume=None, in_flight=False)
+            self.log.warning("upload failed; previous mission restored")
 
     async def _no_safe_plan(self, world: World, reason: str, event_id: str | None) -> None:
         """No safe plan: keep the old one only if it is still safe; otherwise hold or go home."""
@@ -621,8 +636,7 @@ class Agent:
                 state = self._estimate()
                 situation = VehicleSituation(position=state.position, airborne=True)
                 plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(spec, False))
-                self._check_before_upload(spec, plan, state)
-                await self._upload(plan, in_flight=True)
+                await self._upload(plan, in_flight=True, world_spec=spec)
                 self.plan = plan
                 self.world = dataclasses.replace(self.world, dropped={
                     t: f"returned home: {reason}" for t in self.world.pending_targets()})
