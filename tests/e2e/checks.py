@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from .harness import Flight, local, of, progress, services_near, track
+from .harness import Flight, local, of, progress, services_near
 
 HOME = (0.0, 0.0)
 
@@ -27,7 +27,8 @@ def assert_no_breach(f: Flight) -> None:
     assert not breaches, f"the vehicle breached a fence: {breaches[:3]}"
 
 
-def assert_completed_at_home(f: Flight, serviced: list[dict[str, Any]], not_serviced: list[dict[str, Any]] = ()) -> None:
+def assert_completed_at_home(f: Flight, serviced: list[dict[str, Any]],
+                             not_serviced: list[dict[str, Any]] = ()) -> None:
     """The mission completed: every target in ``serviced`` serviced exactly once at its position,
     none of ``not_serviced`` ever, one take-off, landed at home, status phase finished."""
     trace = f.trace

@@ -69,6 +69,7 @@ async def test_start_pause_resume_return_home(flavour, tmp_path, flights) -> Non
     holds = hold_windows(trace, min_s=0.6 * PAUSE_WALL_S * SPEEDUP)
     assert holds, "no hold of the vehicle in the trace"
     start, end, where = holds[0]
+    assert end - start >= 0.6 * PAUSE_WALL_S * SPEEDUP
     assert 100 < where[1] < 400 and abs(where[0]) < 10, f"held at {where}, not on the way to T1"
     t1 = service_events(trace, tuple(T["T1"]["at"]), "photo")
     assert len(t1) == 1 and t1[0]["t"] > end, (t1, end)

@@ -79,3 +79,23 @@ async def test_broker_restart_mid_mission(flavour, tmp_path, flights) -> None:
 
     assert_completed_at_home(f, serviced=[*T.values(), new])
     assert f.agent_exits == [0]
+
+
+@pytest.mark.xfail(strict=True, reason="agent bug: after return_home, a restarted agent resumes the abandoned "
+                   "targets (the persisted state keeps them as pending targets of the mission, only "
+                   "marked dropped, and the restart replans them)")
+async def test_restart_after_return_home_keeps_going_home(tmp_path, flights) -> None:
+    async with flight(tmp_path, "px4", MISSION, registry=flights) as f:
+        await f.wait_done("T1")
+        reply = await f.send({"type": "return_home"})
+        assert reply["result"] == "accepted", reply
+        await asyncio.sleep(0.3)
+        await f.stop_agent(signal.SIGKILL)
+        await f.start_agent()
+        await f.wait_status(lambda s: s.get("armed") is False and (s.get("position") or {}).get("rel_alt_m", 99) < 1,
+                            60, "landed and disarmed")
+        await asyncio.sleep(1.2)  # the vehicle flushes its trace about once a wall second
+
+    for stop in ("T2", "T3", "T4"):
+        assert not service_events(f.trace, tuple(T[stop]["at"]), "photo", radius_m=10), f"{stop} serviced"
+    assert len(of(f.trace, "takeoff_started")) == 1

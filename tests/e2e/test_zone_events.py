@@ -56,7 +56,7 @@ async def test_zone_events(flavour, tmp_path, flights) -> None:
 
         # ZA across the leg being flown, ahead of the vehicle.
         status = await f.wait_done("T1")
-        here = f.position()
+        here = (status["position"]["x_m"], status["position"]["y_m"])
         zone = zone_across(spec, here, tuple(T["T2"]["at"]), "ZA", half_width_m=40, half_length_m=20)
         za = [list(p) for p in zone.polygon]
         old_leg = leg_path(f.current_plan(), "T2")
