@@ -5,7 +5,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test install bench clean
+.PHONY: demo test install bench bench-agent clean
 
 $(BIN)/umca: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -32,6 +32,10 @@ bench: install
 	  && touch $(PEERS)/.installed ) \
 	  || echo "make bench: could not set up $(PEERS); the benchmark reports the peer pipeline as not run"
 	$(BIN)/python benchmarks/planning_bench.py
+
+# In-flight replanning (pure, ~10 s) and the real agent end to end (mosquitto + both simulated flavours, ~2.5 min).
+bench-agent: install
+	$(BIN)/python benchmarks/replan_bench.py && $(BIN)/python benchmarks/agent_bench.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

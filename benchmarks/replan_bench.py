@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import itertools
 import json
 import math
 import statistics
@@ -36,8 +37,6 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
-
-import itertools
 
 import numpy as np  # noqa: E402
 import shapely  # noqa: E402
@@ -52,9 +51,13 @@ from modules.routing import world_of  # noqa: E402
 from modules.scenarios import KINDS, random_mission, zone_across  # noqa: E402
 
 KINDS_ORDER = ("new target", "no-fly zone", "priority")
-DONE_STOPS = 2          # the vehicle has passed this many stops of its initial plan
-LEG_FRACTION = 0.4      # and is this far along the next leg
+DONE_STOPS = 2  # the vehicle has passed this many stops of its initial plan
+LEG_FRACTION = 0.4  # and is this far along the next leg
 PAPER = {"replan_ms": 600.0, "full_ms": 1800.0, "success": {"new target": 100, "no-fly zone": 92, "priority": 96}}
+
+
+def NO_TIMER(_: str):
+    return contextlib.nullcontext()
 
 
 class StageTimer:
@@ -97,7 +100,7 @@ def point_along(path, fraction: float) -> tuple[float, float]:
 
 def free_point(spec, rng, avoid: list[tuple[float, float]]) -> tuple[float, float]:
     """A point clear of every obstacle and zone (margin + 10 m), away from home and the stops."""
-    shapes = [shapely.Polygon(o.polygon) for o in spec.obstacles] + [shapely.Polygon(z.polygon) for z in spec.no_fly_zones]
+    shapes = [shapely.Polygon(o.polygon) for o in (*spec.obstacles, *spec.no_fly_zones)]
     blocked = shapely.union_all([s.buffer(spec.safety_margin_m + 10) for s in shapes]) if shapes else shapely.Polygon()
     while True:
         p = rng.uniform(-60, 600, 2)
@@ -149,29 +152,44 @@ def bench_mission(seed: int, domain, repeats: int) -> dict:
         top = max(t.priority for t in spec.targets)
         events["priority"] = SetPriorities({pending[-1]: top + 5})  # the last pending target first
 
-    row = {"seed": seed, "name": spec.name, "stops": len(order), "done": sorted(done),
-           "position": position, "initial_ms": initial_ms, "initial_world_ms": initial_world,
-           "zone_leg": zone_leg, "events": {}}
+    row = {
+        "seed": seed,
+        "name": spec.name,
+        "stops": len(order),
+        "done": sorted(done),
+        "position": position,
+        "initial_ms": initial_ms,
+        "initial_world_ms": initial_world,
+        "zone_leg": zone_leg,
+        "events": {},
+    }
     for kind, change in events.items():
         new_world, geometry = apply_change(world, change)
         nspec = new_world.spec
         cached = None if geometry else plan0.space
 
         def incremental(st, nspec=nspec, cached=cached):
-            return plan_dropping_unreachable(nspec, domain, situation, space=cached, stage=st or (lambda _: contextlib.nullcontext()))
+            return plan_dropping_unreachable(nspec, domain, situation, space=cached, stage=st or NO_TIMER)
 
         def scratch(st, nspec=nspec):
-            return plan_dropping_unreachable(nspec, domain, situation, stage=st or (lambda _: contextlib.nullcontext()))
+            return plan_dropping_unreachable(nspec, domain, situation, stage=st or NO_TIMER)
 
         result, detail = outcome(scratch)
         inc_result, _ = outcome(incremental)
         incr_ms, incr_world = timed(incremental, repeats)
         scr_ms, scr_world = timed(scratch, repeats)
         world_ms = statistics.median(_world_build(nspec) for _ in range(repeats)) if geometry else None
-        row["events"][kind] = {"geometry": geometry, "result": result, "detail": detail,
-                               "incremental_result": inc_result, "incremental_ms": incr_ms,
-                               "incremental_world_ms": incr_world, "scratch_ms": scr_ms,
-                               "scratch_world_ms": scr_world, "world_of_ms": world_ms}
+        row["events"][kind] = {
+            "geometry": geometry,
+            "result": result,
+            "detail": detail,
+            "incremental_result": inc_result,
+            "incremental_ms": incr_ms,
+            "incremental_world_ms": incr_world,
+            "scratch_ms": scr_ms,
+            "scratch_world_ms": scr_world,
+            "world_of_ms": world_ms,
+        }
     return row
 
 
@@ -194,25 +212,40 @@ def main() -> int:
     args = ap.parse_args()
     started = time.perf_counter()
     domain = parse_domain(yaml.safe_load((ROOT / "config" / "domain.yaml").read_text()))
-    print("\n".join(["UMCA in-flight replanning benchmark (pure, in-process)", *machine_info(),
-                     f"command: {' '.join([Path(sys.executable).name, *sys.argv])}",
-                     f"missions: random_mission(dynamic, seed) for seeds 0..{args.seeds - 1}; vehicle airborne after "
-                     f"{DONE_STOPS} stops, {LEG_FRACTION:.0%} along the next leg; {args.repeats} repeats, median", ""]),
-          flush=True)
+    print(
+        "\n".join(
+            [
+                "UMCA in-flight replanning benchmark (pure, in-process)",
+                *machine_info(),
+                f"command: {' '.join([Path(sys.executable).name, *sys.argv])}",
+                f"missions: random_mission(dynamic, seed) for seeds 0..{args.seeds - 1}; vehicle airborne after "
+                f"{DONE_STOPS} stops, {LEG_FRACTION:.0%} along the next leg; {args.repeats} repeats, median",
+                "",
+            ]
+        ),
+        flush=True,
+    )
     rows = []
     for seed in range(args.seeds):
         gc.collect()
         rows.append(bench_mission(seed, domain, args.repeats))
 
     out = []
-    head = (f"{'event':<13}{'n':>4}{'world':>9}{'incr med':>10}{'incr p90':>10}{'scr med':>9}{'scr p90':>9}"
-            f"{'i.world':>9}{'s.world':>9}{'saved med':>11}{'saved vs full':>15}")
-    out += ["Table 1 - replanning compute time, ms (median / p90 over missions of per-mission medians)",
-            head, "-" * len(head)]
+    head = (
+        f"{'event':<13}{'n':>4}{'world':>9}{'incr med':>10}{'incr p90':>10}{'scr med':>9}{'scr p90':>9}"
+        f"{'i.world':>9}{'s.world':>9}{'saved med':>11}{'saved vs full':>15}"
+    )
+    out += [
+        "Table 1 - replanning compute time, ms (median / p90 over missions of per-mission medians)",
+        head,
+        "-" * len(head),
+    ]
     init = [r["initial_ms"] for r in rows]
     init_world = [r["initial_world_ms"] for r in rows]
-    out.append(f"{'initial plan':<13}{len(rows):>4}{'built':>9}{'':>10}{'':>10}{statistics.median(init):>9.2f}"
-               f"{p90(init):>9.2f}{'':>9}{statistics.median(init_world):>9.2f}{'':>11}{'':>15}")
+    out.append(
+        f"{'initial plan':<13}{len(rows):>4}{'built':>9}{'':>10}{'':>10}{statistics.median(init):>9.2f}"
+        f"{p90(init):>9.2f}{'':>9}{statistics.median(init_world):>9.2f}{'':>11}{'':>15}"
+    )
     summary = {}
     for kind in KINDS_ORDER:
         evs = [(r, r["events"][kind]) for r in rows if kind in r["events"]]
@@ -226,23 +259,40 @@ def main() -> int:
         saved = [100 * (1 - e["incremental_ms"] / e["scratch_ms"]) for _, e in ok]
         vs_full = [100 * (1 - e["incremental_ms"] / r["initial_ms"]) for r, e in ok]
         geometry = ok[0][1]["geometry"]
-        summary[kind] = dict(incr=statistics.median(inc), incr_p90=p90(inc), scratch=statistics.median(scr),
-                             scratch_p90=p90(scr), saved=statistics.median(saved), vs_full=statistics.median(vs_full))
-        out.append(f"{kind:<13}{len(ok):>4}{'rebuilt' if geometry else 'cached':>9}{statistics.median(inc):>10.2f}"
-                   f"{p90(inc):>10.2f}{statistics.median(scr):>9.2f}{p90(scr):>9.2f}{statistics.median(iwms):>9.2f}{statistics.median(wms):>9.2f}"
-                   f"{statistics.median(saved):>10.0f}%{statistics.median(vs_full):>14.0f}%")
-    out.append("  world = the FreeSpace: cached from the initial plan, or rebuilt (a new zone changes the keep-outs);")
-    out.append("  i.world / s.world = median 'world' stage of the incremental / from-scratch replan: world_of (keep-outs +")
-    out.append("  corner visibility graph; skipped when cached) + reachability (connecting the stops, Dijkstra; always run)")
-    out.append("  saved = 1 - incremental / from scratch per mission; saved vs full = 1 - incremental / initial plan; medians")
+        summary[kind] = dict(
+            incr=statistics.median(inc),
+            incr_p90=p90(inc),
+            scratch=statistics.median(scr),
+            scratch_p90=p90(scr),
+            saved=statistics.median(saved),
+            vs_full=statistics.median(vs_full),
+            geometry=geometry,
+        )
+        out.append(
+            f"{kind:<13}{len(ok):>4}{'rebuilt' if geometry else 'cached':>9}{statistics.median(inc):>10.2f}"
+            f"{p90(inc):>10.2f}{statistics.median(scr):>9.2f}{p90(scr):>9.2f}{statistics.median(iwms):>9.2f}{statistics.median(wms):>9.2f}"
+            f"{statistics.median(saved):>10.0f}%{statistics.median(vs_full):>14.0f}%"
+        )
+    out += [
+        "  world = the FreeSpace: cached from the initial plan, or rebuilt (a new zone changes the keep-outs);",
+        "  i.world / s.world = median 'world' stage of the incremental / from-scratch replan: world_of",
+        "  (keep-outs + corner visibility graph; skipped when cached) + reachability (connecting the stops,",
+        "  Dijkstra; always run). saved = 1 - incremental / from scratch per mission; saved vs full =",
+        "  1 - incremental / initial plan; medians over missions",
+    ]
     zone_world = [e["world_of_ms"] for r in rows for k, e in r["events"].items() if e["world_of_ms"] is not None]
     if zone_world:
-        out.append(f"  no-fly zone: world_of(spec) alone (inflate + corner visibility) median {statistics.median(zone_world):.2f} ms;"
-                   " incremental = from scratch for a zone (nothing reusable)")
+        out.append(
+            f"  no-fly zone: world_of(spec) alone (inflate + corner visibility) median "
+            f"{statistics.median(zone_world):.2f} ms; incremental = from scratch for a zone (nothing reusable)"
+        )
 
-    out += ["", "Table 2 - replanning success per event kind (from-scratch result; incremental agreed on every event"
-            if all(e["incremental_result"] == e["result"] for r in rows for e in r["events"].values())
-            else "Table 2 - replanning success per event kind (WARNING: incremental and scratch disagree on some)"]
+    out += [
+        "",
+        "Table 2 - replanning success per event kind (from-scratch result; incremental agreed on every event"
+        if all(e["incremental_result"] == e["result"] for r in rows for e in r["events"].values())
+        else "Table 2 - replanning success per event kind (WARNING: incremental and scratch disagree on some)",
+    ]
     head2 = f"{'event':<13}{'n':>4}{'replanned':>11}{'with drops':>12}{'failed':>8}{'success':>9}{'paper':>7}"
     out += [head2, "-" * len(head2)]
     details = []
@@ -251,26 +301,39 @@ def main() -> int:
         c = Counter(e["result"] for _, e in evs)
         n = len(evs)
         succ = 100 * (c["replanned"] + c["replanned_with_drops"]) / n if n else 0
-        out.append(f"{kind:<13}{n:>4}{c['replanned']:>11}{c['replanned_with_drops']:>12}{c['failed']:>8}"
-                   f"{succ:>8.0f}%{PAPER['success'][kind]:>6}%")
+        out.append(
+            f"{kind:<13}{n:>4}{c['replanned']:>11}{c['replanned_with_drops']:>12}{c['failed']:>8}"
+            f"{succ:>8.0f}%{PAPER['success'][kind]:>6}%"
+        )
         for r, e in evs:
             if e["result"] != "replanned":
                 details.append(f"  {kind}, {r['name']}: {e['result']}: {e['detail']}")
     skipped = [r["name"] for r in rows if "priority" not in r["events"]]
     if skipped:
-        out.append(f"  priority not applicable (no target left after the first {DONE_STOPS} stops): {', '.join(skipped)}")
+        out.append(
+            f"  priority not applicable (no target left after the first {DONE_STOPS} stops): {', '.join(skipped)}"
+        )
     out += details
 
     out += ["", "Headline"]
     if summary:
-        nt, pr = summary.get("new target"), summary.get("priority")
         for kind, s in summary.items():
-            out.append(f"  {kind}: incremental {s['incr']:.2f} ms (p90 {s['incr_p90']:.2f}) vs from scratch "
-                       f"{s['scratch']:.2f} ms (p90 {s['scratch_p90']:.2f}): {s['saved']:.0f}% saved; "
-                       f"{s['vs_full']:.0f}% less than the full initial plan")
-        out.append(f"  full initial plan: median {statistics.median(init):.2f} ms, p90 {p90(init):.2f} ms"
-                   f"  (paper: replanning {PAPER['replan_ms']:.0f} ms vs full {PAPER['full_ms']:.0f} ms, 67% less)")
-        del nt, pr
+            if s["geometry"]:
+                out.append(
+                    f"  {kind}: world rebuilt (keep-outs changed), nothing cached: replan {s['scratch']:.2f} ms "
+                    f"(p90 {s['scratch_p90']:.2f}), the same call either way ({s['incr']:.2f} ms in the"
+                    " 'incremental' runs: noise)"
+                )
+                continue
+            out.append(
+                f"  {kind}: incremental {s['incr']:.2f} ms (p90 {s['incr_p90']:.2f}) vs from scratch "
+                f"{s['scratch']:.2f} ms (p90 {s['scratch_p90']:.2f}): {s['saved']:.0f}% saved; "
+                f"{s['vs_full']:.0f}% less than the full initial plan"
+            )
+        out.append(
+            f"  full initial plan: median {statistics.median(init):.2f} ms, p90 {p90(init):.2f} ms"
+            f"  (paper: replanning {PAPER['replan_ms']:.0f} ms vs full {PAPER['full_ms']:.0f} ms, 67% less)"
+        )
     out.append(f"benchmark wall time: {time.perf_counter() - started:.0f} s; load average at end: {load()}")
     print("\n".join(out), flush=True)
     if args.json:
