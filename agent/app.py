@@ -45,7 +45,7 @@ from agent.vehicle import (
 from modules.domain import Domain
 from modules.geodesy import LocalFrame
 from modules.mavlink_commands import NAVIGATION
-from modules.mission import MissionSpec, Point
+from modules.mission import Finish, MissionSpec, Point
 from modules.mission_schema import MissionError, mission_to_dict, parse_mission
 from modules.path_planning import FreeSpace
 from modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World, apply_change
@@ -153,6 +153,7 @@ class Agent:
         self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
         self.paused = False
+        self.returning_home = False
         self.last_decision = ""
 
     # -- lifecycle ---------------------------------------------------------------------------------
@@ -214,6 +215,7 @@ class Agent:
         done = frozenset(s for s in state.get("done", []) if s in known)
         self.world = World(spec, done, dict(state.get("dropped", {})))
         self.phase = state["phase"]
+        self.returning_home = bool(state.get("returning_home", False))
         self._source_digest = state.get("source")
         self.initial_mission = None
         self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
@@ -223,7 +225,8 @@ class Agent:
             return
         self.store.save({"phase": self.phase, "mission": mission_to_dict(self.world.spec),
                          "done": sorted(self.world.done), "dropped": dict(self.world.dropped),
-                         "generation": self.generation, "source": self._source_digest, "saved_t": time.time()})
+                         "generation": self.generation, "source": self._source_digest,
+                         "returning_home": self.returning_home, "saved_t": time.time()})
 
     # -- vehicle -----------------------------------------------------------------------------------
 
@@ -418,17 +421,31 @@ class Agent:
             self.paused = True
         elif isinstance(event, ev.Resume):
             self.paused = False
+            if self.returning_home and self.world is not None:
+                # Resume after a return home: back to the remaining goals.
+                self.returning_home = False
+                self.world = self.world.with_dropped({})
+                await self._replan(self.world, reason="resume", event_id=event.id, event_type=event.type,
+                                   received=self._now(), geometry_changed=False)
+                return
             if self.world is not None and self.phase == "airborne" and not self.estimator.in_air:
                 await self._replan(self.world, reason="resume", event_id=event.id, event_type=event.type,
                                    received=self._now(), geometry_changed=False)
                 return
             await vehicle.resume()
         else:
-            await self._return_home("operator request")
+            if not self._estimate().in_air:
+                await self._reply(event.id, ev.ReplyResult.REJECTED, "the vehicle is on the ground")
+                return
+            async with self._plan_lock:
+                outcome = await self._return_home("operator request")
+            await self._reply(event.id, ev.ReplyResult.ACCEPTED, outcome)
+            return
         await self._reply(event.id, ev.ReplyResult.ACCEPTED)
 
     async def _start_mission(self, spec: MissionSpec, *, event_id: str | None, received: float) -> None:
         world = World(spec)
+        self.returning_home = False
         if event_id is not None:
             self._source_digest = None  # no longer the command line's mission
         if self.world is not None and self.world.spec.origin != spec.origin:
@@ -487,9 +504,11 @@ class Agent:
             situation = VehicleSituation(position=state.position if airborne else None, airborne=airborne,
                                          done_stops=world.done)
             t0 = self._now()
+            # Returning home, every replan (a new zone, supervision, a restart) replans the way home.
+            plan_spec = _home_only(world.spec) if self.returning_home else world.spec
             try:
                 space = self._space_for(world.spec, geometry_changed)
-                plan, times = timed_plan(world.spec, self.domain, situation, space=space, drop_unreachable=True)
+                plan, times = timed_plan(plan_spec, self.domain, situation, space=space, drop_unreachable=True)
             except PlanningFailure as failure:
                 record.result = "failed"
                 self.replans.append(record)
@@ -606,6 +625,9 @@ class Agent:
     async def _no_safe_plan(self, world: World, reason: str, event_id: str | None) -> None:
         """No safe plan: keep the old one only if it is still safe; otherwise hold or go home."""
         self.log.error("no safe plan: %s", reason)
+        # The world takes the change even so (a zone is real even if we cannot route around it),
+        # so that supervision and any way home see it.
+        self.world = world
         current_unsafe = self.plan is not None and self._current_plan_blocked(world.spec)
         action = ""
         if current_unsafe and self.vehicle is not None and self.estimator.in_air:
@@ -618,9 +640,6 @@ class Agent:
             suffix = f"; {action}" if action else ("; the current mission is still safe and continues"
                                                    if self.plan is not None else "")
             await self._reply(event_id, ev.ReplyResult.FAILED, reason + suffix)
-        # The world still takes the change (a zone is real even if we cannot route around it),
-        # so that supervision keeps seeing it.
-        self.world = world
         self._persist()
 
     def _current_plan_blocked(self, spec: MissionSpec) -> bool:
@@ -628,26 +647,28 @@ class Agent:
         return situation is not None and (situation.has(Finding.LEG_BLOCKED) or situation.has(Finding.INSIDE_ZONE))
 
     async def _return_home(self, reason: str) -> str:
-        """Home by a planned, zone-free route when one exists; the autopilot's RTL otherwise."""
+        """Home by a planned, zone-free route when one exists; hold otherwise (never a blind RTL
+        through a known zone). The caller holds the plan lock. Returns what was done."""
         assert self.vehicle is not None
-        if self.world is not None and self.estimator.in_air:
-            spec = dataclasses.replace(self.world.spec, waypoints=(), targets=())
-            try:
-                state = self._estimate()
-                situation = VehicleSituation(position=state.position, airborne=True)
-                plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(spec, False))
-                await self._upload(plan, in_flight=True, world_spec=spec)
-                self.plan = plan
-                self.world = dataclasses.replace(self.world, dropped={
-                    t: f"returned home: {reason}" for t in self.world.pending_targets()})
-                self._persist()
-                return "returning home by a zone-free route"
-            except (PlanningFailure, ValidationError, LinkError, CommandRejected) as exc:
-                self.log.warning("return home: no planned route (%s); holding instead of a straight RTL", exc)
-                await self.vehicle.hold()
-                return "holding position: no zone-free way home"
-        await self.vehicle.return_home()
-        return "returning to launch"
+        if self.world is None:
+            await self.vehicle.return_home()  # no mission, no known zones: the autopilot's RTL
+            return "returning to launch"
+        self.returning_home = True
+        self.world = self.world.with_dropped({t: f"returned home: {reason}" for t in self.world.pending_targets()})
+        self._persist()
+        spec = _home_only(self.world.spec)
+        try:
+            situation = VehicleSituation(position=self._estimate().position, airborne=True)
+            plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(self.world.spec, False))
+            await self._upload(plan, in_flight=True, world_spec=self.world.spec)
+        except (PlanningFailure, ValidationError, LinkError, CommandRejected) as exc:
+            self.log.warning("return home: no planned route (%s); holding instead of a straight RTL", exc)
+            await self.vehicle.hold()
+            return "holding position: no zone-free way home"
+        self.plan = plan
+        self.routes.append(plan.route)
+        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
+        return "returning home by a zone-free route"
 
     # -- supervision -------------------------------------------------------------------------------
 
@@ -747,8 +768,9 @@ class Agent:
         if decision.action is Action.REPLAN:
             await self._replan(self.world, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
                                received=now, geometry_changed=False)
-        elif decision.action is Action.RETURN:
-            await self._return_home(decision.reason)
+        elif decision.action is Action.RETURN and not self.returning_home:
+            async with self._plan_lock:
+                await self._return_home(decision.reason)
         elif decision.action is Action.HOLD and self.vehicle is not None:
             await self.vehicle.hold()
 
@@ -819,6 +841,11 @@ class Agent:
                 self.log.exception("status: could not build the status")
             self.notifier.watchdog()
             await asyncio.sleep(period)
+
+
+def _home_only(spec: MissionSpec) -> MissionSpec:
+    """The mission reduced to its way home: same world, no stops left."""
+    return dataclasses.replace(spec, waypoints=(), targets=(), finish=Finish.RETURN_HOME)
 
 
 def _digest(spec: MissionSpec) -> str:

@@ -81,9 +81,6 @@ async def test_broker_restart_mid_mission(flavour, tmp_path, flights) -> None:
     assert f.agent_exits == [0]
 
 
-@pytest.mark.xfail(strict=True, reason="agent bug: after return_home, a restarted agent resumes the abandoned "
-                   "targets (the persisted state keeps them as pending targets of the mission, only "
-                   "marked dropped, and the restart replans them)")
 async def test_restart_after_return_home_keeps_going_home(tmp_path, flights) -> None:
     async with flight(tmp_path, "px4", MISSION, registry=flights) as f:
         await f.wait_done("T1")
