@@ -753,7 +753,8 @@ class Agent:
                 leg = math.dist(state.position, self.world.spec.home)
             expected = expected_item_time_s(self.items, index, leg, self.world.spec.cruise_speed_m_s,
                                             self.world.spec.cruise_altitude_m)
-        stalled = self.supervisor.stalled(self._vehicle_now(), expected)
+        # Holding on the operator's pause is not a stall.
+        stalled = not self.paused and self.supervisor.stalled(self._vehicle_now(), expected)
         finished = self.phase == "finished"
         decision = decide(situation, stalled=stalled, stalls_so_far=self.supervisor.stalls, finished=finished)
         self.last_decision = f"{decision.action}: {decision.reason}" if decision.reason else str(decision.action)
