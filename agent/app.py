@@ -527,6 +527,10 @@ class Agent:
                 return
             record.upload_ms = (self._now() - t1) * 1e3
             dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
+            if self.returning_home:
+                # The way home is flown; every target waits (the reply must not claim them kept).
+                dropped = {t: world.dropped.get(t, "returning home: send resume to fly it")
+                           for t in world.pending_targets()}
             self.world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
             self.plan = plan
             self.routes.append(plan.route)
@@ -544,10 +548,10 @@ class Agent:
             self.log.info("plan %d (%s): %d stops %s, %.0f m; planned in %.1f ms, uploaded in %.0f ms",
                           self.generation, reason, len(plan.route.order), " ".join(plan.route.order),
                           plan.route.length_m, record.planned_ms, record.upload_ms)
-        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
-        if event_id is not None:
+        if event_id is not None:  # the reply first: the operator waits for it, the plan is bigger
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
+        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
 
     def _check_before_upload(self, spec: MissionSpec, plan: Plan) -> None:
         """Independent of the planner: every leg from where the vehicle is, against the world."""

@@ -86,6 +86,7 @@ class StateEstimator:
     horizontal: Kalman | None = None
     vertical: Kalman | None = None
     battery_fraction: float | None = None
+    battery_raw: float | None = None  # the last reported charge, unsmoothed
     battery_drain_per_s: float = 0.0
     battery_t_s: float | None = None
     position_t_s: float | None = None
@@ -117,13 +118,16 @@ class StateEstimator:
         fraction = min(1.0, max(0.0, fraction))
         drain = self.battery_drain_per_s
         smoothed = fraction
-        if self.battery_fraction is not None and self.battery_t_s is not None and t_s > self.battery_t_s:
+        if self.battery_raw is not None and self.battery_fraction is not None and self.battery_t_s is not None \
+                and t_s > self.battery_t_s:
             dt = t_s - self.battery_t_s
             smoothed = self.battery_fraction + 0.3 * (fraction - self.battery_fraction)
-            instant = max(0.0, (self.battery_fraction - fraction) / dt)
+            # Raw against raw: a smoothed value lags, and against a raw one overstates the rate.
+            instant = max(0.0, (self.battery_raw - fraction) / dt)
             alpha = min(1.0, dt / 30.0)  # about a 30 s memory for the drain rate
             drain = drain + alpha * (instant - drain)
-        return replace(self, battery_fraction=smoothed, battery_drain_per_s=drain, battery_t_s=t_s, link_t_s=t_s)
+        return replace(self, battery_fraction=smoothed, battery_raw=fraction, battery_drain_per_s=drain,
+                       battery_t_s=t_s, link_t_s=t_s)
 
     def with_status(self, t_s: float, *, armed: bool | None = None, in_air: bool | None = None,
                     mode: str | None = None, mission_seq: int | None = None) -> StateEstimator:

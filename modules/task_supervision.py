@@ -36,7 +36,8 @@ class Decision:
 
 def stop_of(tag: str) -> str | None:
     kind, _, subject = tag.partition(":")
-    return subject if kind in ("stop", "task") and subject else None
+    # "task:finish" is the mission's landing or return, not a stop (the id is reserved).
+    return subject if kind in ("stop", "task") and subject and subject != "finish" else None
 
 
 def last_item_of_stops(items: Sequence[MissionItem]) -> dict[str, int]:
