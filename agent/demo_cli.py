@@ -352,7 +352,14 @@ def _report(out: Path, spec, observer: Observer, trace_path: Path | None, comple
     photos = [e for e in events if e["ev"] in ("photo", "video", "drop", "roi", "servo")]
     complete = any(e["ev"] == "mission_complete" for e in events)
     landed_home = any(e["ev"] == "landed" and math.hypot(*frame.to_local(e["lat"], e["lon"])) < 10 for e in events)
-    ok = completed and complete and not entered and not breaches
+    dropped = set()
+    for reply in observer.replies.values():
+        dropped |= set(reply.get("dropped") or {})
+    actions = [frame.to_local(e["lat"], e["lon"]) for e in photos if "lat" in e]
+    actions += [frame.to_local(*e["roi"][:2]) for e in events if e["ev"] == "roi" and e.get("roi")]
+    serviced = {t.id for t in spec.targets if any(math.dist(t.at, p) < 5.0 for p in actions)}
+    missed = sorted({t.id for t in spec.targets} - serviced - dropped)
+    ok = completed and complete and not entered and not breaches and not missed
 
     from modules.routing import Leg, Route
     routes = []
@@ -368,6 +375,8 @@ def _report(out: Path, spec, observer: Observer, trace_path: Path | None, comple
              f"Result: **{'mission completed, no zone entered' if ok else 'FAILED'}**", "",
              f"- mission complete in the vehicle's trace: {complete}; landed at home: {landed_home}",
              f"- zones entered by the flown track: {', '.join(entered) or 'none'}; fence breaches: {len(breaches)}",
+             f"- targets serviced (task action within 5 m in the trace): {', '.join(sorted(serviced)) or 'none'}; "
+             f"missed: {', '.join(missed) or 'none'}; dropped as unreachable: {', '.join(sorted(dropped)) or 'none'}",
              f"- plans published: {len(observer.plans)}; payload errors: {len(observer.errors)}",
              f"- task actions in the trace: {len(photos)} ({', '.join(sorted({e['ev'] for e in photos}))})",
              "", "## Operator events", "", "| event | result | reply latency (ms) | dropped | reason |", "|---|---|---|---|---|"]
