@@ -23,6 +23,7 @@ import asyncio
 import collections
 import json
 import logging
+import socket
 import ssl
 import time
 from collections.abc import AsyncIterator, Callable
@@ -226,7 +227,9 @@ class MqttLink:
             cfg.host, cfg.port, username=cfg.username, password=cfg.password,
             identifier=cfg.client_id, will=will, keepalive=cfg.keepalive_s, clean_session=True,
             tls_context=tls_context(cfg.tls), tls_insecure=True if cfg.tls.insecure else None,
-            timeout=10.0)
+            timeout=10.0,
+            # Replies are small and latency matters: do not let Nagle hold them for an ACK.
+            socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),))
 
     async def _connection_loop(self) -> None:
         cfg = self._config

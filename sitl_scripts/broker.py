@@ -95,6 +95,8 @@ class MosquittoBroker:
             # to the private temporary directory; stay whoever started it.
             f"user {pwd.getpwuid(os.geteuid()).pw_name}\n"
             f"allow_anonymous {'true' if allow_anonymous else 'false'}\n"
+            # Small control messages should not wait for a delayed ACK (Nagle).
+            "set_tcp_nodelay true\n"
             f"persistence_location {self._dir}/\n"
             f"log_dest file {self.log_file}\n"
             "log_type error\nlog_type warning\nlog_type notice\nlog_type information\n"
