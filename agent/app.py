@@ -18,6 +18,7 @@ import collections
 import contextlib
 import dataclasses
 import hashlib
+import itertools
 import json
 import logging
 import math
@@ -289,14 +290,14 @@ class Agent:
             if not sample.connected:
                 self.log.warning("vehicle: heartbeat lost")
         elif isinstance(sample, StatusTextSample):
-            self.status_text = (self.status_text + [sample.text])[-10:]
+            self.status_text = ([*self.status_text, sample.text])[-10:]
         self.estimator = e
 
     def _notify_current(self) -> None:
         async def notify() -> None:
             async with self._current_changed:
                 self._current_changed.notify_all()
-        asyncio.get_running_loop().create_task(notify())  # noqa: RUF006 - done in microseconds
+        asyncio.get_running_loop().create_task(notify())
 
     def _track_progress(self, sample: MissionCurrentSample) -> None:
         if self.world is None or not self.items or self.confirmed_generation != self.generation:
@@ -687,7 +688,7 @@ class Agent:
         remaining = 0.0
         if state.position is not None and path:
             pts = [state.position, *path]
-            remaining = sum(math.dist(a, b) for a, b in zip(pts, pts[1:], strict=False))
+            remaining = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
         leg_from = self._nav_before(index)
         escaping = self.plan.reach.escape.inside if self.plan and self.plan.reach.escape else ()
         known = {k.id for k in self.plan.space.keepouts} if self.plan else set()
@@ -715,7 +716,7 @@ class Agent:
         if points and points[0][0] == index and self.plan is not None:
             # The first leg starts where the plan does (home, or the vehicle in flight), not at 0 m.
             return math.dist(self.plan.route.start, points[0][1])
-        for (k0, p0), (k1, p1) in zip(points, points[1:], strict=False):
+        for (_, p0), (k1, p1) in itertools.pairwise(points):
             if k1 == index:
                 return math.dist(p0, p1)
         return 0.0

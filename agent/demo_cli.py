@@ -214,7 +214,7 @@ def _status_line(observer: Observer) -> str:
     done = ",".join(p.get("done", [])) or "-"
     pending = ",".join(p.get("pending_targets", [])) or "-"
     bat = f"{battery:.0%}" if isinstance(battery, float) else "?"
-    return (f"status   {p.get('phase', 'starting'):<9} {str(s.get('mode')):<17} {where}  battery {bat:>4}  "
+    return (f"status   {p.get('phase', 'starting'):<9} {s.get('mode')!s:<17} {where}  battery {bat:>4}  "
             f"item {p.get('current_item')}/{p.get('items')}  done {done}  pending {pending}")
 
 
@@ -255,8 +255,8 @@ class _Script:
         """The mission with the targets the operator added (for the report's map)."""
         import dataclasses
 
-        from modules.mission_schema import parse_target
         from modules.geodesy import LocalFrame
+        from modules.mission_schema import parse_target
         frame = LocalFrame(self.spec.origin)
         extra = tuple(parse_target(t, "target", frame) for t in self.added_targets)
         return dataclasses.replace(self.spec, targets=self.spec.targets + extra)
@@ -310,8 +310,9 @@ class _Script:
 
     def _zone_ahead(self, plan: dict[str, Any], observer: Observer) -> dict[str, Any] | None:
         """A zone across the next leg the vehicle will fly (not the one it is on: fair warning)."""
-        from modules.scenarios import zone_across
         import shapely
+
+        from modules.scenarios import zone_across
         legs = [leg for leg in plan.get("route", {}).get("legs", []) if len(leg.get("path", [])) >= 2]
         stops = {w.id: w.at for w in self.spec.waypoints} | {t.id: t.at for t in self.spec.targets}
         pos = observer.status.get("position") or {}

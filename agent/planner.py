@@ -36,7 +36,10 @@ class StageTimes:
         return dict(self.ms, total=self.total_ms)
 
 
-def timed_plan(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
+ON_THE_GROUND = VehicleSituation()
+
+
+def timed_plan(spec: MissionSpec, domain: Domain, situation: VehicleSituation = ON_THE_GROUND, *,
                space: FreeSpace | None = None, drop_unreachable: bool = False) -> tuple[Plan, StageTimes]:
     """Plan, and return the per-stage wall times in milliseconds (also when planning fails)."""
     times = StageTimes()

@@ -9,16 +9,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import shapely  # noqa: E402
+import matplotlib.pyplot as plt
+import shapely
 
-from modules.decision import GoalNode, GoalTree, NodeState  # noqa: E402
-from modules.mission import MissionSpec, Point  # noqa: E402
-from modules.routing import Route  # noqa: E402
+from modules.decision import GoalNode, GoalTree, NodeState
+from modules.mission import MissionSpec, Point
+from modules.routing import Route
 
 
 def _fill(ax, polygon, **kw) -> None:
-    xs, ys = zip(*list(polygon) + [polygon[0]], strict=True)
+    xs, ys = zip(*[*list(polygon), polygon[0]], strict=True)
     ax.fill(xs, ys, **kw)
 
 

@@ -24,10 +24,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import numpy as np  # noqa: E402
-import shapely  # noqa: E402
-
-from bench_common import exact_order, ortools_order  # noqa: E402
+import numpy as np
+import shapely
+from bench_common import exact_order, ortools_order
 
 
 def environment(keepouts: list, radius: float, quad_segs: int, points: np.ndarray):
@@ -104,7 +103,7 @@ def versions() -> dict:
     for pkg in ("extremitypathfinder", "numpy", "shapely", "ortools", "networkx"):
         try:
             out[pkg] = version(pkg)
-        except Exception:  # noqa: BLE001
+        except Exception:
             out[pkg] = "missing"
     from extremitypathfinder import utils_numba
 
@@ -126,7 +125,7 @@ def main() -> int:
     for m in request["missions"]:
         try:
             results.append(run_one(m))
-        except Exception as exc:  # noqa: BLE001 - report and go on
+        except Exception as exc:
             results.append({"key": m["key"], "error": f"{type(exc).__name__}: {exc}"})
     json.dump({"versions": versions(), "results": results}, sys.stdout)
     return 0

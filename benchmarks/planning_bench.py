@@ -35,12 +35,12 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(HERE))
 
 import yaml  # noqa: E402
-
 from bench_common import exact_order, nearest_neighbour_order, ortools_order, tour_length  # noqa: E402
+
 from modules.domain import parse_domain  # noqa: E402
 from modules.path_planning import QUAD_SEGS, slack_for  # noqa: E402
 from modules.planning import plan_mission  # noqa: E402
-from modules.routing import HOME, CORNER_ALLOWANCE_M  # noqa: E402
+from modules.routing import HOME  # noqa: E402
 from modules.scenarios import KINDS, random_mission  # noqa: E402
 
 STAGES = ("world", "decision", "task_planning", "path_planning", "trajectory", "validation")

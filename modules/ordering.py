@@ -12,6 +12,7 @@ not by a clock, so a given input always gives the same order.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -35,7 +36,7 @@ class OrderingInfeasible(ValueError):
 
 def route_length(dist: np.ndarray, start: int, order: Sequence[int], end: int | None) -> float:
     nodes = [start, *order] + ([end] if end is not None else [])
-    return float(sum(dist[a, b] for a, b in zip(nodes, nodes[1:], strict=False)))
+    return float(sum(dist[a, b] for a, b in itertools.pairwise(nodes)))
 
 
 def order_stops(dist: np.ndarray, start: int, visits: Sequence[int], end: int | None,

@@ -8,6 +8,7 @@ around the inflated keep-outs for each leg (:mod:`modules.path_planning`).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -138,7 +139,7 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
         path = tuple(g.path(previous, k))
         if previous == 0 and reach.escape is not None:
             path = (reach.start, *path)
-        length = float(sum(math.dist(a, b) for a, b in zip(path, path[1:], strict=False)))
+        length = float(sum(math.dist(a, b) for a, b in itertools.pairwise(path)))
         along += length
         name = names.get(k, HOME)
         distances[name] = along

@@ -11,7 +11,16 @@ from hypothesis import strategies as st
 
 from modules.mission import GeoPoint, MissionSpec, NoFlyZone, Obstacle, Target, Waypoint
 from modules.mission_schema import MissionError
-from modules.perception import AddTarget, AddZone, RemoveTarget, RemoveZone, SetPriorities, TargetState, World, apply_change
+from modules.perception import (
+    AddTarget,
+    AddZone,
+    RemoveTarget,
+    RemoveZone,
+    SetPriorities,
+    TargetState,
+    World,
+    apply_change,
+)
 from modules.situation import Finding, assess
 from modules.state_estimation import StateEstimator
 from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
