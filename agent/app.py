@@ -549,10 +549,11 @@ class Agent:
             self.log.info("plan %d (%s): %d stops %s, %.0f m; planned in %.1f ms, uploaded in %.0f ms",
                           self.generation, reason, len(plan.route.order), " ".join(plan.route.order),
                           plan.route.length_m, record.planned_ms, record.upload_ms)
-        if event_id is not None:  # the reply first: the operator waits for it, the plan is bigger
+        # The plan first: whoever receives the reply finds the retained plan already current.
+        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
+        if event_id is not None:
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
-        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
 
     def _check_before_upload(self, spec: MissionSpec, plan: Plan) -> None:
         """Independent of the planner: every leg from where the vehicle is, against the world."""
