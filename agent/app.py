@@ -56,6 +56,7 @@ from modules.routing import world_of
 from modules.situation import Finding, assess
 from modules.state_estimation import StateEstimator, VehicleState
 from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
+from modules.trajectory import renumber
 from modules.validation import ValidationError, validate_items
 
 log = logging.getLogger("umca.agent")
@@ -64,6 +65,7 @@ SUPERVISION_PERIOD_S = 0.5
 TELEMETRY_STALE_S = 3.0
 REPLAN_COOLDOWN_S = 3.0
 REMEMBERED_REPLIES = 256
+SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
 MISSION_COMPLETE = 5
 
 
@@ -153,6 +155,7 @@ class Agent:
         self._last_replan_t = -math.inf
         self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
+        self._notifications: set[asyncio.Task[None]] = set()
         self.paused = False
         self.returning_home = False
         self.last_decision = ""
@@ -217,6 +220,7 @@ class Agent:
         self.world = World(spec, done, dict(state.get("dropped", {})))
         self.phase = state["phase"]
         self.returning_home = bool(state.get("returning_home", False))
+        self.paused = bool(state.get("paused", False))
         self._source_digest = state.get("source")
         self.initial_mission = None
         self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
@@ -227,7 +231,7 @@ class Agent:
         self.store.save({"phase": self.phase, "mission": mission_to_dict(self.world.spec),
                          "done": sorted(self.world.done), "dropped": dict(self.world.dropped),
                          "generation": self.generation, "source": self._source_digest,
-                         "returning_home": self.returning_home, "saved_t": time.time()})
+                         "returning_home": self.returning_home, "paused": self.paused, "saved_t": time.time()})
 
     # -- vehicle -----------------------------------------------------------------------------------
 
@@ -297,7 +301,9 @@ class Agent:
         async def notify() -> None:
             async with self._current_changed:
                 self._current_changed.notify_all()
-        asyncio.get_running_loop().create_task(notify())
+        task = asyncio.get_running_loop().create_task(notify())
+        self._notifications.add(task)  # keep a reference until it has run
+        task.add_done_callback(self._notifications.discard)
 
     def _track_progress(self, sample: MissionCurrentSample) -> None:
         if self.world is None or not self.items or self.confirmed_generation != self.generation:
@@ -322,7 +328,9 @@ class Agent:
         """Until MISSION_CURRENT (newer than ``after_count``) reports the new mission at ``seq`` or later."""
         def ok() -> bool:
             m = self.mission_current
-            return (m is not None and self.mission_current_count > after_count and m.seq >= seq
+            # At the resume item, or just past it (a short first leg); an old index kept by the
+            # autopilot would be elsewhere and does not count.
+            return (m is not None and self.mission_current_count > after_count and seq <= m.seq <= seq + 2
                     and m.total in (total, total - 1))
         async with self._current_changed:
             await self._current_changed.wait_for(ok)
@@ -403,14 +411,9 @@ class Agent:
             await self._reply(event.id, ev.ReplyResult.REJECTED,
                               f"mission {self.world.spec.name!r} is finished; send start_mission for a new flight")
             return
-        change = _change_of(event)
-        try:
-            world, geometry = apply_change(self.world, change)
-        except MissionError as exc:
-            await self._reply(event.id, ev.ReplyResult.REJECTED, str(exc))
-            return
-        await self._replan(world, reason=event.type, event_id=event.id, event_type=event.type,
-                           received=received, geometry_changed=geometry)
+        # The change is applied inside the plan lock, to the world as it is then.
+        await self._replan(_change_of(event), reason=event.type, event_id=event.id, event_type=event.type,
+                           received=received, geometry_changed=False)
 
     async def _command(self, event: ev.Event) -> None:
         vehicle = self.vehicle
@@ -420,17 +423,19 @@ class Agent:
         if isinstance(event, ev.Pause):
             await vehicle.hold()
             self.paused = True
+            self._persist()
         elif isinstance(event, ev.Resume):
             self.paused = False
+            self._persist()
             if self.returning_home and self.world is not None:
                 # Resume after a return home: back to the remaining goals.
                 self.returning_home = False
                 self.world = self.world.with_dropped({})
-                await self._replan(self.world, reason="resume", event_id=event.id, event_type=event.type,
+                await self._replan(None, reason="resume", event_id=event.id, event_type=event.type,
                                    received=self._now(), geometry_changed=False)
                 return
             if self.world is not None and self.phase == "airborne" and not self.estimator.in_air:
-                await self._replan(self.world, reason="resume", event_id=event.id, event_type=event.type,
+                await self._replan(None, reason="resume", event_id=event.id, event_type=event.type,
                                    received=self._now(), geometry_changed=False)
                 return
             await vehicle.resume()
@@ -455,7 +460,19 @@ class Agent:
                            received=received, geometry_changed=True, new_mission=True)
 
     async def _autostart(self) -> None:
-        """Fly the configured or persisted mission as soon as the vehicle is ready."""
+        """Fly the configured or persisted mission as soon as the vehicle is ready.
+
+        A failure here (arming refused, an upload that keeps failing) is reported and leaves the
+        agent up, answering events; it must not end the task group and the agent with it.
+        """
+        try:
+            await self._autostart_once()
+        except AgentError as exc:
+            self.log.error("start-up mission not started: %s (the agent stays up; send start_mission or resume)", exc)
+        except Exception:
+            self.log.exception("start-up mission: internal error (the agent stays up)")
+
+    async def _autostart_once(self) -> None:
         if self.initial_mission is None and self.world is None:
             return
         await self._wait_vehicle_state()
@@ -467,7 +484,7 @@ class Agent:
                 self.log.warning("resume: the mission was airborne but the vehicle is on the ground; "
                                  "waiting for a resume or start_mission event (no automatic second take-off)")
                 return
-            await self._replan(self.world, reason="restart", event_id=None, event_type=None,
+            await self._replan(None, reason="restart", event_id=None, event_type=None,
                                received=self._now(), geometry_changed=True)
 
     async def _wait_vehicle_state(self) -> None:
@@ -489,15 +506,31 @@ class Agent:
         self._space_cache = (key, space)
         return space
 
-    async def _replan(self, world: World, *, reason: str, event_id: str | None, event_type: str | None,
-                      received: float, geometry_changed: bool, new_mission: bool = False) -> None:
+    async def _replan(self, target: World | Change | None, *, reason: str, event_id: str | None,
+                      event_type: str | None, received: float, geometry_changed: bool,
+                      new_mission: bool = False) -> None:
+        """Plan and fly: ``target`` is a new world, a change to the current one, or None (the
+        current world). Changes are applied here, under the plan lock, so that a replan queued
+        behind another never plans against a world that has moved on (a zone added meanwhile)."""
         record = ReplanRecord(reason, event_id, event_type, received)
         async with self._plan_lock:
             if self.vehicle is None:
                 raise LinkError("no vehicle connected: cannot upload a plan")
+            if isinstance(target, World):
+                world = World(target.spec) if new_mission else target
+            elif self.world is None:
+                return
+            elif target is None:
+                world = self.world
+            else:
+                try:
+                    world, geometry = apply_change(self.world, target)
+                except MissionError as exc:
+                    if event_id is not None:
+                        await self._reply(event_id, ev.ReplyResult.REJECTED, str(exc))
+                    return
+                geometry_changed = geometry_changed or geometry
             state = self._estimate()
-            if new_mission:
-                world = World(world.spec)
             # Stops the old plan has passed while we waited for the lock are done.
             if not new_mission and self.world is not None:
                 world = dataclasses.replace(world, done=world.done | self.world.done)
@@ -513,7 +546,7 @@ class Agent:
             except PlanningFailure as failure:
                 record.result = "failed"
                 self.replans.append(record)
-                await self._no_safe_plan(world, failure.reason, event_id)
+                await self._no_safe_plan(world, failure.reason, event_id, new_mission=new_mission)
                 return
             record.planned_ms = (self._now() - t0) * 1e3
             record.stage_ms = times.as_dict()
@@ -524,7 +557,7 @@ class Agent:
                 # The independent check caught what the planner missed: never upload it.
                 record.result = "rejected by pre-upload check"
                 self.replans.append(record)
-                await self._no_safe_plan(world, f"pre-upload check: {exc}", event_id)
+                await self._no_safe_plan(world, f"pre-upload check: {exc}", event_id, new_mission=new_mission)
                 return
             record.upload_ms = (self._now() - t1) * 1e3
             dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
@@ -589,15 +622,18 @@ class Agent:
         fence = tuple(i for i in plan.flight.fence if i.tag.partition(":")[2] not in escaping)
         for attempt in range(1, attempts + 1):
             self.generation += 1
-            count = self.mission_current_count
             try:
+                # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
+                # sent after the new mission was in may confirm it.
                 await vehicle.upload(items, fence, resume=resume if in_flight else None, in_flight=in_flight,
-                                     wait_current=lambda seq, count=count: self._wait_current(seq, total, count))
+                                     wait_current=lambda seq: self._wait_current(seq, total, self.mission_current_count))
                 if in_flight:
                     # The skipped DO_CHANGE_SPEED, as a command.
                     await vehicle.set_speed(plan.spec.cruise_speed_m_s)
-                    if not self.paused and self.estimator.mode != "mission":
-                        # PX4 holds after a fence breach or a failsafe; a new safe plan is flown.
+                    if not self.paused and self.estimator.mode == "hold":
+                        # PX4 holds after a fence breach (or the agent held for want of a safe
+                        # plan); a new safe plan is flown. RTL, LAND and manual modes are the
+                        # pilot's or a failsafe's: never overridden.
                         await vehicle.resume()
             except (LinkError, CommandRejected) as exc:
                 last_error = exc
@@ -610,29 +646,47 @@ class Agent:
             self.supervisor = TaskSupervisor(stalls=self.supervisor.stalls)
             self._withheld_fence = escaping & {i.tag.partition(":")[2] for i in plan.flight.fence}
             return
+        # Nothing new was confirmed: progress keeps following the previous mission's items.
+        self.generation = self.confirmed_generation
         if self.items and not vehicle.dialect.atomic_upload and self.plan is not None:
             await self._restore_previous(world_spec)
         raise LinkError(f"upload failed after {attempts} attempts: {last_error}")
 
     async def _restore_previous(self, world_spec: MissionSpec) -> None:
-        """ArduPilot may now hold a torn mission: put the previous one back, if it is still safe."""
+        """ArduPilot may now hold a torn mission: put the previous one back, if it is still safe,
+        and continue it where the vehicle was (checked from the vehicle's position onwards)."""
         assert self.vehicle is not None and self.plan is not None
+        items = self.items
+        resume = self.supervisor.current_index or 0
+        resume = next((k for k in range(resume, len(items)) if items[k].command in NAVIGATION), resume)
+        state = self._estimate()
+        ahead = renumber(items[resume:])
         try:
-            self._check_before_upload(world_spec, self.plan)
+            if state.position is None or not ahead:
+                raise ValidationError(["the vehicle's position is unknown"])
+            validate_items(world_spec, ahead, start=state.position, on_ground=False, pending_targets=[],
+                           escaping=self.plan.reach.escape.inside if self.plan.reach.escape else ())
         except ValidationError as exc:
             self.log.error("upload failed and the previous mission is no longer safe (%s): holding", exc)
             with contextlib.suppress(LinkError, CommandRejected):
                 await self.vehicle.hold()
             return
+        fence = tuple(i for i in self.plan.flight.fence if i.tag.partition(":")[2] not in self._withheld_fence)
         with contextlib.suppress(LinkError, CommandRejected):
-            await self.vehicle.upload(self.items, self.plan.flight.fence, resume=None, in_flight=False)
-            self.log.warning("upload failed; previous mission restored")
+            await self.vehicle.upload(items, fence, resume=resume, in_flight=True)
+            self.log.warning("upload failed; previous mission restored at item %d", resume)
 
-    async def _no_safe_plan(self, world: World, reason: str, event_id: str | None) -> None:
+    async def _no_safe_plan(self, world: World, reason: str, event_id: str | None, *,
+                            new_mission: bool = False) -> None:
         """No safe plan: keep the old one only if it is still safe; otherwise hold or go home."""
         self.log.error("no safe plan: %s", reason)
-        # The world takes the change even so (a zone is real even if we cannot route around it),
-        # so that supervision and any way home see it.
+        if new_mission:
+            # A new mission that cannot be flown changes nothing: the current one stays in force.
+            if event_id is not None:
+                await self._reply(event_id, ev.ReplyResult.FAILED, reason)
+            return
+        # A change takes effect even so (a zone is real even if we cannot route around it), so
+        # that supervision and any way home see it.
         self.world = world
         current_unsafe = self.plan is not None and self._current_plan_blocked(world.spec)
         action = ""
@@ -746,6 +800,10 @@ class Agent:
         state = self._estimate()
         if not state.in_air:
             return
+        if state.mode not in SUPERVISED_MODES:
+            # The pilot or a failsafe (RTL, land, manual) has the vehicle: watch, do not replan.
+            self.last_decision = f"continue: the autopilot flies {state.mode}; not replanning"
+            return
         situation = self._assess(self.world.spec)
         if situation is None:
             return
@@ -773,7 +831,7 @@ class Agent:
         if stalled:
             self.supervisor = self.supervisor.after_stall(self._vehicle_now())
         if decision.action is Action.REPLAN:
-            await self._replan(self.world, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
+            await self._replan(None, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
                                received=now, geometry_changed=False)
         elif decision.action is Action.RETURN and not self.returning_home:
             async with self._plan_lock:
@@ -826,7 +884,8 @@ class Agent:
         if self.world is not None:
             offset = self.vehicle.dialect.offset if self.vehicle else 0
             progress = {"phase": self.phase, "mission": self.world.spec.name,
-                        "current_item": None if self.mission_current is None else self.mission_current.seq - offset,
+                        "current_item": None if self.mission_current is None or self.mission_current.seq < offset
+                        else self.mission_current.seq - offset,
                         "items": len(self.items), "done": sorted(self.world.done),
                         "pending_targets": [t for t in self.world.pending_targets() if t not in self.world.dropped],
                         "dropped": dict(self.world.dropped), "replans": len(self.replans),

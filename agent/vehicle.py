@@ -259,13 +259,16 @@ class VehicleLink:
         await self._call("start_mission", self.mission.start_mission())
 
     async def _wait_altitude(self, altitude_m: float, timeout_s: float) -> None:
+        positions = self.telemetry.subscribe_position()
         try:
             async with asyncio.timeout(timeout_s):
-                async for position in self.telemetry.subscribe_position():
+                async for position in positions:
                     if position.relative_altitude_m >= altitude_m:
                         return
         except TimeoutError:
             raise LinkTimeout(f"take-off: {altitude_m:.0f} m not reached within {timeout_s:g} s") from None
+        finally:
+            await positions.aclose()
 
     async def hold(self) -> None:
         await self._call("hold", self.action.hold())
@@ -387,8 +390,12 @@ class VehicleLink:
     async def _pump(self, stream, convert, sink) -> None:  # type: ignore[no-untyped-def]
         async for raw in stream:
             sample = convert(raw)
-            if sample is not None:
+            if sample is None:
+                continue
+            try:
                 sink(sample)
+            except Exception:  # the consumer's bug must not tear the link down
+                self.log.exception("vehicle: handling %s failed", type(sample).__name__)
 
     async def _home(self, sink: Callable[[Sample], None]) -> None:
         if self.autopilot == "ardupilot":
