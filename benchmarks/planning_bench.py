@@ -37,6 +37,7 @@ sys.path.insert(0, str(HERE))
 import yaml  # noqa: E402
 from bench_common import exact_order, nearest_neighbour_order, ortools_order, tour_length  # noqa: E402
 
+from agent.planner import StageTimes  # noqa: E402
 from modules.domain import parse_domain  # noqa: E402
 from modules.path_planning import QUAD_SEGS, slack_for  # noqa: E402
 from modules.planning import plan_mission  # noqa: E402
@@ -70,21 +71,6 @@ SUITES = (
     Suite("large", "large", 5, 3, dict(constraints=False), large=True, peer_seeds=1, peer_repeats=1),
     Suite("large+constr", "large", 3, 3, dict(constraints=True), large=True, peer_seeds=0),
 )
-
-
-class StageTimer:
-    """The `stage` callable for plan_mission: accumulates perf_counter time per stage name."""
-
-    def __init__(self) -> None:
-        self.ms: dict[str, float] = {}
-
-    @contextlib.contextmanager
-    def __call__(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
 
 
 def machine_info() -> list[str]:
@@ -121,9 +107,9 @@ def measure(spec, domain, repeats: int):
     runs = []
     plan = None
     for _ in range(repeats):
-        timer = StageTimer()
+        timer = StageTimes()
         t0 = time.perf_counter()
-        plan = plan_mission(spec, domain, stage=timer)
+        plan = plan_mission(spec, domain, stage=timer.stage)
         timer.ms["total"] = (time.perf_counter() - t0) * 1e3
         runs.append(timer.ms)
     med = {k: statistics.median(r.get(k, 0.0) for r in runs) for k in (*STAGES, "total")}

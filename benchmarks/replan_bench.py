@@ -43,6 +43,7 @@ import shapely  # noqa: E402
 import yaml  # noqa: E402
 from planning_bench import load, machine_info  # noqa: E402
 
+from agent.planner import StageTimes  # noqa: E402
 from modules.domain import parse_domain  # noqa: E402
 from modules.mission import Target  # noqa: E402
 from modules.perception import AddTarget, AddZone, SetPriorities, World, apply_change  # noqa: E402
@@ -60,27 +61,14 @@ def NO_TIMER(_: str):
     return contextlib.nullcontext()
 
 
-class StageTimer:
-    def __init__(self) -> None:
-        self.ms: dict[str, float] = {}
-
-    @contextlib.contextmanager
-    def __call__(self, name: str):
-        t0 = time.perf_counter()
-        try:
-            yield
-        finally:
-            self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
-
-
 def timed(fn, repeats: int) -> tuple[float, float]:
     """Median total ms and median 'world' stage ms of ``fn(stage)`` over ``repeats`` runs."""
     totals, worlds = [], []
     for _ in range(repeats):
-        timer = StageTimer()
+        timer = StageTimes()
         t0 = time.perf_counter()
         with contextlib.suppress(PlanningFailure):
-            fn(timer)
+            fn(timer.stage)
         totals.append((time.perf_counter() - t0) * 1e3)
         worlds.append(timer.ms.get("world", 0.0))
     return statistics.median(totals), statistics.median(worlds)
