@@ -77,8 +77,7 @@ def test_signal_exits_cleanly_with_trace_flushed(tmp_path, sig):
 
 async def test_mavproxy_downloads_the_mission_the_vehicle_holds(tmp_path):
     mavproxy = Path(sys.executable).parent / "mavproxy.py"
-    if not mavproxy.exists():
-        pytest.skip("MAVProxy is not installed")
+    assert mavproxy.exists(), "MAVProxy (in the test extra) is not installed"
     saved = tmp_path / "way.txt"
     async with running_sim(flavour="ardupilot", speedup=10) as sim:
         gcs = GCS(sim.api_port)
