@@ -131,8 +131,8 @@ class Agent:
         self.phase = "idle"
         self.plan: Plan | None = None
         self.items: tuple = ()
-        self.routes: list = []  # every route flown or planned, for reports
-        self.replans: list[ReplanRecord] = []
+        self.replans: collections.deque[ReplanRecord] = collections.deque(maxlen=100)  # the latest
+        self.replan_count = 0
         self.generation = 0
         self.confirmed_generation = -1
         self.estimator = StateEstimator()
@@ -545,7 +545,7 @@ class Agent:
                 plan, times = timed_plan(plan_spec, self.domain, situation, space=space, drop_unreachable=True)
             except PlanningFailure as failure:
                 record.result = "failed"
-                self.replans.append(record)
+                self._record(record)
                 await self._no_safe_plan(world, failure.reason, event_id, new_mission=new_mission)
                 return
             record.planned_ms = (self._now() - t0) * 1e3
@@ -556,7 +556,7 @@ class Agent:
             except ValidationError as exc:
                 # The independent check caught what the planner missed: never upload it.
                 record.result = "rejected by pre-upload check"
-                self.replans.append(record)
+                self._record(record)
                 await self._no_safe_plan(world, f"pre-upload check: {exc}", event_id, new_mission=new_mission)
                 return
             record.upload_ms = (self._now() - t1) * 1e3
@@ -567,7 +567,6 @@ class Agent:
                            for t in world.pending_targets()}
             self.world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
             self.plan = plan
-            self.routes.append(plan.route)
             if not airborne:
                 self.phase = "planned"
                 self._persist()
@@ -577,7 +576,7 @@ class Agent:
                 self._persist()
             record.accepted_ms = (self._now() - received) * 1e3
             record.result = "replanned_with_drops" if dropped else "replanned"
-            self.replans.append(record)
+            self._record(record)
             self._last_replan_t = self._now()
             self.log.info("plan %d (%s): %d stops %s, %.0f m; planned in %.1f ms, uploaded in %.0f ms",
                           self.generation, reason, len(plan.route.order), " ".join(plan.route.order),
@@ -587,6 +586,10 @@ class Agent:
         if event_id is not None:
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
+
+    def _record(self, record: ReplanRecord) -> None:
+        self.replans.append(record)
+        self.replan_count += 1
 
     def _check_before_upload(self, spec: MissionSpec, plan: Plan) -> None:
         """Independent of the planner: every leg from where the vehicle is, against the world."""
@@ -726,7 +729,6 @@ class Agent:
             await self.vehicle.hold()
             return "holding position: no zone-free way home"
         self.plan = plan
-        self.routes.append(plan.route)
         await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
         return "returning home by a zone-free route"
 
@@ -888,7 +890,8 @@ class Agent:
                         else self.mission_current.seq - offset,
                         "items": len(self.items), "done": sorted(self.world.done),
                         "pending_targets": [t for t in self.world.pending_targets() if t not in self.world.dropped],
-                        "dropped": dict(self.world.dropped), "replans": len(self.replans),
+                        "dropped": dict(self.world.dropped), "replans": self.replan_count,
+                        "last_replan": _replan_summary(self.replans[-1]) if self.replans else None,
                         "supervision": self.last_decision}
         link = {"vehicle": {"connected": self.vehicle_connected,
                             "autopilot": self.vehicle.autopilot if self.vehicle else None},
@@ -907,6 +910,12 @@ class Agent:
                 self.log.exception("status: could not build the status")
             self.notifier.watchdog()
             await asyncio.sleep(period)
+
+
+def _replan_summary(record: ReplanRecord) -> dict[str, Any]:
+    return {"reason": record.reason, "event_id": record.event_id, "result": record.result,
+            "planned_ms": round(record.planned_ms, 2), "upload_ms": round(record.upload_ms, 1),
+            "accepted_ms": round(record.accepted_ms, 1)}
 
 
 def _home_only(spec: MissionSpec) -> MissionSpec:
