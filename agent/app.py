@@ -156,6 +156,8 @@ class Agent:
         self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
         self._notifications: set[asyncio.Task[None]] = set()
+        self._tasks: asyncio.TaskGroup | None = None
+        self._take_off_task: asyncio.Task[None] | None = None
         self.paused = False
         self.returning_home = False
         self.last_decision = ""
@@ -165,6 +167,7 @@ class Agent:
     async def run(self) -> None:
         self._restore()
         async with asyncio.TaskGroup() as tg:
+            self._tasks = tg
             tg.create_task(self._vehicle_loop(), name="vehicle")
             tg.create_task(self._mqtt_loop(), name="mqtt")
             tg.create_task(self._event_loop(), name="events")
@@ -570,7 +573,7 @@ class Agent:
             if not airborne:
                 self.phase = "planned"
                 self._persist()
-                await self.vehicle.take_off_and_start(world.spec.cruise_altitude_m)
+                self._launch(world.spec.cruise_altitude_m)
             else:
                 self.phase = "airborne"
                 self._persist()
@@ -586,6 +589,25 @@ class Agent:
         if event_id is not None:
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
+
+    def _launch(self, altitude_m: float) -> None:
+        """Take off in the background: a climb (ArduPilot: GUIDED, then AUTO) may take a while,
+        and a pause or return home sent meanwhile must be handled at once, not after it."""
+        if self._take_off_task is not None and not self._take_off_task.done():
+            return  # already climbing: it starts whatever mission is uploaded by then
+        assert self._tasks is not None
+        self._take_off_task = self._tasks.create_task(self._take_off(altitude_m), name="take-off")
+
+    async def _take_off(self, altitude_m: float) -> None:
+        vehicle = self.vehicle
+        if vehicle is None:
+            return
+        try:
+            # Paused during the climb: stay at altitude; resume starts the mission.
+            await vehicle.take_off_and_start(altitude_m, start_mission=lambda: not self.paused)
+        except AgentError as exc:
+            self.last_decision = f"take-off failed: {exc}"
+            self.log.error("take-off failed: %s (the mission stays uploaded; send resume or start_mission)", exc)
 
     def _record(self, record: ReplanRecord) -> None:
         self.replans.append(record)

@@ -248,22 +248,31 @@ class VehicleLink:
                 self.log.info("vehicle: arming refused (%s); retrying", exc)
                 await asyncio.sleep(1.0)
 
-    async def take_off_and_start(self, altitude_m: float) -> None:
-        """Arm and start the uploaded mission from the ground, as each autopilot needs it."""
+    async def take_off_and_start(self, altitude_m: float, *,
+                                 start_mission: Callable[[], bool] = lambda: True) -> None:
+        """Arm and start the uploaded mission from the ground, as each autopilot needs it.
+
+        ``start_mission`` is asked once airborne (ArduPilot's climb can take a while): False leaves
+        the vehicle holding at altitude, e.g. when the operator paused meanwhile.
+        """
         await self.arm()
         if self.autopilot == "ardupilot":
             # AUTO from the ground does not take off (notes 7.2): GUIDED take-off first.
             await self._call("set_takeoff_altitude", self.action.set_takeoff_altitude(altitude_m))
             await self._call("takeoff", self.action.takeoff())
-            await self._wait_altitude(altitude_m * 0.9, timeout_s=120.0)
+            await self._wait_altitude(altitude_m * 0.9, timeout_s=120.0, until=lambda: not start_mission())
+            if not start_mission():
+                return
         await self._call("start_mission", self.mission.start_mission())
 
-    async def _wait_altitude(self, altitude_m: float, timeout_s: float) -> None:
+    async def _wait_altitude(self, altitude_m: float, timeout_s: float,
+                             until: Callable[[], bool] = lambda: False) -> None:
+        """Until the vehicle is at ``altitude_m``, or ``until()`` says to stop waiting."""
         positions = self.telemetry.subscribe_position()
         try:
             async with asyncio.timeout(timeout_s):
                 async for position in positions:
-                    if position.relative_altitude_m >= altitude_m:
+                    if position.relative_altitude_m >= altitude_m or until():
                         return
         except TimeoutError:
             raise LinkTimeout(f"take-off: {altitude_m:.0f} m not reached within {timeout_s:g} s") from None
