@@ -16,7 +16,6 @@ import contextlib
 import json
 import math
 import os
-import signal
 import sys
 import tempfile
 import time
@@ -146,13 +145,8 @@ async def _agent(stack: contextlib.AsyncExitStack, args: argparse.Namespace, mis
 
 
 async def _stop_agent(proc: asyncio.subprocess.Process) -> None:
-    if proc.returncode is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            await asyncio.wait_for(proc.wait(), 10)
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
+    from sitl_scripts.sim.harness import terminate
+    await terminate(proc)
 
 
 @contextlib.asynccontextmanager

@@ -39,6 +39,11 @@ class Mode:
     behaviour: str
 
 
+# What both autopilots report in AUTOPILOT_VERSION; they differ in the parameter encoding.
+COMMON_CAPABILITIES = (CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
+                       | CAP_SET_POSITION_TARGET_LOCAL_NED | CAP_SET_POSITION_TARGET_GLOBAL_INT
+                       | CAP_MAVLINK2 | CAP_MISSION_FENCE | CAP_MISSION_RALLY)
+
 @dataclass
 class Flavour:
     name: str
@@ -136,10 +141,7 @@ class PX4Flavour(Flavour):
                 "SYS_AUTOSTART": (4001, INT32),
                 "MAV_SYS_ID": (1, INT32),
             },
-            capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
-                          | CAP_PARAM_ENCODE_BYTEWISE | CAP_SET_POSITION_TARGET_LOCAL_NED
-                          | CAP_SET_POSITION_TARGET_GLOBAL_INT | CAP_MAVLINK2
-                          | CAP_MISSION_FENCE | CAP_MISSION_RALLY),
+            capabilities=COMMON_CAPABILITIES | CAP_PARAM_ENCODE_BYTEWISE,
             flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,
             streams_on_by_default=True, home_is_item0=False, atomic_upload=True,
             arm_refused_result=DENIED, default_ekf_delay_s=1.0,
@@ -205,10 +207,7 @@ class ArduPilotFlavour(Flavour):
                 "FRAME_CLASS": (1, INT8),
                 "ARMING_CHECK": (1, INT32),
             },
-            capabilities=(CAP_MISSION_FLOAT | CAP_PARAM_FLOAT | CAP_MISSION_INT | CAP_COMMAND_INT
-                          | CAP_PARAM_ENCODE_C_CAST | CAP_SET_POSITION_TARGET_LOCAL_NED
-                          | CAP_SET_POSITION_TARGET_GLOBAL_INT | CAP_MAVLINK2
-                          | CAP_MISSION_FENCE | CAP_MISSION_RALLY),
+            capabilities=COMMON_CAPABILITIES | CAP_PARAM_ENCODE_C_CAST,
             flight_sw_version=(4 << 24) | (7 << 16) | (0 << 8) | 0,
             streams_on_by_default=False, home_is_item0=True, atomic_upload=False,
             arm_refused_result=FAILED, default_ekf_delay_s=3.0,

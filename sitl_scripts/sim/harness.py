@@ -91,10 +91,15 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
             raise RuntimeError(f"simulator did not start: {line.decode()}{err}".strip())
         yield SimHandle(flavour, api_port, gcs_port, trace_path, proc)
     finally:
-        if proc.returncode is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                await asyncio.wait_for(proc.wait(), 10)
-            except TimeoutError:
-                proc.kill()
-                await proc.wait()
+        await terminate(proc)
+
+
+async def terminate(proc: asyncio.subprocess.Process, timeout_s: float = 10.0) -> None:
+    """SIGTERM (a clean exit: traces flushed, vehicle left flying), SIGKILL if it hangs."""
+    if proc.returncode is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            await asyncio.wait_for(proc.wait(), timeout_s)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
