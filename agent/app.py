@@ -28,7 +28,7 @@ from typing import Any
 
 from agent import events as ev
 from agent.config import AgentConfig
-from agent.errors import AgentError, CommandRejected, EventError, LinkError
+from agent.errors import AgentError, CommandRejected, EventError, LinkError, SafetyViolation
 from agent.mqtt import MqttLink
 from agent.planner import timed_plan
 from agent.sdnotify import Notifier
@@ -44,6 +44,7 @@ from agent.vehicle import (
     VehicleLink,
 )
 from modules.domain import Domain
+from modules.feasibility import EnergyBudget, infeasibility
 from modules.geodesy import LocalFrame
 from modules.mavlink_commands import NAVIGATION
 from modules.mission import Finish, MissionSpec, Point
@@ -54,7 +55,7 @@ from modules.plan_export import plan_report
 from modules.planning import Plan, PlanningFailure, VehicleSituation
 from modules.routing import world_of
 from modules.situation import Finding, assess
-from modules.state_estimation import StateEstimator, VehicleState
+from modules.state_estimation import Freshness, StateEstimator, VehicleState
 from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
 from modules.trajectory import renumber
 from modules.validation import ValidationError, validate_items
@@ -82,6 +83,17 @@ class ReplanRecord:
     accepted_ms: float = 0.0  # event received -> mission accepted and current item confirmed
     result: str = ""
     stage_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class Inbound:
+    """An event waiting in a lane: its raw payload (parsed when its turn comes, in the mission
+    frame of that moment) or, for safety events, already parsed."""
+
+    event_id: str
+    received: float  # monotonic
+    payload: bytes = b""
+    event: ev.Event | None = None
 
 
 class VehicleClock:
@@ -138,6 +150,7 @@ class Agent:
         self.estimator = StateEstimator()
         self.clock = VehicleClock()
         self._last_sample_wall = -math.inf
+        self.freshness = Freshness()  # may supervision judge from the telemetry it has?
         self.supervisor = TaskSupervisor()
         self.vehicle: VehicleLink | None = None
         self.vehicle_connected = False
@@ -151,7 +164,9 @@ class Agent:
         self._plan_lock = asyncio.Lock()
         self._current_changed = asyncio.Condition()
         self._vehicle_ready = asyncio.Event()
-        self._inbox: asyncio.Queue[bytes] = asyncio.Queue(64)
+        self._inbox: asyncio.Queue[Inbound] = asyncio.Queue(config.agent.max_queued_events)
+        self._safety_inbox: asyncio.Queue[Inbound] = asyncio.Queue()  # never refused, see _intake
+        self._pending_ids: set[str] = set()  # queued or being handled
         self._last_replan_t = -math.inf
         self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
@@ -170,7 +185,8 @@ class Agent:
             self._tasks = tg
             tg.create_task(self._vehicle_loop(), name="vehicle")
             tg.create_task(self._mqtt_loop(), name="mqtt")
-            tg.create_task(self._event_loop(), name="events")
+            tg.create_task(self._event_loop(self._inbox), name="events")
+            tg.create_task(self._event_loop(self._safety_inbox), name="safety-events")
             tg.create_task(self._supervision_loop(), name="supervision")
             tg.create_task(self._status_loop(), name="status")
             tg.create_task(self._autostart(), name="autostart")
@@ -265,7 +281,10 @@ class Agent:
     def _on_sample(self, sample: Sample) -> None:
         now = self._now()
         e = self.estimator
-        self._last_sample_wall = now
+        if not isinstance(sample, LinkSample | StatusTextSample):  # telemetry, not news about the link
+            self._last_sample_wall = now
+            self.freshness = self.freshness.observe(now, position=isinstance(sample, PositionSample),
+                                                    progress=isinstance(sample, MissionCurrentSample))
         if isinstance(sample, PositionSample):
             self.clock.observe(sample.time_s, now)
             self.last_position = sample
@@ -345,12 +364,51 @@ class Agent:
             self.mqtt = link
             try:
                 async for payload in link.messages():
-                    if self._inbox.full():
-                        await self._publish_error("agent busy: event queue full, event dropped", payload)
-                        continue
-                    self._inbox.put_nowait(payload)
+                    try:
+                        await self._intake(payload)
+                    except Exception:
+                        self.log.exception("events: internal error taking in an event (the agent carries on)")
+                    await asyncio.sleep(0)  # in a burst, let status and supervision run between events
             finally:
                 self.mqtt = None
+
+    async def _intake(self, payload: bytes) -> None:
+        """Answer, or queue, each event the moment it arrives; never drop one silently.
+
+        Safety events (pause, resume, return home) go to their own lane, are never refused and
+        are handled beside the ordinary lane, so they never wait behind a queue of replans. Other
+        events wait in order, up to ``agent.max_queued_events``; beyond that each is answered
+        ``rejected`` (busy) at once. A payload without a readable id is reported on ``errors``.
+        """
+        received = self._now()
+        try:
+            event_id, kind = ev.peek_envelope(payload, max_bytes=self.config.agent.max_event_bytes)
+        except EventError as exc:
+            await self._publish_error(exc.reason, payload)
+            return
+        if event_id in self._replies:
+            # QoS 1 is at-least-once: a redelivered event is answered again, not executed again.
+            await self._publish(ev.REPLY, self._replies[event_id])
+            return
+        if event_id in self._pending_ids:
+            self.log.info("event %s: already waiting; the duplicate is ignored (one reply follows)", event_id)
+            return
+        if kind in ev.SAFETY_EVENT_TYPES:
+            try:
+                event = ev.parse_event(payload, max_bytes=self.config.agent.max_event_bytes, frame=None)
+            except EventError as exc:
+                await self._reply(event_id, ev.ReplyResult.REJECTED, exc.reason)
+                return
+            self._pending_ids.add(event_id)
+            self._safety_inbox.put_nowait(Inbound(event_id, received, event=event))
+            return
+        if self._inbox.full():
+            await self._reply(event_id, ev.ReplyResult.REJECTED,
+                              f"busy: {self._inbox.qsize()} events are waiting to be planned "
+                              f"(agent.max_queued_events); send it again later")
+            return
+        self._pending_ids.add(event_id)
+        self._inbox.put_nowait(Inbound(event_id, received, payload=payload))
 
     async def _publish(self, suffix: str, payload: dict[str, Any], *, retain: bool = False) -> None:
         if self.mqtt is not None:
@@ -375,29 +433,37 @@ class Agent:
 
     # -- events ------------------------------------------------------------------------------------
 
-    async def _event_loop(self) -> None:
+    async def _event_loop(self, inbox: asyncio.Queue[Inbound]) -> None:
+        """One lane's events, strictly in order; whatever one raises, it is answered and the
+        lane goes on."""
         while True:
-            payload = await self._inbox.get()
-            received = self._now()
+            item = await inbox.get()
             try:
-                event = ev.parse_event(payload, max_bytes=self.config.agent.max_event_bytes, frame=self.frame)
+                await self._process(item)
+            except Exception:
+                self.log.exception("event %s: internal error (the agent carries on)", item.event_id)
+                with contextlib.suppress(Exception):
+                    await self._reply(item.event_id, ev.ReplyResult.FAILED,
+                                      "internal error in the agent (logged on the vehicle); nothing changed")
+            finally:
+                self._pending_ids.discard(item.event_id)
+
+    async def _process(self, item: Inbound) -> None:
+        event = item.event
+        if event is None:
+            try:
+                event = ev.parse_event(item.payload, max_bytes=self.config.agent.max_event_bytes, frame=self.frame)
             except EventError as exc:
-                if exc.event_id is None:
-                    await self._publish_error(exc.reason, payload)
-                else:
-                    await self._reply(exc.event_id, ev.ReplyResult.REJECTED, exc.reason)
-                continue
-            if event.id in self._replies:
-                # QoS 1 is at-least-once: a redelivered event is answered again, not executed again.
-                await self._publish(ev.REPLY, self._replies[event.id])
-                continue
-            try:
-                await self._handle(event, received)
-            except AgentError as exc:
-                await self._reply(event.id, ev.ReplyResult.FAILED, str(exc))
-            except Exception as exc:  # a bug must not stop the agent: report it, keep flying
-                self.log.exception("event %s: internal error", event.id)
-                await self._reply(event.id, ev.ReplyResult.FAILED, f"internal error: {exc!r}")
+                await self._reply(item.event_id, ev.ReplyResult.REJECTED, exc.reason)
+                return
+        try:
+            await self._handle(event, item.received)
+        except AgentError as exc:
+            await self._reply(event.id, ev.ReplyResult.FAILED, str(exc))
+        if event.id not in self._replies:
+            # Every event gets its one reply, even from a path that forgot to give it.
+            self.log.error("event %s (%s): handled without a reply", event.id, event.type)
+            await self._reply(event.id, ev.ReplyResult.FAILED, "internal error: no outcome recorded")
 
     async def _handle(self, event: ev.Event, received: float) -> None:
         if isinstance(event, ev.StartMission):
@@ -424,8 +490,12 @@ class Agent:
             await self._reply(event.id, ev.ReplyResult.FAILED, "no vehicle connected")
             return
         if isinstance(event, ev.Pause):
-            await vehicle.hold()
-            self.paused = True
+            was_paused, self.paused = self.paused, True  # first: an upload finishing meanwhile must not resume
+            try:
+                await vehicle.hold()
+            except AgentError:
+                self.paused = was_paused
+                raise
             self._persist()
         elif isinstance(event, ev.Resume):
             self.paused = False
@@ -553,6 +623,21 @@ class Agent:
                 return
             record.planned_ms = (self._now() - t0) * 1e3
             record.stage_ms = times.as_dict()
+            beyond = None if self.returning_home else self._beyond_reach(plan, world.spec)
+            if beyond is not None:
+                record.result = "beyond reach"
+                self._record(record)
+                if event_id is None and airborne:
+                    # Supervision's own replan: fly it; SAM sends the vehicle home when the pack demands.
+                    self.log.warning("plan %s: %s (flown: supervision returns home when needed)", reason, beyond)
+                elif event_id is None:
+                    raise SafetyViolation(f"{reason}: {beyond}")
+                elif event_type == ev.AddNoFlyZone.type:
+                    await self._no_safe_plan(world, beyond, event_id)  # the zone is real all the same
+                    return
+                else:
+                    await self._reply(event_id, ev.ReplyResult.REJECTED, f"{beyond}; nothing changed")
+                    return
             t1 = self._now()
             try:
                 await self._upload(plan, in_flight=airborne, world_spec=world.spec)
@@ -589,6 +674,15 @@ class Agent:
         if event_id is not None:
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
+
+    def _beyond_reach(self, plan: Plan, spec: MissionSpec) -> str | None:
+        """Why the vehicle cannot fly ``plan`` (range cap, battery above the reserve), or None."""
+        state = self._estimate()
+        caps = [c for c in (self.config.vehicle.max_range_m, spec.vehicle.max_range_m) if c is not None]
+        budget = EnergyBudget(battery_fraction=state.battery_fraction, drain_per_s=state.battery_drain_per_s,
+                              endurance_s=self.config.vehicle.endurance_s or spec.vehicle.endurance_s,
+                              max_range_m=min(caps) if caps else None)
+        return infeasibility(plan.flight.distance_m, plan.flight.flight_time_s, budget)
 
     def _launch(self, altitude_m: float) -> None:
         """Take off in the background: a climb (ArduPilot: GUIDED, then AUTO) may take a while,
@@ -774,7 +868,8 @@ class Agent:
         # The autopilot's current item is only ours once the upload is confirmed and reported anew.
         fresh = self.confirmed_generation == self.generation and self.mission_current_count > self._confirmed_count
         return assess(spec, position=state.position if state.in_air else None, remaining_path=path,
-                      remaining_m=remaining, battery_fraction=state.battery_fraction,
+                      remaining_m=remaining,
+                      battery_fraction=None if state.battery_stale else state.battery_fraction,
                       drain_per_s=state.battery_drain_per_s, telemetry_stale=state.link_stale,
                       leg_from=leg_from if fresh else None, escaping=escaping, planned_around=known)
 
@@ -823,6 +918,10 @@ class Agent:
         now = self._now()
         state = self._estimate()
         if not state.in_air:
+            return
+        stale = self.freshness.not_judgeable(now)
+        if stale is not None:
+            self.last_decision = f"continue: {stale}"
             return
         if state.mode not in SUPERVISED_MODES:
             # The pilot or a failsafe (RTL, land, manual) has the vehicle: watch, do not replan.

@@ -60,6 +60,8 @@ class VehicleConfig:
     id: str = "uav1"
     connect_timeout_s: float = 30.0
     heartbeat_timeout_s: float = 3.0
+    max_range_m: float | None = None  # hard cap on one plan's distance (None: the mission's, if any)
+    endurance_s: float | None = None  # flight time on a full pack (None: the mission's vehicle.endurance)
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +101,7 @@ class AgentSettings:
     status_interval_s: float = 1.0
     max_event_bytes: int = 65536
     upload_retries: int = 3
+    max_queued_events: int = 64
     log_level: str = "INFO"
 
 
@@ -206,9 +209,14 @@ def check_prefix(value: Any, key: str = "mqtt.prefix") -> str:
 
 
 def _vehicle(data: Any) -> VehicleConfig:
-    d = _section(data, "vehicle", {"url", "id", "connect_timeout_s", "heartbeat_timeout_s"})
+    d = _section(data, "vehicle", {"url", "id", "connect_timeout_s", "heartbeat_timeout_s", "max_range_m",
+                                   "endurance_s"})
     default = VehicleConfig()
     return VehicleConfig(
+        max_range_m=None if d.get("max_range_m") is None
+        else _number(d["max_range_m"], "vehicle.max_range_m", low=0, high=10_000_000),
+        endurance_s=None if d.get("endurance_s") is None
+        else _number(d["endurance_s"], "vehicle.endurance_s", low=0, high=86_400),
         url=check_vehicle_url(d.get("url", default.url)),
         id=check_vehicle_id(d.get("id", default.id)),
         connect_timeout_s=_number(d.get("connect_timeout_s", default.connect_timeout_s),
@@ -270,7 +278,7 @@ def _mqtt(data: Any, vehicle_id: str, env: Mapping[str, str], base: Path | None)
 
 def _agent(data: Any, base: Path | None) -> AgentSettings:
     d = _section(data, "agent", {"state_dir", "domain_file", "no_safe_plan", "status_interval_s",
-                                 "max_event_bytes", "upload_retries", "log_level"})
+                                 "max_event_bytes", "upload_retries", "max_queued_events", "log_level"})
     default = AgentSettings()
     domain = (default.domain_file if d.get("domain_file") is None
               else _path(d["domain_file"], "agent.domain_file", must_exist=True, base=base))
@@ -287,6 +295,8 @@ def _agent(data: Any, base: Path | None) -> AgentSettings:
                                  "agent.max_event_bytes", low=256, high=16 * 1024 * 1024),
         upload_retries=_integer(d.get("upload_retries", default.upload_retries),
                                 "agent.upload_retries", low=0, high=100),
+        max_queued_events=_integer(d.get("max_queued_events", default.max_queued_events),
+                                   "agent.max_queued_events", low=1, high=100_000),
         log_level=_choice(level.upper() if isinstance(level, str) else level, "agent.log_level",
                           LOG_LEVELS),
     )

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from modules.limits import one_line
+
 __all__ = [
     "AgentError",
     "CommandRejected",
@@ -67,7 +69,7 @@ class EventError(AgentError):
 
     def __init__(self, event_id: str | None, reason: str) -> None:
         self.event_id = event_id
-        self.reason = reason
+        self.reason = one_line(reason)  # it quotes the payload: one printable line, whatever that held
         super().__init__(reason if event_id is None else f"event {event_id}: {reason}")
 
 

@@ -23,7 +23,6 @@ the caller and return plain dicts ready for ``json.dumps``.
 from __future__ import annotations
 
 import enum
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -32,12 +31,14 @@ from typing import Any, ClassVar, TypeAlias
 
 from agent.errors import EventError
 from modules.geodesy import LocalFrame
+from modules.limits import MAX_EVENT_ID_CHARS, LimitExceeded, check_document, load_json, shown
 from modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
 from modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
 
 __all__ = [
     "EVENT_TYPES",
     "PAYLOAD_VERSION",
+    "SAFETY_EVENT_TYPES",
     "AddNoFlyZone",
     "AddTarget",
     "Event",
@@ -54,6 +55,7 @@ __all__ = [
     "event_to_dict",
     "offline_payload",
     "parse_event",
+    "peek_envelope",
     "plan_payload",
     "reply_payload",
     "resolve_in_frame",
@@ -62,7 +64,7 @@ __all__ = [
 ]
 
 PAYLOAD_VERSION = 1
-MAX_ID_CHARS = 128
+MAX_ID_CHARS = MAX_EVENT_ID_CHARS
 EXCERPT_CHARS = 200
 PRIORITY_RANGE = (-1000, 1000)  # the mission file's range for targets[].priority
 
@@ -182,6 +184,7 @@ _EVENT_CLASSES: dict[str, type] = {cls.type: cls for cls in (
     StartMission, AddTarget, RemoveTarget, AddNoFlyZone, RemoveNoFlyZone, SetPriority,
     Pause, Resume, ReturnHome)}
 EVENT_TYPES = tuple(_EVENT_CLASSES)
+SAFETY_EVENT_TYPES = frozenset({Pause.type, Resume.type, ReturnHome.type})  # their own lane, never refused
 
 _ENVELOPE = frozenset({"v", "id", "type", "t"})
 _BODY_FIELDS: dict[str, frozenset[str]] = {
@@ -208,19 +211,6 @@ class _NoFrame:
         raise MissionError("", "a lat/lon position needs the mission's frame: no mission loaded")
 
 
-def _reject_constant(name: str) -> Any:
-    raise ValueError(f"{name} is not valid JSON")
-
-
-def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    result: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in result:
-            raise ValueError(f"duplicate key {key!r}")
-        result[key] = value
-    return result
-
-
 def _decode(payload: bytes, max_bytes: int) -> dict[str, Any]:
     if len(payload) > max_bytes:
         raise EventError(None, f"payload too large: {len(payload)} bytes > {max_bytes}")
@@ -229,14 +219,31 @@ def _decode(payload: bytes, max_bytes: int) -> dict[str, Any]:
     except UnicodeDecodeError as exc:
         raise EventError(None, f"payload is not UTF-8: {exc.reason} at byte {exc.start}") from None
     try:
-        data = json.loads(text, object_pairs_hook=_unique_keys, parse_constant=_reject_constant)
-    except RecursionError:
-        raise EventError(None, "payload is not JSON: nested too deeply") from None
+        data = load_json(text)
+    except LimitExceeded as exc:
+        raise EventError(None, f"payload refused: {exc}") from None
     except ValueError as exc:
         raise EventError(None, f"payload is not JSON: {exc}") from None
     if not isinstance(data, dict):
         raise EventError(None, f"payload is not a JSON object but {_json_type(data)}")
+    event_id = _readable_id(data)
+    try:
+        check_document(data)
+    except LimitExceeded as exc:
+        raise EventError(event_id, str(exc)) from None
     return data
+
+
+def _readable_id(data: Mapping[str, Any]) -> str | None:
+    """The event's id if it is one we can reply under (a short, valid string), else None."""
+    raw = data.get("id")
+    if not isinstance(raw, str) or not raw.strip() or len(raw) > MAX_ID_CHARS or not raw.isprintable():
+        return None
+    try:
+        raw.encode("utf-8")
+    except UnicodeEncodeError:
+        return None
+    return raw
 
 
 def _json_type(value: Any) -> str:
@@ -250,6 +257,8 @@ def _string_id(value: Any, field_name: str, event_id: str | None, limit: int = 6
         raise EventError(event_id, f"{field_name}: expected a non-empty string, got {_json_type(value)}")
     if len(value) > limit:
         raise EventError(event_id, f"{field_name}: longer than {limit} characters")
+    if not value.isprintable():
+        raise EventError(event_id, f"{field_name}: contains control characters")
     return value
 
 
@@ -282,7 +291,7 @@ def _priorities(value: Any, event_id: str) -> Mapping[str, int]:
         _string_id(target_id, "priorities", event_id)
         if isinstance(priority, bool) or not isinstance(priority, int) or not low <= priority <= high:
             raise EventError(event_id, f"priorities.{target_id}: expected an integer in "
-                                       f"{low}..{high}, got {json.dumps(priority)}")
+                                       f"{low}..{high}, got {shown(priority)}")
     return MappingProxyType(dict(value))
 
 
@@ -324,6 +333,21 @@ def _prefixed(parse: Any, value: Mapping[str, Any], prefix: str) -> Any:
         raise MissionError(field_name, exc.problem) from None
 
 
+def peek_envelope(payload: bytes, *, max_bytes: int) -> tuple[str, str | None]:
+    """The id and type of an event, read without building it: enough to answer or queue it.
+
+    Returns ``(id, type)`` (type None when it is not a string); the full check comes later, in
+    :func:`parse_event`. Raises EventError (without an id) when the payload carries no id that
+    a reply could use.
+    """
+    data = _decode(payload, max_bytes)
+    if "id" not in data:
+        raise EventError(None, "id: missing")
+    event_id = _string_id(data["id"], "id", None, limit=MAX_ID_CHARS)
+    kind = data.get("type")
+    return event_id, kind if isinstance(kind, str) else None
+
+
 def parse_event(payload: bytes, *, max_bytes: int, frame: LocalFrame | None) -> Event:
     """Validate one inbound payload and build its typed event.
 
@@ -347,12 +371,12 @@ def parse_event(payload: bytes, *, max_bytes: int, frame: LocalFrame | None) -> 
     if "v" not in data:
         raise EventError(event_id, f"v: missing (this agent speaks version {PAYLOAD_VERSION})")
     if isinstance(data["v"], bool) or data["v"] != PAYLOAD_VERSION:
-        raise EventError(event_id, f"v: unsupported version {json.dumps(data['v'])} "
+        raise EventError(event_id, f"v: unsupported version {shown(data['v'])} "
                                    f"(this agent speaks {PAYLOAD_VERSION})")
     kind = data.get("type")
-    if kind not in _BODY_FIELDS:
-        shown = json.dumps(kind) if "type" in data else "missing"
-        raise EventError(event_id, f"type: unknown event type {shown} "
+    if not isinstance(kind, str) or kind not in _BODY_FIELDS:
+        what = shown(kind, json_strings=True) if "type" in data else "missing"
+        raise EventError(event_id, f"type: unknown event type {what} "
                                    f"(expected one of {', '.join(EVENT_TYPES)})")
     sent_t = data.get("t")
     if sent_t is not None and (isinstance(sent_t, bool) or not isinstance(sent_t, int | float)

@@ -15,6 +15,7 @@ import yaml
 
 from modules.domain import Domain, DomainError, parse_domain
 from modules.geodesy import LocalFrame
+from modules.limits import LimitExceeded, load_json, load_yaml
 from modules.mission import MissionSpec, NoFlyZone
 from modules.mission_schema import MissionError, parse_mission, parse_origin, zones_from_geojson
 
@@ -34,16 +35,20 @@ def _read_structured(path: Path) -> Any:
         raise MissionError(str(path), f"file larger than {MAX_FILE_BYTES // 1024 // 1024} MiB")
     try:
         text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise MissionError(str(path), "not UTF-8 text") from None
+    except UnicodeDecodeError as exc:
+        raise MissionError(str(path), f"not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise MissionError(str(path), f"cannot read: {exc.strerror}") from None
     try:
         if path.suffix.lower() in (".json", ".geojson"):
-            return json.loads(text)
-        return yaml.safe_load(text)
+            return load_json(text)
+        return load_yaml(text)
+    except LimitExceeded as exc:
+        raise MissionError(str(path), exc.problem) from None
     except json.JSONDecodeError as exc:
         raise MissionError(str(path), f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except ValueError as exc:  # a duplicate key, NaN or Infinity, an integer of over 4300 digits
+        raise MissionError(str(path), f"invalid JSON: {exc}") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1} column {mark.column + 1}" if mark else ""

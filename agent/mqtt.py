@@ -96,16 +96,21 @@ class MqttLink:
     Args:
         config: the ``mqtt`` section of the agent configuration.
         vehicle_id: the vehicle's id in the topics.
-        max_queued_outgoing: bound of the outbound queue (oldest dropped beyond it).
-        max_queued_incoming: bound of the inbound event queue (oldest dropped beyond it).
+        max_queued_outgoing: bound of the outbound queue (oldest dropped beyond it). Retained
+            messages (status, plan) go out before the others, so a burst of replies never delays
+            the status.
+        max_incoming_bytes: bound of the inbound event queue, in payload bytes. The consumer is
+            expected to take each event at once (the agent answers or queues it by itself);
+            this bound only stops a broker flood from exhausting memory, and events lost to it
+            are counted in ``state.dropped_incoming``.
         publish_timeout_s: how long one QoS 1 publish may wait for the broker's PUBACK before it
             is retried on the next connection.
         logger: defaults to ``logging.getLogger("agent.mqtt")``.
         clock: wall-clock time for ``state.since_t`` and the goodbye message.
     """
 
-    def __init__(self, config: MqttConfig, vehicle_id: str, *, max_queued_outgoing: int = 256,
-                 max_queued_incoming: int = 256, publish_timeout_s: float = 5.0,
+    def __init__(self, config: MqttConfig, vehicle_id: str, *, max_queued_outgoing: int = 8192,
+                 max_incoming_bytes: int = 64 * 1024 * 1024, publish_timeout_s: float = 5.0,
                  logger: logging.Logger | None = None,
                  clock: Callable[[], float] = time.time) -> None:
         self._config = config
@@ -117,8 +122,11 @@ class MqttLink:
         self._clock = clock
 
         self._outbox: collections.deque[_Outgoing] = collections.deque()
+        self._retained: collections.deque[_Outgoing] = collections.deque()  # sent first
         self._outbox_changed = asyncio.Event()
-        self._incoming: asyncio.Queue[bytes] = asyncio.Queue(max_queued_incoming)
+        self._incoming: asyncio.Queue[bytes] = asyncio.Queue()
+        self._incoming_bytes = 0
+        self._max_incoming_bytes = max_incoming_bytes
         self._ready = asyncio.Event()
         self._client: aiomqtt.Client | None = None
         self._task_group: asyncio.TaskGroup | None = None
@@ -138,7 +146,7 @@ class MqttLink:
     def state(self) -> MqttLinkState:
         return MqttLinkState(
             status=self._status, since_t=self._since_t, reconnects=max(0, self._connections - 1),
-            last_error=self._last_error, queued=len(self._outbox),
+            last_error=self._last_error, queued=len(self._outbox) + len(self._retained),
             dropped_outgoing=self._dropped_outgoing, dropped_incoming=self._dropped_incoming)
 
     @property
@@ -158,7 +166,9 @@ class MqttLink:
     async def messages(self) -> AsyncIterator[bytes]:
         """Inbound event payloads from ``{prefix}/VID/events``, across reconnections."""
         while True:
-            yield await self._incoming.get()
+            payload = await self._incoming.get()
+            self._incoming_bytes -= len(payload)
+            yield payload
 
     async def publish(self, topic_suffix: str, payload: dict[str, Any], qos: int = 1,
                       retain: bool = False) -> None:
@@ -206,7 +216,7 @@ class MqttLink:
             return
         try:
             async with asyncio.timeout(_GOODBYE_TIMEOUT_S):
-                while self._outbox and self._ready.is_set():
+                while (self._outbox or self._retained) and self._ready.is_set():
                     await asyncio.sleep(0.01)
                 self._tasks[1].cancel()  # the pump: nothing may overwrite the offline status now
                 client = self._client
@@ -215,8 +225,8 @@ class MqttLink:
                     await client.publish(self.topics.status, goodbye, qos=1, retain=True)
         except (TimeoutError, aiomqtt.MqttError) as exc:
             self._log.warning("could not publish the offline status on exit: %s", exc or "timeout")
-        if self._outbox:
-            self._log.warning("exiting with %d unsent MQTT messages", len(self._outbox))
+        if self._outbox or self._retained:
+            self._log.warning("exiting with %d unsent MQTT messages", len(self._outbox) + len(self._retained))
 
     # --- internals ------------------------------------------------------------------------------
 
@@ -263,7 +273,7 @@ class MqttLink:
         else:
             self._log.warning("MQTT reconnected to %s:%d (reconnect #%d, %d messages queued)",
                               self._config.host, self._config.port, self._connections - 1,
-                              len(self._outbox))
+                              len(self._outbox) + len(self._retained))
 
     def _disconnected(self, reason: str) -> None:
         was_connected = self._status == "connected"
@@ -281,11 +291,12 @@ class MqttLink:
             return
         payload = message.payload
         data = payload if isinstance(payload, bytes | bytearray) else str(payload or "").encode()
-        if self._incoming.full():
-            self._incoming.get_nowait()
+        if self._incoming_bytes + len(data) > self._max_incoming_bytes:
             self._dropped_incoming += 1
-            self._log.warning("inbound event queue full (%d): dropped the oldest event",
-                              self._incoming.maxsize)
+            self._log.warning("inbound event queue over %d bytes: event of %d bytes dropped unread",
+                              self._max_incoming_bytes, len(data))
+            return
+        self._incoming_bytes += len(data)
         self._incoming.put_nowait(bytes(data))
 
     def _enqueue(self, item: _Outgoing) -> None:
@@ -293,25 +304,31 @@ class MqttLink:
             self._log.warning("MQTT link closing: not publishing to %s", item.topic)
             return
         if item.retain:
-            stale = [queued for queued in self._outbox if queued.retain and queued.topic == item.topic]
+            # Only the latest retained message of a topic matters; it jumps the other messages.
+            stale = [queued for queued in self._retained if queued.topic == item.topic]
             for queued in stale:
-                self._outbox.remove(queued)
-        if len(self._outbox) >= self._max_outgoing:
-            dropped = self._outbox.popleft()
-            self._dropped_outgoing += 1
-            self._log.warning("MQTT outbox full (%d): dropped the oldest message, for %s",
-                              self._max_outgoing, dropped.topic)
-        self._outbox.append(item)
+                self._retained.remove(queued)
+            self._retained.append(item)
+        else:
+            if len(self._outbox) + len(self._retained) >= self._max_outgoing:
+                dropped = self._outbox.popleft() if self._outbox else self._retained.popleft()
+                self._dropped_outgoing += 1
+                self._log.warning("MQTT outbox full (%d): dropped the oldest message, for %s",
+                                  self._max_outgoing, dropped.topic)
+            self._outbox.append(item)
         self._outbox_changed.set()
 
     async def _outbox_pump(self) -> None:
         while True:
-            if not self._outbox:
+            if not self._outbox and not self._retained:
                 self._outbox_changed.clear()
                 await self._outbox_changed.wait()
                 continue
             await self._ready.wait()
-            client, item = self._client, self._outbox[0]
+            if not self._outbox and not self._retained:
+                continue
+            queue = self._retained if self._retained else self._outbox
+            client, item = self._client, queue[0]
             if client is None:
                 continue
             try:
@@ -322,5 +339,5 @@ class MqttLink:
                 self._log.debug("publish to %s failed (%s); will retry", item.topic, exc)
                 await asyncio.sleep(min(1.0, self._config.reconnect_min_s))
                 continue
-            if self._outbox and self._outbox[0] is item:
-                self._outbox.popleft()
+            if queue and queue[0] is item:
+                queue.popleft()

@@ -41,10 +41,21 @@ def _fail(message: str, code: int) -> int:
     return code
 
 
+def _infeasible(out: Path, name: str, stage: str, reason: str, unreachable: dict[str, str],
+                tree: dict[str, object] | None) -> int:
+    for output in OUTPUTS:  # nothing that claims success may survive from an earlier run
+        (out / output).unlink(missing_ok=True)
+    report = {"version": 1, "ok": False, "mission": name, "stage": stage, "reason": reason,
+              "unreachable": unreachable, "tree": tree}
+    _write_atomic(out / "failure.json", json.dumps(report, indent=2).encode())
+    return _fail(f"infeasible mission {name!r}: {reason}", 1)
+
+
 def run(args: argparse.Namespace) -> int:
     from agent.mission_io import load_domain, load_mission
     from agent.planner import timed_plan
     from modules.domain import DomainError
+    from modules.feasibility import EnergyBudget, infeasibility
     from modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4
     from modules.mission_schema import MissionError
     from modules.plan_export import plan_report, qgc_plan
@@ -63,13 +74,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         plan, times = timed_plan(spec, domain)
     except PlanningFailure as failure:
-        for name in OUTPUTS:  # nothing that claims success may survive from an earlier run
-            (out / name).unlink(missing_ok=True)
-        report = {"version": 1, "ok": False, "mission": spec.name, "stage": failure.stage,
-                  "reason": failure.reason, "unreachable": failure.unreachable,
-                  "tree": failure.tree.to_dict() if failure.tree else None}
-        _write_atomic(out / "failure.json", json.dumps(report, indent=2).encode())
-        return _fail(f"infeasible mission {spec.name!r}: {failure.reason}", 1)
+        return _infeasible(out, spec.name, failure.stage, failure.reason, failure.unreachable,
+                           failure.tree.to_dict() if failure.tree else None)
+    budget = EnergyBudget(battery_fraction=None, drain_per_s=0.0, endurance_s=spec.vehicle.endurance_s,
+                          max_range_m=spec.vehicle.max_range_m)
+    beyond = infeasibility(plan.flight.distance_m, plan.flight.flight_time_s, budget)
+    if beyond is not None:
+        return _infeasible(out, spec.name, "feasibility", beyond, {}, plan.tree.to_dict())
     (out / "failure.json").unlink(missing_ok=True)
     firmware = AUTOPILOT_ARDUPILOTMEGA if args.autopilot == "ardupilot" else AUTOPILOT_PX4
     _write_atomic(out / "mission.plan", json.dumps(qgc_plan(plan, firmware_type=firmware), indent=2).encode())

@@ -12,6 +12,11 @@ vehicle:
   id: uav1
   connect_timeout_s: 30      # wait this long for the autopilot's first heartbeat at start-up
   heartbeat_timeout_s: 3     # no heartbeat for this long = link lost (reported, then reconnected)
+  # Feasibility before upload: a plan longer than max_range_m, or longer in flight time than the
+  # battery allows above its 15% reserve, is refused with the figures. null = the mission's own
+  # vehicle.max_range / vehicle.endurance (default endurance 1500 s = 25 min on a full pack).
+  max_range_m: null          # example: 12000
+  endurance_s: null          # example: 1500
 
 mqtt:
   host: localhost
@@ -40,4 +45,6 @@ agent:
   status_interval_s: 1.0     # period of the retained {prefix}/{id}/status message
   max_event_bytes: 65536     # larger inbound events are rejected unread
   upload_retries: 3          # failed mission uploads are retried this often (the old mission stays)
+  max_queued_events: 64      # events waiting to be planned; beyond it: reply "rejected" (busy).
+                             # pause, resume and return_home have their own lane and are never refused
   log_level: INFO            # DEBUG, INFO, WARNING, ERROR, CRITICAL

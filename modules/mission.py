@@ -96,6 +96,8 @@ class VehicleLimits:
     has_gripper: bool = True
     drop_servo: int | None = None
     drop_servo_pwm: int = 1900
+    endurance_s: float = 1500.0  # flight time on a full pack (25 min: a typical mini-UAV)
+    max_range_m: float | None = None  # a hard cap on one plan's distance, if the operator sets one
 
 
 @dataclass(frozen=True, slots=True)

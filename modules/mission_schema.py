@@ -15,6 +15,15 @@ from typing import Any
 import shapely
 
 from modules.geodesy import LocalFrame
+from modules.limits import (
+    MAX_ID_CHARS,
+    MAX_NAME_CHARS,
+    MAX_POLYGON_VERTICES,
+    LimitExceeded,
+    check_document,
+    one_line,
+    shown,
+)
 from modules.mission import (
     Finish,
     GeoPoint,
@@ -40,9 +49,10 @@ class MissionError(ValueError):
     """A mission (file or event payload) that cannot be flown as written. One line, field first."""
 
     def __init__(self, field: str, problem: str) -> None:
-        self.field = field
-        self.problem = problem
-        super().__init__(f"{field}: {problem}" if field else problem)
+        # Fields and problems quote user input: kept to one printable line whatever it held.
+        self.field = one_line(field, 120)
+        self.problem = one_line(problem)
+        super().__init__(f"{self.field}: {self.problem}" if self.field else self.problem)
 
 
 _TOP_KEYS = {
@@ -52,14 +62,14 @@ _TOP_KEYS = {
 }
 _VEHICLE_KEYS = {
     "max_speed", "min_altitude", "max_altitude", "max_items", "camera", "gripper",
-    "drop_servo", "drop_servo_pwm",
+    "drop_servo", "drop_servo_pwm", "endurance", "max_range",
 }
 
 
 def _check_keys(data: Mapping[str, Any], allowed: set[str], where: str) -> None:
     for key in data:
         if not isinstance(key, str):
-            raise MissionError(where or "mission", f"key {key!r} is not a string")
+            raise MissionError(where or "mission", f"key {shown(key)} is not a string")
         if key not in allowed and not key.startswith(("x-", "x_")):
             raise MissionError(f"{where}.{key}" if where else key, "unknown key")
 
@@ -68,7 +78,10 @@ def _number(value: Any, field: str, *, low: float | None = None, high: float | N
             low_open: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise MissionError(field, f"expected a number, got {type(value).__name__}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:
+        raise MissionError(field, f"number out of range ({shown(value)})") from None
     if not math.isfinite(number):
         raise MissionError(field, "must be finite")
     if low is not None and (number < low or (low_open and number <= low)):
@@ -82,9 +95,17 @@ def _integer(value: Any, field: str, *, low: int | None = None, high: int | None
     if isinstance(value, bool) or not isinstance(value, int):
         raise MissionError(field, f"expected an integer, got {type(value).__name__}")
     if low is not None and value < low:
-        raise MissionError(field, f"must be >= {low}, got {value}")
+        raise MissionError(field, f"must be >= {low}, got {shown(value)}")
     if high is not None and value > high:
-        raise MissionError(field, f"must be <= {high}, got {value}")
+        raise MissionError(field, f"must be <= {high}, got {shown(value)}")
+    return value
+
+
+def _choice(value: Any, field: str, options: Iterable[str], what: str) -> str:
+    """One of ``options``; anything else (a list, a number, an unknown word) named in the error."""
+    allowed = sorted(options)
+    if not isinstance(value, str) or value not in allowed:
+        raise MissionError(field, f"unknown {what} {shown(value)} (expected one of {', '.join(allowed)})")
     return value
 
 
@@ -105,8 +126,8 @@ def _list(value: Any, field: str) -> Sequence[Any]:
 def _identifier(value: Any, field: str) -> str:
     if not isinstance(value, str) or not value.strip():
         raise MissionError(field, "expected a non-empty string id")
-    if len(value) > 64:
-        raise MissionError(field, "id longer than 64 characters")
+    if len(value) > MAX_ID_CHARS:
+        raise MissionError(field, f"id longer than {MAX_ID_CHARS} characters")
     return value
 
 
@@ -144,7 +165,10 @@ def parse_position(value: Any, field: str, frame: LocalFrame) -> Point:
 
 
 def parse_polygon(value: Any, field: str, frame: LocalFrame) -> Polygon:
-    vertices = [parse_position(v, f"{field}[{i}]", frame) for i, v in enumerate(_list(value, field))]
+    raw = _list(value, field)
+    if len(raw) > MAX_POLYGON_VERTICES:
+        raise MissionError(field, f"too many vertices ({len(raw)} > {MAX_POLYGON_VERTICES})")
+    vertices = [parse_position(v, f"{field}[{i}]", frame) for i, v in enumerate(raw)]
     if len(vertices) >= 2 and vertices[0] == vertices[-1]:
         vertices.pop()  # a closed ring: drop the repeated first vertex
     if len(vertices) < 3:
@@ -181,10 +205,7 @@ def parse_target(value: Any, field: str, frame: LocalFrame) -> Target:
     target_id = _stop_identifier(data.get("id"), f"{field}.id")
     if "at" not in data:
         raise MissionError(f"{field}.at", "missing")
-    task = data.get("task")
-    if task not in KNOWN_TASKS:
-        raise MissionError(f"{field}.task",
-                           f"unknown task {task!r} (expected one of {', '.join(sorted(KNOWN_TASKS))})")
+    task = _choice(data.get("task"), f"{field}.task", KNOWN_TASKS, "task")
     if task in TASKS_NEEDING_DURATION and "duration" not in data:
         raise MissionError(f"{field}.duration", f"required for a {task} task")
     duration = _number(data.get("duration", 0.0), f"{field}.duration", low=0, high=3600)
@@ -227,6 +248,10 @@ def parse_zone(value: Any, field: str, frame: LocalFrame) -> NoFlyZone:
 def zones_from_geojson(geojson: Any, frame: LocalFrame, field: str = "zones_file") -> list[NoFlyZone]:
     """No-fly zones from a GeoJSON FeatureCollection / Feature / Polygon (lon, lat order)."""
     data = _mapping(geojson, field)
+    try:
+        check_document(data, field)
+    except LimitExceeded as exc:
+        raise MissionError(exc.field, exc.problem) from None
     kind = data.get("type")
     if kind == "FeatureCollection":
         features = _list(data.get("features"), f"{field}.features")
@@ -235,13 +260,14 @@ def zones_from_geojson(geojson: Any, frame: LocalFrame, field: str = "zones_file
     elif kind in ("Polygon", "MultiPolygon"):
         features = [{"type": "Feature", "geometry": data, "properties": {}}]
     else:
-        raise MissionError(f"{field}.type", f"expected a GeoJSON FeatureCollection, Feature or Polygon, got {kind!r}")
+        raise MissionError(f"{field}.type",
+                           f"expected a GeoJSON FeatureCollection, Feature or Polygon, got {shown(kind)}")
     zones: list[NoFlyZone] = []
     for i, feature in enumerate(features):
         where = f"{field}.features[{i}]"
         feature = _mapping(feature, where)
         geometry = _mapping(feature.get("geometry"), f"{where}.geometry")
-        props = feature.get("properties") or {}
+        props = _mapping(feature.get("properties") or {}, f"{where}.properties")
         base_id = feature.get("id", props.get("id", props.get("name", f"geojson-{i}")))
         base_id = _identifier(str(base_id), f"{where}.id")
         if geometry.get("type") == "Polygon":
@@ -249,7 +275,8 @@ def zones_from_geojson(geojson: Any, frame: LocalFrame, field: str = "zones_file
         elif geometry.get("type") == "MultiPolygon":
             polygons = list(_list(geometry.get("coordinates"), f"{where}.geometry.coordinates"))
         else:
-            raise MissionError(f"{where}.geometry.type", f"expected Polygon or MultiPolygon, got {geometry.get('type')!r}")
+            raise MissionError(f"{where}.geometry.type",
+                               f"expected Polygon or MultiPolygon, got {shown(geometry.get('type'))}")
         for j, rings in enumerate(polygons):
             rings = _list(rings, f"{where}.geometry.coordinates")
             if not rings:
@@ -273,6 +300,7 @@ def parse_vehicle(value: Any, field: str = "vehicle") -> VehicleLimits:
     min_alt = _number(data.get("min_altitude", defaults.min_altitude_m), f"{field}.min_altitude", low=0)
     max_alt = _number(data.get("max_altitude", defaults.max_altitude_m), f"{field}.max_altitude", low=min_alt, low_open=True)
     servo = data.get("drop_servo")
+    max_range = data.get("max_range")
     for key in ("camera", "gripper"):
         if key in data and not isinstance(data[key], bool):
             raise MissionError(f"{field}.{key}", "expected true or false")
@@ -284,16 +312,26 @@ def parse_vehicle(value: Any, field: str = "vehicle") -> VehicleLimits:
         has_camera=data.get("camera", defaults.has_camera),
         has_gripper=data.get("gripper", defaults.has_gripper),
         drop_servo=None if servo is None else _integer(servo, f"{field}.drop_servo", low=1, high=16),
-        drop_servo_pwm=_integer(data.get("drop_servo_pwm", defaults.drop_servo_pwm), f"{field}.drop_servo_pwm", low=800, high=2200),
+        drop_servo_pwm=_integer(data.get("drop_servo_pwm", defaults.drop_servo_pwm), f"{field}.drop_servo_pwm",
+                                low=800, high=2200),
+        endurance_s=_number(data.get("endurance", defaults.endurance_s), f"{field}.endurance", low=0, low_open=True,
+                            high=86400),
+        max_range_m=None if max_range is None else _number(max_range, f"{field}.max_range", low=0, low_open=True,
+                                                           high=10_000_000),
     )
 
 
 def parse_mission(data: Any, *, extra_zones: Iterable[NoFlyZone] = ()) -> MissionSpec:
     """Validate a mission mapping and build the MissionSpec, or raise one MissionError."""
     data = _mapping(data, "mission")
+    try:
+        check_document(data)
+    except LimitExceeded as exc:
+        raise MissionError(exc.field, exc.problem) from None
     _check_keys(data, _TOP_KEYS, "")
-    if "version" in data and data["version"] != SCHEMA_VERSION:
-        raise MissionError("version", f"unsupported mission schema version {data['version']!r} (this is {SCHEMA_VERSION})")
+    if "version" in data and (isinstance(data["version"], bool) or data["version"] != SCHEMA_VERSION):
+        raise MissionError("version", f"unsupported mission schema version {shown(data['version'])} "
+                                      f"(this is {SCHEMA_VERSION})")
     if "origin" not in data:
         raise MissionError("origin", "missing (needs {lat, lon, alt})")
     origin = parse_origin(data["origin"])
@@ -302,6 +340,8 @@ def parse_mission(data: Any, *, extra_zones: Iterable[NoFlyZone] = ()) -> Missio
     name = data.get("name", "mission")
     if not isinstance(name, str):
         raise MissionError("name", "expected a string")
+    if len(name) > MAX_NAME_CHARS:
+        raise MissionError("name", f"longer than {MAX_NAME_CHARS} characters ({len(name)})")
     cruise_alt = _number(data.get("cruise_altitude", 30.0), "cruise_altitude",
                          low=vehicle.min_altitude_m, high=vehicle.max_altitude_m)
     cruise_speed = _number(data.get("cruise_speed", 8.0), "cruise_speed", low=0, low_open=True,
@@ -319,9 +359,8 @@ def parse_mission(data: Any, *, extra_zones: Iterable[NoFlyZone] = ()) -> Missio
     zones = tuple(parse_zone(v, f"no_fly_zones[{i}]", frame)
                   for i, v in enumerate(_list(data.get("no_fly_zones", []), "no_fly_zones")))
     zones += tuple(extra_zones)
-    finish = data.get("finish", Finish.RETURN_HOME.value)
-    if finish not in {f.value for f in Finish}:
-        raise MissionError("finish", f"expected return_home or land, got {finish!r}")
+    finish = _choice(data.get("finish", Finish.RETURN_HOME.value), "finish", (f.value for f in Finish),
+                     "finish")
     if not waypoints and not targets:
         raise MissionError("mission", "no waypoints and no targets: nothing to fly")
 
@@ -407,6 +446,9 @@ def mission_to_dict(spec: MissionSpec) -> dict[str, Any]:
     }
     if v.drop_servo is not None:
         vehicle["drop_servo"] = v.drop_servo
+    vehicle["endurance"] = v.endurance_s
+    if v.max_range_m is not None:
+        vehicle["max_range"] = v.max_range_m
     return {
         "version": SCHEMA_VERSION,
         "name": spec.name,

@@ -162,3 +162,45 @@ class StateEstimator:
             battery_stale=self.battery_t_s is None or t_s - self.battery_t_s > BATTERY_STALE_S,
             link_stale=self.link_t_s is None or t_s - self.link_t_s > LINK_STALE_S,
         )
+
+
+SETTLE_S = 1.0  # after a gap, fresh samples for this long before supervision judges again
+
+
+@dataclass(frozen=True, slots=True)
+class Freshness:
+    """Whether supervision may judge the flight from the telemetry it has.
+
+    A frozen or just-returned link shows a vehicle where it no longer is and a mission item it
+    has long left: judging from that reports deviations and stalls that are not there. So no
+    deviation, stall or battery decision is made on telemetry older than ``LINK_STALE_S``, and
+    after a gap only once a position and a mission-progress report have arrived since the link
+    came back and it has stayed up for ``SETTLE_S``. Times are the caller's clock (``t_s``).
+    """
+
+    last_t: float | None = None
+    back_t: float | None = None  # when samples resumed after the latest gap
+    position_t: float | None = None
+    progress_t: float | None = None
+
+    def observe(self, t_s: float, *, position: bool = False, progress: bool = False) -> Freshness:
+        back = self.back_t
+        if self.last_t is not None and t_s - self.last_t > LINK_STALE_S:
+            back = t_s
+        return Freshness(last_t=t_s, back_t=back,
+                         position_t=t_s if position else self.position_t,
+                         progress_t=t_s if progress else self.progress_t)
+
+    def not_judgeable(self, t_s: float) -> str | None:
+        """Why supervision must not decide now, or None when it may."""
+        if self.last_t is None:
+            return "no telemetry yet"
+        if t_s - self.last_t > LINK_STALE_S:
+            return f"telemetry is stale (nothing for {t_s - self.last_t:.0f} s): the autopilot keeps its mission"
+        if self.back_t is not None:
+            fresh = [k for k, seen in (("position", self.position_t), ("mission progress", self.progress_t))
+                     if seen is None or seen < self.back_t]
+            if fresh or t_s - self.back_t < SETTLE_S:
+                waiting = " and ".join(fresh) if fresh else "settled data"
+                return f"telemetry is back since {t_s - self.back_t:.1f} s: waiting for a fresh {waiting}"
+        return None

@@ -80,7 +80,7 @@ REJECTED: list[tuple[Any, str | None, str]] = [
     (b"{not json", None, "not JSON"),
     (b'{"v": 1, "id": "a", "id": "b", "type": "pause"}', None, "duplicate key"),
     (b'{"v": 1, "id": "a", "type": "pause", "t": NaN}', None, "NaN"),
-    (b"[" * 5000, None, "not JSON"),
+    (b"[" * 5000, None, "nested deeper than 32 levels"),
     (b'["v", 1]', None, "not a JSON object"),
     (b'"pause"', None, "not a JSON object"),
     ({"v": 1, "type": "pause"}, None, "id: missing"),

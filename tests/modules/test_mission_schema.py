@@ -83,7 +83,7 @@ def test_targets_are_parsed_with_all_fields() -> None:
     ({"waypoints": [{"id": "W1", "at": [math.nan, 1]}]}, "waypoints[0].at[0]", "must be finite"),
     ({"waypoints": [{"id": "W1", "at": [1, 1], "speed": 3}]}, "waypoints[0].speed", "unknown key"),
     ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "priority": 1.5}]}, "targets[0].priority", "expected an integer"),
-    ({"finish": "crash"}, "finish", "expected return_home or land"),
+    ({"finish": "crash"}, "finish", "unknown finish"),
     ({"version": 2}, "version", "unsupported mission schema version"),
     ({"colour": "red"}, "colour", "unknown key"),
     ({"vehicle": {"camera": "yes"}}, "vehicle.camera", "expected true or false"),
