@@ -68,6 +68,7 @@ REPLAN_COOLDOWN_S = 3.0
 REMEMBERED_REPLIES = 256
 SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
 MISSION_COMPLETE = 5
+LAUNCHING_REASONS = frozenset({"start_mission", "resume", "restart"})  # replans that may take off
 
 
 @dataclass
@@ -167,6 +168,9 @@ class Agent:
         self._inbox: asyncio.Queue[Inbound] = asyncio.Queue(config.agent.max_queued_events)
         self._safety_inbox: asyncio.Queue[Inbound] = asyncio.Queue()  # never refused, see _intake
         self._pending_ids: set[str] = set()  # queued or being handled
+        self._received_at: dict[str, float] = {}  # event id -> monotonic receipt, until its reply
+        self._busy_refusals = 0
+        self._busy_logged_t = -math.inf
         self._last_replan_t = -math.inf
         self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
@@ -301,9 +305,15 @@ class Agent:
             if math.isfinite(sample.fraction):
                 e = e.with_battery(now, sample.fraction)
         elif isinstance(sample, StatusSample):
+            was_in_air = e.in_air
             e = e.with_status(now, armed=sample.armed, in_air=sample.in_air, mode=sample.mode)
             if sample.in_air and self.phase == "planned":
                 self.phase = "airborne"
+                self._persist()
+            elif was_in_air and not sample.in_air and not sample.armed and self.returning_home \
+                    and self.phase == "airborne":
+                self.phase = "finished"  # home: the return is done even if its last upload raced the landing
+                self.log.info("returned home and landed")
                 self._persist()
         elif isinstance(sample, MissionCurrentSample):
             self.mission_current = sample
@@ -393,6 +403,7 @@ class Agent:
         if event_id in self._pending_ids:
             self.log.info("event %s: already waiting; the duplicate is ignored (one reply follows)", event_id)
             return
+        self._received_at[event_id] = received
         if kind in ev.SAFETY_EVENT_TYPES:
             try:
                 event = ev.parse_event(payload, max_bytes=self.config.agent.max_event_bytes, frame=None)
@@ -424,8 +435,18 @@ class Agent:
     async def _reply(self, event_id: str, result: ev.ReplyResult, reason: str | None = None,
                      dropped: dict[str, str] | None = None) -> None:
         plan = self._plan_summary() if result in (ev.ReplyResult.REPLANNED, ev.ReplyResult.REPLANNED_WITH_DROPS) else None
-        self.log.info("event %s: %s%s", event_id, result, f" ({reason})" if reason else "")
-        payload = ev.reply_payload(event_id, result, t=time.time(), reason=reason, dropped=dropped or None, plan=plan)
+        received = self._received_at.pop(event_id, None)
+        handled_ms = None if received is None else (self._now() - received) * 1e3
+        if reason is None or not reason.startswith("busy:"):
+            self.log.info("event %s: %s%s", event_id, result, f" ({reason})" if reason else "")
+        else:
+            self._busy_refusals += 1  # a flood is logged as a count, not line by line
+            if self._now() - self._busy_logged_t > 1.0:
+                self.log.warning("busy: %d events refused so far (queue of %d full)", self._busy_refusals,
+                                 self._inbox.maxsize)
+                self._busy_logged_t = self._now()
+        payload = ev.reply_payload(event_id, result, t=time.time(), reason=reason, dropped=dropped or None, plan=plan,
+                                   handled_ms=handled_ms)
         self._replies[event_id] = payload
         while len(self._replies) > REMEMBERED_REPLIES:
             self._replies.popitem(last=False)
@@ -480,9 +501,34 @@ class Agent:
             await self._reply(event.id, ev.ReplyResult.REJECTED,
                               f"mission {self.world.spec.name!r} is finished; send start_mission for a new flight")
             return
+        if self.phase == "airborne" and not self._estimate().in_air:
+            # Landed mid-mission (returned home, a pilot landed it): a change must not take off again.
+            await self._reply(event.id, ev.ReplyResult.REJECTED,
+                              "the vehicle has landed; send resume to fly the rest of the mission, "
+                              "or start_mission for a new one")
+            return
+        if self.returning_home and not isinstance(event, ev.AddNoFlyZone | ev.RemoveNoFlyZone):
+            await self._record_while_returning(event)
+            return
         # The change is applied inside the plan lock, to the world as it is then.
         await self._replan(_change_of(event), reason=event.type, event_id=event.id, event_type=event.type,
                            received=received, geometry_changed=False)
+
+    async def _record_while_returning(self, event: ev.Event) -> None:
+        """Returning home, a change of goals does not alter the way home: it is kept in the world
+        (a later resume flies it) without a replan or an upload."""
+        async with self._plan_lock:
+            if self.world is None:
+                return
+            try:
+                world, _ = apply_change(self.world, _change_of(event))
+            except MissionError as exc:
+                await self._reply(event.id, ev.ReplyResult.REJECTED, str(exc))
+                return
+            waiting = {t: world.dropped.get(t, "returning home: send resume to fly it") for t in world.pending_targets()}
+            self.world = world.with_dropped(waiting)
+            self._persist()
+        await self._reply(event.id, ev.ReplyResult.ACCEPTED, "returning home: recorded, not flown; send resume to fly it")
 
     async def _command(self, event: ev.Event) -> None:
         vehicle = self.vehicle
@@ -655,10 +701,14 @@ class Agent:
                            for t in world.pending_targets()}
             self.world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
             self.plan = plan
-            if not airborne:
+            if not airborne and (new_mission or reason in LAUNCHING_REASONS or self.phase in ("idle", "planned")):
                 self.phase = "planned"
                 self._persist()
                 self._launch(world.spec.cruise_altitude_m)
+            elif not airborne:
+                # Landed after flying: only start_mission or resume may take off again.
+                self.log.warning("plan %s: the vehicle has landed; uploaded, not launched", reason)
+                self._persist()
             else:
                 self.phase = "airborne"
                 self._persist()

@@ -466,8 +466,9 @@ class ReplyResult(enum.StrEnum):
 
 def reply_payload(event_id: str, result: ReplyResult | str, *, t: float, reason: str | None = None,
                   dropped: Mapping[str, str] | None = None,
-                  plan: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The reply to one event, on ``{prefix}/VID/events/reply``.
+                  plan: Mapping[str, Any] | None = None, handled_ms: float | None = None) -> dict[str, Any]:
+    """The reply to one event, on ``{prefix}/VID/events/reply``. ``handled_ms``: from the agent's
+    receipt of the event to this reply (queueing, planning and upload included).
 
     Raises:
         ValueError: an unknown result, a rejection or failure without a reason, or drops
@@ -482,6 +483,8 @@ def reply_payload(event_id: str, result: ReplyResult | str, *, t: float, reason:
                             "reason": reason}
     if dropped:
         data["dropped"] = dict(dropped)
+    if handled_ms is not None:
+        data["handled_ms"] = round(handled_ms, 1)
     if plan is not None:
         data["plan"] = dict(plan)
     return data

@@ -97,6 +97,9 @@ class MosquittoBroker:
             f"allow_anonymous {'true' if allow_anonymous else 'false'}\n"
             # Small control messages should not wait for a delayed ACK (Nagle).
             "set_tcp_nodelay true\n"
+            # mosquitto queues at most 1000 QoS 1 messages per client by default and drops the
+            # rest unseen: an event flood would lose events before the agent could answer them.
+            "max_queued_messages 100000\n"
             f"persistence_location {self._dir}/\n"
             f"log_dest file {self.log_file}\n"
             "log_type error\nlog_type warning\nlog_type notice\nlog_type information\n"

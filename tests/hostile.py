@@ -135,6 +135,10 @@ def mission_examples() -> list[dict[str, Any]]:
     return [yaml.safe_load(p.read_text()) for p in MISSION_EXAMPLES]
 
 
+def _letters(n: int) -> str:
+    return "".join("abcdefghij"[int(d)] for d in str(n))
+
+
 def hostile_events(seed: int, count: int) -> list[bytes]:
     """``count`` hostile event payloads: the named cases first, then seeded mutations, each with
     a unique id where it still has one (so a test can check that each id is answered)."""
@@ -143,7 +147,7 @@ def hostile_events(seed: int, count: int) -> list[bytes]:
     out = list(NAMED_EVENT_CASES[:count])
     while len(out) < count:
         doc = copy.deepcopy(rng.choice(examples))
-        doc["id"] = f"fz-{seed}-{len(out)}"
+        doc["id"] = f"fz-{_letters(seed)}-{_letters(len(out))}"  # no digits: the number mangling leaves it alone
         doc = mutate(doc, rng)
         if rng.random() < 0.3:
             doc = mutate(doc, rng)

@@ -16,6 +16,7 @@ survives a broker restart. Nothing here is mocked.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import math
@@ -135,6 +136,7 @@ class Observer:
     def __init__(self, host: str, port: int) -> None:
         self.host, self.port = host, port
         self.replies: dict[str, dict[str, Any]] = {}
+        self.reply_counts: collections.Counter[str] = collections.Counter()  # replies per event id
         self.errors: list[dict[str, Any]] = []
         self.statuses: list[dict[str, Any]] = []
         self.plans: list[dict[str, Any]] = []
@@ -174,14 +176,17 @@ class Observer:
             await asyncio.sleep(0.2)
 
     async def _record(self, topic: str, payload: bytes) -> None:
+        if topic == f"{PREFIX}/events":
+            return  # our own (sometimes hostile) test payloads
         try:
             data = json.loads(payload)
-        except ValueError:
-            return  # our own broken test payloads on .../events
+        except (ValueError, RecursionError):
+            return
         data["_wall"] = time.monotonic()
         suffix = topic[len(PREFIX) + 1:]
         if suffix == "events/reply":
             self.replies[data.get("id")] = data
+            self.reply_counts[data.get("id")] += 1
         elif suffix == "errors":
             self.errors.append(data)
         elif suffix == "status":

@@ -55,7 +55,7 @@ JSON_VALUES = st.recursive(JSON_LEAF, lambda inner: st.lists(inner, max_size=4)
 def mutated_missions(draw: st.DrawFn) -> dict[str, Any]:
     doc = dict(draw(st.sampled_from(mission_examples())))
     for _ in range(draw(st.integers(1, 3))):
-        key = draw(st.sampled_from(sorted(doc) + ["finish", "vehicle", "name", "version"]))
+        key = draw(st.sampled_from([*sorted(doc), "finish", "vehicle", "name", "version"]))
         doc[key] = draw(JSON_VALUES)
     return doc
 

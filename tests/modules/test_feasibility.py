@@ -54,7 +54,7 @@ def test_the_mission_file_sets_endurance_and_range() -> None:
     spec = parse_mission({**base, "vehicle": {"endurance": 900, "max_range": 4000}})
     assert spec.vehicle.endurance_s == 900.0 and spec.vehicle.max_range_m == 4000.0
     assert parse_mission(base).vehicle.max_range_m is None
-    with pytest.raises(MissionError, match="vehicle.max_range"):
+    with pytest.raises(MissionError, match=r"vehicle\.max_range"):
         parse_mission({**base, "vehicle": {"max_range": -1}})
 
 
