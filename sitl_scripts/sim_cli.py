@@ -48,6 +48,20 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="simulated seconds until the position estimate is ready and arming "
                              "is allowed (default px4 1 s, ardupilot 3 s; a real ArduPilot "
                              "takes ~40 s)")
+    parser.add_argument("--takeoff-refusal-s", type=float, default=None, metavar="SECONDS",
+                        help="take-off commands are refused (FAILED) for about this long after "
+                             "arming, seeded +-25%% (default ardupilot 3 s as measured, px4 0)")
+    parser.add_argument("--arm-refusals", type=int, default=None, metavar="N",
+                        help="arm commands refused once the position estimate is first reported "
+                             "(default ardupilot 1 as measured, px4 0)")
+    parser.add_argument("--loss", type=float, default=0.0, metavar="PCT",
+                        help="API link: drop each packet with this probability, per direction, "
+                             "seeded (default 0)")
+    parser.add_argument("--latency", type=float, default=0.0, metavar="MS",
+                        help="API link: delay each packet by this many wall-clock ms (default 0)")
+    parser.add_argument("--link-drop", action="append", default=[], metavar="AT:SECONDS",
+                        help="API link silent both ways for SECONDS from AT s of vehicle time; "
+                             "may be repeated")
     parser.add_argument("--world", default=None, metavar="FILE",
                         help="obstacles file (YAML/JSON, polygons in local metres about home)")
     parser.add_argument("--external", choices=("px4", "ardupilot"), default=None,
@@ -55,7 +69,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from .sim.config import DEFAULT_HOME, SimConfig, parse_home, parse_wind
+    from .sim.config import DEFAULT_HOME, SimConfig, parse_home, parse_link_drop, parse_wind
     from .sim.world import load_world
 
     home = parse_home(args.home) if args.home else DEFAULT_HOME
@@ -74,12 +88,23 @@ def _config(args: argparse.Namespace):
         raise ValueError(f"--ekf-delay must be >= 0, got {args.ekf_delay}")
     if args.trace_hz <= 0:
         raise ValueError(f"--trace-hz must be positive, got {args.trace_hz}")
+    if args.takeoff_refusal_s is not None and args.takeoff_refusal_s < 0:
+        raise ValueError(f"--takeoff-refusal-s must be >= 0, got {args.takeoff_refusal_s}")
+    if args.arm_refusals is not None and args.arm_refusals < 0:
+        raise ValueError(f"--arm-refusals must be >= 0, got {args.arm_refusals}")
+    if not 0 <= args.loss <= 100:
+        raise ValueError(f"--loss must be within 0..100 %, got {args.loss}")
+    if args.latency < 0:
+        raise ValueError(f"--latency must be >= 0 ms, got {args.latency}")
+    drops = tuple(parse_link_drop(d) for d in args.link_drop)
     world = load_world(args.world) if args.world else ()
     return SimConfig(flavour=args.flavour, speedup=args.speedup, home=home, seed=args.seed,
                      wind_speed=wind[0], wind_from_deg=wind[1], gust_sigma=args.gusts,
                      gps_noise_m=args.gps_noise, battery_wh=args.battery_wh,
                      ekf_delay_s=args.ekf_delay, trace_hz=args.trace_hz, world=world,
-                     world_file=args.world)
+                     world_file=args.world, takeoff_refusal_s=args.takeoff_refusal_s,
+                     arm_refusals=args.arm_refusals, loss_pct=args.loss,
+                     latency_ms=args.latency, link_drops=drops)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -22,6 +22,12 @@ class SimConfig:
     battery_wh: float = 80.0
     hover_power_w: float = 180.0
     ekf_delay_s: float | None = None  # None: the flavour default (PX4 1 s, ArduPilot 3 s)
+    takeoff_refusal_s: float | None = None  # None: the flavour default (ArduPilot ~3 s, PX4 0)
+    arm_refusals: int | None = None         # None: the flavour default (ArduPilot 1, PX4 0)
+    # API link faults (per direction, seeded): drop probability, added delay, silent windows
+    loss_pct: float = 0.0
+    latency_ms: float = 0.0
+    link_drops: tuple[tuple[float, float], ...] = ()  # (start s of vehicle time, duration s)
     physics_hz: float = 50.0
     trace_hz: float = 5.0
     world: tuple[Obstacle, ...] = field(default_factory=tuple)
@@ -46,3 +52,13 @@ def parse_wind(text: str) -> tuple[float, float]:
     if speed < 0 or speed > 30:
         raise ValueError(f"--wind speed must be within 0..30 m/s, got {speed}")
     return speed, direction % 360.0
+
+
+def parse_link_drop(text: str) -> tuple[float, float]:
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise ValueError(f"--link-drop wants AT:SECONDS, got {text!r}")
+    at, seconds = float(parts[0]), float(parts[1])
+    if at < 0 or seconds <= 0:
+        raise ValueError(f"--link-drop needs AT >= 0 and SECONDS > 0, got {text!r}")
+    return at, seconds

@@ -33,6 +33,48 @@ ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
 
 @dataclass(frozen=True)
+class StoragePolicy:
+    """How an autopilot keeps mission items, hence what a download gives back.
+
+    ``frames`` maps the frame sent to the frame held; ``kept_params`` lists, per command, the
+    params (1..4) the autopilot stores (the others read back 0.0; a command not listed keeps all
+    four); ``nan_allowed`` lists, per command, the params that may be NaN (None: no NaN check);
+    ``positional_only`` re-encodes only items with coordinates (PX4 keeps MISSION-frame items'
+    params verbatim). x, y, z and the command always come back as sent.
+    """
+
+    frames: dict[int, int] = field(default_factory=dict)
+    kept_params: dict[int, tuple[int, ...]] = field(default_factory=dict)
+    nan_allowed: dict[int, tuple[int, ...]] | None = None
+    positional_only: bool = False
+
+
+# PX4 (src/modules/mavlink/mavlink_mission.cpp, parse_mavlink_mission_item and
+# format_mavlink_mission_item): a positional item is held as a mission_item_s and re-encoded on
+# download in the *_INT frame of its altitude mode; of its params only those below survive
+# (NAV_WAYPOINT loses param3, NAV_TAKEOFF its pitch, NAV_LAND its abort altitude). Items in
+# MAV_FRAME_MISSION keep all seven params. NaN yaw stays NaN.
+PX4_STORAGE = StoragePolicy(
+    frames={0: 5, 3: 6},
+    kept_params={16: (1, 2, 4), 17: (3, 4), 19: (1, 2, 3, 4), 21: (2, 4), 22: (4,), 31: (1, 2, 4)},
+    positional_only=True,
+)
+
+# ArduPilot Copter, measured in notes section 7.10 (NAV_WAYPOINT, NAV_TAKEOFF, RTL,
+# DO_CHANGE_SPEED, IMAGE_START_CAPTURE); the other rows follow AP_Mission's
+# mavlink_int_to_mission_cmd. Frames come back as the non-INT frame of the altitude mode
+# (6 -> 3, 5 -> 0, 11 -> 10) and MISSION (2) as GLOBAL (0). NaN is refused except in param4 of
+# NAV_WAYPOINT/LAND/TAKEOFF (AP_Mission::sanity_check_params: MAV_MISSION_INVALID_PARAMn).
+ARDUPILOT_STORAGE = StoragePolicy(
+    frames={6: 3, 5: 0, 11: 10, 2: 0},
+    kept_params={16: (1,), 17: (3,), 19: (1,), 20: (), 21: (1,), 22: (1,), 112: (1,),
+                 177: (1, 2), 178: (1, 2, 3), 183: (1, 2), 189: (), 195: (), 197: (), 211: (1, 2),
+                 2000: (1, 2, 3, 4), 2001: (1,)},
+    nan_allowed={16: (4,), 21: (4,), 22: (4,)},
+)
+
+
+@dataclass(frozen=True)
 class Mode:
     name: str
     custom_mode: int
@@ -64,6 +106,16 @@ class Flavour:
     atomic_upload: bool = True
     arm_refused_result: int = DENIED
     default_ekf_delay_s: float = 1.0
+    storage: StoragePolicy = field(default_factory=StoragePolicy)
+    # Plan ids (MAVLink opaque ids, mavlink/mavlink#2012): opaque_id in the final MISSION_ACK of
+    # an upload and in MISSION_COUNT of a download, mission_id/fence_id/rally_points_id in
+    # MISSION_CURRENT. PX4 sends its CRC32s since v1.14 (PX4-Autopilot#21839); ArduPilot does not
+    # (GCS_MAVLINK::send_mission_current fills seq, total, state, mode; ardupilot#20834 is open).
+    plan_ids: bool = True
+    # Seconds after arming during which a NAV_TAKEOFF command is refused, and arm commands
+    # refused once the position estimate is first reported (notes 7.5, 7.11).
+    default_takeoff_refusal_s: float = 0.0
+    default_arm_refusals: int = 0
 
     def mode(self, name: str) -> Mode:
         for m in self.modes:
@@ -144,7 +196,8 @@ class PX4Flavour(Flavour):
             capabilities=COMMON_CAPABILITIES | CAP_PARAM_ENCODE_BYTEWISE,
             flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,
             streams_on_by_default=True, home_is_item0=False, atomic_upload=True,
-            arm_refused_result=DENIED, default_ekf_delay_s=1.0,
+            arm_refused_result=DENIED, default_ekf_delay_s=1.0, storage=PX4_STORAGE,
+            plan_ids=True,
         )
 
     def mode_from_command(self, param2: float, param3: float) -> Mode | None:
@@ -210,7 +263,9 @@ class ArduPilotFlavour(Flavour):
             capabilities=COMMON_CAPABILITIES | CAP_PARAM_ENCODE_C_CAST,
             flight_sw_version=(4 << 24) | (7 << 16) | (0 << 8) | 0,
             streams_on_by_default=False, home_is_item0=True, atomic_upload=False,
-            arm_refused_result=FAILED, default_ekf_delay_s=3.0,
+            arm_refused_result=FAILED, default_ekf_delay_s=3.0, storage=ARDUPILOT_STORAGE,
+            plan_ids=False, default_takeoff_refusal_s=3.0,
+            default_arm_refusals=1,
         )
 
     def mode_from_command(self, param2: float, param3: float) -> Mode | None:

@@ -66,17 +66,23 @@ class SimHandle:
 async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int | None = None,
                       gcs_port: int | None = None, trace: str | os.PathLike | None = None,
                       seed: int = 0, extra_args: Sequence[str] = (),
-                      startup_timeout: float = 10.0) -> AsyncIterator[SimHandle]:
+                      startup_timeout: float = 10.0, loss_pct: float = 0.0,
+                      latency_ms: float = 0.0, link_drops: Sequence[tuple[float, float]] = (),
+                      ) -> AsyncIterator[SimHandle]:
     """Run ``python -m sitl_scripts.sim_cli`` until the block exits, then SIGTERM it.
 
     Ports default to free ones (never 14540/14550) so tests can run in parallel. ``extra_args``
     are more ``umca sim`` options, e.g. ``("--wind", "5,270", "--ekf-delay", "0.5")``.
+    ``loss_pct``, ``latency_ms`` and ``link_drops`` ((at, seconds) of vehicle time) are faults
+    on the API link (``--loss``, ``--latency``, ``--link-drop``).
     """
     api_port = api_port or free_udp_port()
     gcs_port = gcs_port or free_udp_port()
     args = [sys.executable, "-m", "sitl_scripts.sim_cli", "--flavour", flavour,
             "--speedup", str(speedup), "--api-port", str(api_port), "--gcs-port", str(gcs_port),
-            "--seed", str(seed), *extra_args]
+            "--seed", str(seed), "--loss", str(loss_pct), "--latency", str(latency_ms),
+            *(arg for at, seconds in link_drops for arg in ("--link-drop", f"{at}:{seconds}")),
+            *extra_args]
     trace_path = Path(trace) if trace is not None else None
     if trace_path is not None:
         args += ["--trace", str(trace_path)]

@@ -6,9 +6,12 @@ Timeouts run in wall time because the client on the other end counts wall time.
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass, replace
+
+from .flavour import StoragePolicy
 
 MISSION, FENCE, RALLY, ALL = 0, 1, 2, 255
 
@@ -136,6 +139,36 @@ def validate_item(item: MissionItem, strict_frames: bool) -> int:
     return ACCEPTED
 
 
+def check_nan(item: MissionItem, policy: StoragePolicy) -> int:
+    """MAV_MISSION_INVALID_PARAMn for a NaN/inf param the autopilot refuses, else ACCEPTED."""
+    if policy.nan_allowed is None or item.mission_type != MISSION:
+        return ACCEPTED
+    allowed = policy.nan_allowed.get(item.command, ())
+    for n, value in enumerate((item.param1, item.param2, item.param3, item.param4), start=1):
+        if math.isinf(value) or (math.isnan(value) and n not in allowed):
+            return INVALID_PARAM1 + n - 1
+    return ACCEPTED
+
+
+def stored_form(item: MissionItem, policy: StoragePolicy) -> MissionItem:
+    """The mission item as the autopilot keeps it, i.e. as a download returns it.
+
+    Fence and rally plans are kept as sent: only mission items were measured (notes 7.10).
+    """
+    if item.mission_type != MISSION:
+        return item
+    if policy.positional_only and item.frame == FRAME_MISSION:
+        return item
+    params = [item.param1, item.param2, item.param3, item.param4]
+    kept = policy.kept_params.get(item.command)
+    if kept is not None:
+        params = [p if n in kept else 0.0 for n, p in enumerate(params, start=1)]
+    if policy.nan_allowed is not None:  # ArduPilot: a NaN it let through is held as 0
+        params = [0.0 if math.isnan(p) else p for p in params]
+    return replace(item, frame=policy.frames.get(item.frame, item.frame), param1=params[0],
+                   param2=params[1], param3=params[2], param4=params[3])
+
+
 def validate_plan(items: list[MissionItem]) -> int:
     """Whole-plan checks: fence polygons are runs of vertices that agree on a count >= 3."""
     i = 0
@@ -154,10 +187,12 @@ def validate_plan(items: list[MissionItem]) -> int:
 
 
 class MissionStore:
-    """The three plans the vehicle holds; ``atomic`` selects PX4's double-buffered writes."""
+    """The three plans the vehicle holds, each item in its stored form (``policy``);
+    ``atomic`` selects PX4's double-buffered writes."""
 
-    def __init__(self, atomic: bool) -> None:
+    def __init__(self, atomic: bool, policy: StoragePolicy | None = None) -> None:
         self.atomic = atomic
+        self.policy = policy or StoragePolicy()
         self.plans: dict[int, list[MissionItem]] = {MISSION: [], FENCE: [], RALLY: []}
 
     def items(self, mission_type: int) -> list[MissionItem]:
@@ -174,13 +209,14 @@ class MissionStore:
         if self.atomic:
             return
         plan = self.plans[item.mission_type]
+        item = stored_form(item, self.policy)
         if item.seq < len(plan):
             plan[item.seq] = item
         else:
             plan.append(item)
 
     def commit(self, mission_type: int, items: list[MissionItem]) -> None:
-        self.plans[mission_type] = list(items)
+        self.plans[mission_type] = [stored_form(it, self.policy) for it in items]
 
     def clear(self, mission_type: int) -> None:
         for t in (MISSION, FENCE, RALLY) if mission_type == ALL else (mission_type,):
@@ -202,11 +238,13 @@ class Upload:
     """One vehicle-side upload transfer (the vehicle drives the sequence)."""
 
     def __init__(self, mission_type: int, count: int, partner: tuple[int, int], now: float,
-                 strict_frames: bool, item_timeout: float = 0.25, max_retries: int = 5) -> None:
+                 strict_frames: bool, item_timeout: float = 0.25, max_retries: int = 5,
+                 policy: StoragePolicy | None = None) -> None:
         self.mission_type = mission_type
         self.count = count
         self.partner = partner
         self.strict_frames = strict_frames
+        self.policy = policy or StoragePolicy()
         self.item_timeout = item_timeout
         self.max_retries = max_retries
         self.items: list[MissionItem] = []
@@ -234,6 +272,8 @@ class Upload:
             self.last_request = now
             return UploadOutcome(request=self.expected)
         result = validate_item(item, self.strict_frames)
+        if result == ACCEPTED:
+            result = check_nan(item, self.policy)
         if result != ACCEPTED:
             self.done = True
             return UploadOutcome(ack=result, failed=True)

@@ -14,7 +14,8 @@ import math
 import os
 import struct
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -23,6 +24,7 @@ from pymavlink.generator.mavcrc import x25crc
 
 from . import missions as M
 from .config import SimConfig
+from .faults import DOWN, UP, LinkFaults
 from .flavour import ACCEPTED, DENIED, FAILED, UNSUPPORTED, make_flavour
 from .geo import ip
 from .trace import Trace
@@ -89,15 +91,34 @@ class Link:
     next_due: dict[int, float] = field(default_factory=dict)   # msgid -> wall time
     upload: M.Upload | None = None
     last_done: tuple[int, int, int, int] | None = None  # type, count, result, opaque id
+    faults: LinkFaults | None = None
+    clock: Callable[[], float] = lambda: 0.0  # vehicle time, for the faults' silent windows
 
     def __post_init__(self) -> None:
         self.peer = self.default_peer
         self.mav.robust_parsing = True
-        self.intervals[HEARTBEAT] = 1.0
+        self.reset()
+
+    def reset(self) -> None:
+        """The link as the autopilot boots it: default streams only, no transfer, seq 0."""
+        self.intervals = {HEARTBEAT: 1.0}
         if self.flavour_streams_on:
             self.intervals.update({k: 1.0 / hz for k, hz in PX4_STREAMS.items()})
+        self.next_due = {}
+        self.upload = None
+        self.last_done = None
+        self.mav.seq = 0
 
     def send(self, data: bytes) -> None:
+        if self.faults is not None:
+            if not self.faults.passes(DOWN, self.clock()):
+                return
+            if self.faults.delay_s > 0:
+                asyncio.get_running_loop().call_later(self.faults.delay_s, self._sendto, data)
+                return
+        self._sendto(data)
+
+    def _sendto(self, data: bytes) -> None:
         if self.transport is not None and not self.transport.is_closing():
             self.transport.sendto(data, self.peer)
 
@@ -107,6 +128,16 @@ class _Protocol(asyncio.DatagramProtocol):
         self.server, self.link = server, link
 
     def datagram_received(self, data: bytes, addr) -> None:
+        faults = self.link.faults
+        if faults is not None:
+            if not faults.passes(UP, self.link.clock()):
+                return
+            if faults.delay_s > 0:
+                asyncio.get_running_loop().call_later(faults.delay_s, self._deliver, data, addr)
+                return
+        self._deliver(data, addr)
+
+    def _deliver(self, data: bytes, addr) -> None:
         self.link.peer = (addr[0], addr[1])
         try:
             msgs = self.link.mav.parse_buffer(data) or []
@@ -132,12 +163,23 @@ class SimServer:
         self.trace = Trace(trace_path)
         self.vehicle = Vehicle(config, self.flavour, self.trace)
         on = self.flavour.streams_on_by_default
-        self.links = [Link("api", ("127.0.0.1", api_port), on),
+        faults = LinkFaults(config.loss_pct, config.latency_ms, config.link_drops, config.seed)
+        # faults hit the API link only: the ground station stays a clean view of the vehicle
+        self.links = [Link("api", ("127.0.0.1", api_port), on,
+                           faults=faults if faults.active else None, clock=self.vehicle_time),
                       Link("gcs", ("127.0.0.1", gcs_port), on)]
+        if faults.active:
+            self.vehicle.record("link_faults", link="api", loss_pct=config.loss_pct,
+                                latency_ms=config.latency_ms,
+                                drops=[list(d) for d in config.link_drops])
+        self._rebooting = False
         self.bind_host = bind_host
         self.boot_unix = time.time()
         self.dt = 1.0 / config.physics_hz
         self._after_ack: list[tuple] = []
+
+    def vehicle_time(self) -> float:
+        return self.vehicle.t
 
     # ------------------------------------------------------------------ lifecycle
     async def run(self, stop: asyncio.Event, ready: asyncio.Event | None = None) -> None:
@@ -219,7 +261,7 @@ class SimServer:
     def build(self, link: Link, msgid: int):
         """The message ``msgid`` now, or None if the vehicle does not have it."""
         v, mav, fl = self.vehicle, link.mav, self.flavour
-        t_ms = int(v.t * 1000) & 0xFFFFFFFF
+        t_ms = int(v.since_boot * 1000) & 0xFFFFFFFF
         if msgid == HEARTBEAT:
             base = 1 | 16 | (128 if v.armed else 0)
             if v.mode.behaviour != "manual":
@@ -240,10 +282,10 @@ class SimServer:
             return mav.system_time_encode(int((self.boot_unix + v.t) * 1e6), t_ms)
         if msgid == GPS_RAW_INT:
             lat, lon, amsl, _, _, _ = v.reported_position()
-            fix = 3 if v.t >= min(1.0, v.ekf_delay) else 1
+            fix = 3 if v.since_boot >= min(1.0, v.ekf_delay) else 1
             speed = math.hypot(v.vel[0], v.vel[1])
             cog = int((math.degrees(math.atan2(v.vel[0], v.vel[1])) % 360) * 100)
-            return mav.gps_raw_int_encode(int(v.t * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
+            return mav.gps_raw_int_encode(int(v.since_boot * 1e6), fix, int(lat * 1e7), int(lon * 1e7),
                                           int(amsl * 1000), 80, 120, int(speed * 100),
                                           cog if speed > 0.2 else 65535, 12)
         if msgid == GLOBAL_POSITION_INT:
@@ -283,11 +325,13 @@ class SimServer:
             hx, hy, hz = v.home_xyz
             return mav.home_position_encode(int(v.home_lat * 1e7), int(v.home_lon * 1e7),
                                             int(v.home_alt * 1000), hy, hx, -hz, [1, 0, 0, 0],
-                                            0, 0, 0, int(v.t * 1e6))
+                                            0, 0, 0, int(v.since_boot * 1e6))
         if msgid == MISSION_CURRENT:
             seq, total, state = v.mission_current_fields()
             mode = 1 if v.mode.behaviour == "mission" else 2
             msg = mav.mission_current_encode(seq, total, state, mode)
+            if not fl.plan_ids:
+                return msg
             ids = struct.pack("<III", v.store.opaque_id(M.MISSION), v.store.opaque_id(M.FENCE),
                               v.store.opaque_id(M.RALLY))
             return msg, ids
@@ -336,10 +380,15 @@ class SimServer:
         self._flush_after_ack(link)
 
     def _flush_after_ack(self, link: Link) -> None:
-        """Messages a command asked for go out after its COMMAND_ACK, as PX4 orders them."""
+        """Messages a command asked for go out after its COMMAND_ACK, as PX4 orders them; a
+        reboot happens after its ACK: every link comes back with its boot-time streams."""
         while self._after_ack:
             msg, ext = self._after_ack.pop(0)
             self._send(link, msg, ext)
+        if self._rebooting:
+            self._rebooting = False
+            for each in self.links:
+                each.reset()
 
     def _position_from_params(self, p: tuple, frame: int | None) -> tuple[float, float, float]:
         """Local (x, y, z above home) from a command's lat/lon/alt (NaN = keep current)."""
@@ -427,10 +476,22 @@ class SimServer:
             return self._request_message(link, AUTOPILOT_VERSION)
         if command == 410:
             return self._request_message(link, HOME_POSITION)
+        if command == 246:
+            return self._reboot(ip(p[0]))
         effect = v.do_command_effect(command, p, "command")
         if effect is not None:
             return effect
         return UNSUPPORTED
+
+    def _reboot(self, autopilot_action: int) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN param1: 0 nothing, 1 reboot; shutdown is not simulated."""
+        if autopilot_action == 0:
+            return ACCEPTED
+        if autopilot_action != 1:
+            return UNSUPPORTED
+        result = self.vehicle.reboot()
+        self._rebooting = result == ACCEPTED
+        return result
 
     def _set_interval(self, link: Link, msgid: int, interval_us: float) -> int:
         if msgid not in PX4_STREAMS and msgid != HEARTBEAT:
@@ -468,7 +529,7 @@ class SimServer:
 
     def _on_timesync(self, link: Link, msg) -> None:
         if msg.tc1 == 0:
-            self._send(link, link.mav.timesync_encode(int(self.vehicle.t * 1e9), msg.ts1))
+            self._send(link, link.mav.timesync_encode(int(self.vehicle.since_boot * 1e9), msg.ts1))
 
     def _on_set_position_target_global_int(self, link: Link, msg) -> None:
         if msg.type_mask & 0b111 == 0b111:
@@ -523,7 +584,11 @@ class SimServer:
                      opaque: int = 0) -> None:
         ack = link.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result,
                                           mission_type)
-        self._send(link, ack, struct.pack("<I", opaque) if opaque else b"")
+        self._send(link, ack, self._opaque(opaque))
+
+    def _opaque(self, opaque: int) -> bytes:
+        """The ``opaque_id`` extension, for flavours that send plan ids."""
+        return struct.pack("<I", opaque) if opaque and self.flavour.plan_ids else b""
 
     def _request(self, link: Link, seq: int) -> None:
         up = link.upload
@@ -540,7 +605,8 @@ class SimServer:
                 and self.vehicle.mode.behaviour == "mission" and self.vehicle.armed):
             pass  # an empty upload is allowed in AUTO (unlike a clear)
         up = M.Upload(mtype, msg.count, (msg.get_srcSystem(), msg.get_srcComponent()),
-                      time.monotonic(), strict_frames=self.flavour.name == "px4")
+                      time.monotonic(), strict_frames=self.flavour.name == "px4",
+                      policy=self.flavour.storage)
         link.upload = up
         link.last_done = None
         outcome = up.start(time.monotonic())
@@ -624,7 +690,7 @@ class SimServer:
         opaque = self.vehicle.store.opaque_id(mtype)
         cmsg = link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count,
                                              mtype)
-        self._send(link, cmsg, struct.pack("<I", opaque) if opaque else b"")
+        self._send(link, cmsg, self._opaque(opaque))
 
     def _download_item(self, link: Link, msg) -> None:
         mtype = getattr(msg, "mission_type", 0)
@@ -634,9 +700,11 @@ class SimServer:
         seq = msg.seq
         v = self.vehicle
         if self.flavour.home_is_item0 and mtype == M.MISSION and seq == 0:
-            item = M.MissionItem(0, M.FRAME_GLOBAL, M.NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
-                                 round(v.home_lat * 1e7), round(v.home_lon * 1e7),
-                                 v.home_alt)
+            # all zeros until the vehicle has a home (notes 7.10), then its home
+            item = M.MissionItem(0, M.FRAME_GLOBAL, M.NAV_WAYPOINT, 0, 1)
+            if v.home_set:
+                item = replace(item, x=round(v.home_lat * 1e7), y=round(v.home_lon * 1e7),
+                               z=v.home_alt)
         elif seq < len(items):
             item = items[seq]
         else:

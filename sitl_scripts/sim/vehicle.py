@@ -83,7 +83,9 @@ class Vehicle:
         self.params: dict[str, list] = {k: [v, t] for k, (v, t) in flavour.params.items()}
         self.rng_wind = random.Random(config.seed * 1000003 + 1)
         self.rng_gps = random.Random(config.seed * 1000003 + 2)
+        self.rng_refusal = random.Random(config.seed * 1000003 + 3)
         self.t = 0.0
+        self.boot_at = 0.0  # vehicle time of the last (re)boot; MAVLink timestamps count from it
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
         self.acc = [0.0, 0.0, 0.0]
@@ -97,7 +99,14 @@ class Vehicle:
         self.ekf_delay = (config.ekf_delay_s if config.ekf_delay_s is not None
                           else flavour.default_ekf_delay_s)
         self.ekf_ready = False
-        self.store = M.MissionStore(atomic=flavour.atomic_upload)
+        self.next_prearm_text = 0.0
+        self.takeoff_refusal_s = (config.takeoff_refusal_s if config.takeoff_refusal_s is not None
+                                  else flavour.default_takeoff_refusal_s)
+        self.takeoff_refused_until = 0.0
+        self.arm_refusals = (config.arm_refusals if config.arm_refusals is not None
+                             else flavour.default_arm_refusals)
+        self.arm_refusals_left = self.arm_refusals
+        self.store = M.MissionStore(atomic=flavour.atomic_upload, policy=flavour.storage)
         self.cur = 1 if flavour.home_is_item0 else 0
         self.active: Active | None = None
         self.mission_state = MS_NO_MISSION
@@ -160,6 +169,11 @@ class Vehicle:
         lat, lon = self.lat_lon(self.pos[0], self.pos[1])
         return {"lat": round(lat, 8), "lon": round(lon, 8), "alt": round(self.pos[2], 2),
                 "x": round(self.pos[0], 2), "y": round(self.pos[1], 2)}
+
+    @property
+    def since_boot(self) -> float:
+        """Seconds since the autopilot (re)booted: what ``time_boot_ms`` counts."""
+        return self.t - self.boot_at
 
     @property
     def airborne(self) -> bool:
@@ -279,6 +293,12 @@ class Vehicle:
             if not self.position_ok:
                 reason = ("Arm: Need Position Estimate" if self.fl.name == "ardupilot"
                           else "Arming denied: GPS fix / position estimate not ready")
+            elif self.arm_refusals_left > 0:
+                # the health bits report a position before the arming checks accept it
+                # (notes 7.5: health OK ~20 s before arming; 7.11: arm FAILED once)
+                self.arm_refusals_left -= 1
+                reason = ("Arm: Need Position Estimate" if self.fl.name == "ardupilot"
+                          else "Arming denied: position estimate not settled")
             elif not self.home_set:
                 reason = "Arming denied: home position not set"
             elif self.battery_fraction < self._battery_low_fraction():
@@ -296,6 +316,9 @@ class Vehicle:
         self.armed = True
         self.flown_since_arming = False
         self.armed_since = self.t
+        if self.takeoff_refusal_s > 0:  # seeded: a client cannot count on an exact time
+            self.takeoff_refused_until = self.t + self.takeoff_refusal_s * \
+                self.rng_refusal.uniform(0.75, 1.25)
         self.landed_since = self.t
         if self.fl.name == "px4":  # PX4 sets home on arming
             self._set_home(self.pos[0], self.pos[1], self.pos[2], announce=False)
@@ -345,6 +368,12 @@ class Vehicle:
         if not self.armed:
             self.say(CRITICAL, "Takeoff denied: disarmed")
             return DENIED if self.fl.name == "px4" else FAILED
+        if self.t < self.takeoff_refused_until and not self.airborne:
+            # notes 7.11: refused (FAILED) twice within ~3 s of arming. ArduCopter's
+            # Mode::do_user_takeoff fails silently, so no STATUSTEXT: the trace says why.
+            self.record("takeoff_refused", reason="just armed",
+                        armed_for=round(self.t - self.armed_since, 2))
+            return FAILED
         if self.fl.name == "px4":
             alt = (alt_param7 - self.home_alt if math.isfinite(alt_param7)
                    else self.param("MIS_TAKEOFF_ALT"))
@@ -446,6 +475,32 @@ class Vehicle:
 
     def land(self) -> int:
         return self.set_mode(self.fl.mode(self.fl.land_mode), "land command")
+
+    def reboot(self) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN on the ground: a fresh boot that keeps the plans
+        (ArduPilot's EEPROM, PX4's dataman) and the parameters; the estimate starts again."""
+        if self.armed:
+            self.say(CRITICAL, "Reboot denied: disarm first" if self.fl.name == "px4"
+                     else "Disarm before reboot")
+            return DENIED if self.fl.name == "px4" else FAILED
+        self.boot_at = self.t
+        self.record("reboot", **self.where())
+        self.mode = self.fl.mode(self.fl.boot_mode)
+        self.ekf_ready = False
+        self.next_prearm_text = self.t
+        self.home_set = False
+        self.arm_refusals_left = self.arm_refusals
+        self.takeoff_refused_until = 0.0
+        self.active = self.rtl = self.roi = None
+        self.setpoint = self.guided_target = self.speed_override = None
+        self.paused = False
+        self.jump_counts.clear()
+        self.camera = Camera()
+        self.in_breach = False
+        self.cur = 1 if self.fl.home_is_item0 else 0
+        self.mission_state = MS_NOT_STARTED if self.store.items(M.MISSION) else MS_NO_MISSION
+        self._mission_current_changed(force=True)
+        return ACCEPTED
 
     def return_to_launch(self) -> int:
         return self.set_mode(self.fl.mode(self.fl.rtl_mode), "rtl command")
@@ -835,7 +890,12 @@ class Vehicle:
     # ------------------------------------------------------------------ the tick
     def step(self, dt: float) -> None:
         self.t += dt
-        if not self.ekf_ready and self.t >= self.ekf_delay:
+        if not self.ekf_ready and not self.armed and self.t >= self.next_prearm_text \
+                and self.fl.name == "ardupilot":
+            # AP_Arming reports failing pre-arm checks every 30 s while disarmed
+            self.next_prearm_text = self.t + 30.0
+            self.say(CRITICAL, "PreArm: Need Position Estimate")
+        if not self.ekf_ready and self.since_boot >= self.ekf_delay:
             self.ekf_ready = True
             self.say(INFO, "EKF3 IMU0 is using GPS" if self.fl.name == "ardupilot"
                      else "GPS fix acquired, position estimate ready")

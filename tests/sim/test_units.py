@@ -15,12 +15,14 @@ from sitl_scripts.sim import missions as M
 from sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
 from sitl_scripts.sim.flavour import (
     ACCEPTED,
+    FAILED,
     INT32,
     REAL32,
     ArduPilotFlavour,
     PX4Flavour,
     make_flavour,
 )
+from sitl_scripts.sim.faults import DOWN, UP, LinkFaults
 from sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
 from sitl_scripts.sim.trace import Trace, read_trace
 from sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Vehicle
@@ -38,6 +40,8 @@ def local_item(v: Vehicle, seq: int, east: float, north: float, alt: float = 20.
 
 
 def make(flavour: str = "px4", **cfg) -> Vehicle:
+    """A vehicle; the arm refusal after the estimate (notes 7.11) only where a test asks for it."""
+    cfg.setdefault("arm_refusals", 0)
     return Vehicle(SimConfig(flavour=flavour, home=HOME, **cfg), make_flavour(flavour))
 
 
@@ -196,14 +200,53 @@ def test_plan_crc_changes_with_content():
 
 
 # --------------------------------------------------------------------------- the vehicle
+def texts(v: Vehicle) -> list[str]:
+    return [o.args[1] for o in v.outbox if o.kind == "statustext"]
+
+
 def test_ardupilot_refuses_arming_until_position_estimate():
-    v = make("ardupilot", ekf_delay_s=3.0)
-    run(v, 1.0)
+    v = make("ardupilot", ekf_delay_s=3.0, arm_refusals=None)  # the flavour's default: 1
+    run(v, 1.5)
+    assert "PreArm: Need Position Estimate" in texts(v)  # reported while disarmed
     assert v.arm() == v.fl.arm_refused_result
-    assert any(o.args[1:] == ("Arm: Need Position Estimate",) for o in v.outbox
-               if o.kind == "statustext")
-    run(v, 2.5)
+    assert texts(v)[-1] == "Arm: Need Position Estimate"
+    run(v, 2.0)
+    assert v.ekf_ready
+    v.outbox.clear()
+    # notes 7.11: the first arm once the estimate is reported still fails, the next succeeds
+    assert v.arm() == v.fl.arm_refused_result and texts(v) == ["Arm: Need Position Estimate"]
     assert v.arm() == ACCEPTED and v.armed
+
+
+def test_ardupilot_refuses_takeoff_right_after_arming():
+    v = make("ardupilot", ekf_delay_s=0.5, seed=7)
+    run(v, 1.0)
+    v.set_mode(v.fl.mode("GUIDED"), "test")
+    assert v.arm() == ACCEPTED
+    window = v.takeoff_refused_until - v.armed_since
+    assert 0.75 * 3.0 <= window <= 1.25 * 3.0  # default ~3 s (notes 7.11), seeded
+    assert v.takeoff(10.0) == FAILED
+    run(v, 1.0)
+    assert v.takeoff(10.0) == FAILED
+    run(v, window - 1.0 + 0.1)
+    assert v.takeoff(10.0) == ACCEPTED
+    run(v, 20.0, until=lambda v: v.pos[2] > 9.5)
+    assert v.pos[2] > 9.5
+    same = make("ardupilot", ekf_delay_s=0.5, seed=7)
+    run(same, 1.0)
+    same.set_mode(same.fl.mode("GUIDED"), "test")
+    same.arm()
+    assert same.takeoff_refused_until - same.armed_since == window  # reproducible per seed
+
+
+def test_takeoff_refusal_can_be_switched_off_and_px4_has_none():
+    v = make("ardupilot", ekf_delay_s=0.5, takeoff_refusal_s=0.0)
+    run(v, 1.0)
+    v.set_mode(v.fl.mode("GUIDED"), "test")
+    assert v.arm() == ACCEPTED and v.takeoff(10.0) == ACCEPTED
+    p = make("px4")
+    run(p, 1.5)
+    assert p.arm() == ACCEPTED and p.takeoff(float("nan")) == ACCEPTED
 
 
 def test_ardupilot_arm_then_auto_sits_and_disarms():
@@ -389,3 +432,95 @@ def test_set_mode_needs_position_and_mission():
     run(v, 1.5)
     assert v.set_mode(v.fl.mode("AUTO.MISSION"), "t") != ACCEPTED  # no mission
     assert v.mission_state != MS_ACTIVE and v.landed == ON_GROUND
+
+
+# --------------------------------------------------------------------------- stored form (7.10)
+NAN = float("nan")
+
+
+def sent_mission() -> list[M.MissionItem]:
+    """What an agent sends: frame 6 positions, frame 2 DO items, NaN yaw, a 2 m radius."""
+    return [
+        M.MissionItem(1, M.FRAME_GLOBAL_REL_INT, M.NAV_TAKEOFF, param4=NAN, x=473977420,
+                      y=85455940, z=20.0),
+        M.MissionItem(2, M.FRAME_GLOBAL_REL_INT, M.NAV_WAYPOINT, param1=3.0, param2=2.0,
+                      param3=1.0, param4=NAN, x=473981000, y=85456000, z=20.0),
+        M.MissionItem(3, M.FRAME_MISSION, M.DO_CHANGE_SPEED, param1=1.0, param2=8.0,
+                      param3=-1.0),
+        M.MissionItem(4, M.FRAME_MISSION, M.IMAGE_START_CAPTURE, param3=1.0),
+        M.MissionItem(5, M.FRAME_GLOBAL_INT, M.NAV_WAYPOINT, x=473981000, y=85459000, z=508.0),
+        M.MissionItem(6, M.FRAME_MISSION, M.NAV_RETURN_TO_LAUNCH),
+    ]
+
+
+def test_ardupilot_keeps_missions_canonically():
+    held = [M.stored_form(it, ArduPilotFlavour().storage) for it in sent_mission()]
+    assert [h.frame for h in held] == [3, 3, 0, 0, 0, 0]
+    assert [h.param4 for h in held[:2]] == [0.0, 0.0]                # NaN yaw -> 0
+    assert (held[1].param1, held[1].param2, held[1].param3) == (3.0, 0.0, 0.0)  # radius dropped
+    assert (held[2].param1, held[2].param2, held[2].param3) == (1.0, 8.0, -1.0)
+    assert held[3].param3 == 1.0
+    for sent, kept in zip(sent_mission(), held):
+        assert (kept.seq, kept.command, kept.x, kept.y, kept.z) == \
+            (sent.seq, sent.command, sent.x, sent.y, sent.z)
+    assert all(M.stored_form(h, ArduPilotFlavour().storage) == h for h in held)  # idempotent
+
+
+def test_px4_keeps_what_its_mission_storage_keeps():
+    held = [M.stored_form(it, PX4Flavour().storage) for it in sent_mission()]
+    assert [h.frame for h in held] == [6, 6, 2, 2, 5, 2]
+    assert math.isnan(held[0].param4) and math.isnan(held[1].param4)
+    assert (held[1].param1, held[1].param2, held[1].param3) == (3.0, 2.0, 0.0)  # pass radius
+    assert held[2:4] == sent_mission()[2:4]  # MISSION-frame items verbatim
+
+
+def test_ardupilot_refuses_nan_where_it_does_not_allow_it():
+    policy = ArduPilotFlavour().storage
+    ok = M.MissionItem(1, M.FRAME_GLOBAL_REL_INT, M.NAV_WAYPOINT, param4=NAN, x=1, y=1)
+    assert M.check_nan(ok, policy) == M.ACCEPTED
+    loiter = M.MissionItem(2, M.FRAME_GLOBAL_REL_INT, M.NAV_LOITER_TIME, param1=5, param4=NAN)
+    assert M.check_nan(loiter, policy) == 9  # MAV_MISSION_INVALID_PARAM4
+    speed = M.MissionItem(3, M.FRAME_MISSION, M.DO_CHANGE_SPEED, param2=float("inf"))
+    assert M.check_nan(speed, policy) == 7
+    assert M.check_nan(loiter, PX4Flavour().storage) == M.ACCEPTED
+
+
+def test_ardupilot_vehicle_holds_the_stored_form_and_flies_its_own_radius():
+    v = make("ardupilot", ekf_delay_s=0.5)
+    run(v, 1.0)
+    items = square(v, home0=True)
+    items[2] = M.MissionItem(2, items[2].frame, 16, param2=30.0, param4=NAN, x=items[2].x,
+                             y=items[2].y, z=items[2].z)
+    upload(v, items)
+    held = v.store.items(M.MISSION)
+    assert held[2].param2 == 0.0 and held[2].frame == M.FRAME_GLOBAL_REL
+    assert v._make_active(held[2]).radius == v.param("WPNAV_RADIUS") / 100.0
+
+
+# --------------------------------------------------------------------------- reboot, faults
+def test_reboot_keeps_the_plans_and_restarts_the_estimate():
+    for flavour in ("px4", "ardupilot"):
+        v = make(flavour, ekf_delay_s=1.0)
+        run(v, 2.0)
+        upload(v, square(v, home0=flavour == "ardupilot"))
+        plan = list(v.store.items(M.MISSION))
+        assert v.arm() == ACCEPTED
+        assert v.reboot() != ACCEPTED  # not while armed
+        v.disarm()
+        assert v.reboot() == ACCEPTED
+        assert v.since_boot == 0.0 and not v.ekf_ready and not v.home_set
+        assert v.mode.name == v.fl.boot_mode and v.store.items(M.MISSION) == plan
+        assert v.arm() != ACCEPTED  # the estimate starts again
+        run(v, 1.1)
+        assert v.ekf_ready and v.home_set and v.since_boot == pytest.approx(1.1, abs=0.03)
+
+
+def test_link_faults_are_seeded_per_direction_with_silent_windows():
+    a, b = LinkFaults(loss_pct=30, drops=((10.0, 5.0),), seed=4), LinkFaults(loss_pct=30, seed=4)
+    ups = [a.passes(UP, 1.0) for _ in range(1000)]
+    assert ups == [b.passes(UP, 1.0) for _ in range(1000)]
+    assert 0.25 < ups.count(False) / 1000 < 0.35
+    assert [a.passes(DOWN, 1.0) for _ in range(50)] != ups[:50]
+    assert not any(a.passes(UP, t) for t in (10.0, 12.0, 14.99))
+    assert LinkFaults(drops=((10.0, 5.0),)).passes(DOWN, 15.0)
+    assert not LinkFaults().active and LinkFaults(latency_ms=5).delay_s == 0.005
