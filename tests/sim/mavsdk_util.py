@@ -13,6 +13,7 @@ from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.action import ActionError
 from mavsdk.plugins.mavlink_direct import MavlinkMessage
 from mavsdk.plugins.mission_raw import MissionItem
 
@@ -41,6 +42,29 @@ class Drone:
             message_name="COMMAND_LONG", system_id=245, component_id=190, target_system_id=1,
             target_component_id=1, fields_json=json.dumps(fields)))
         return json.loads(ack.fields_json)["result"]
+
+    async def arm_and_take_off(self, altitude: float = 10.0, timeout: float = 15.0) -> None:
+        """ArduPilot's recipe with the retries a real one needs: arm may fail once, and the
+        take-off is refused for a few seconds after arming (notes 7.11)."""
+        await self.action.set_takeoff_altitude(altitude)
+        async with asyncio.timeout(timeout):
+            for call in (self.action.arm, self.action.takeoff):
+                while True:
+                    try:
+                        await call()
+                        break
+                    except ActionError:
+                        await asyncio.sleep(0.05)
+            await self.wait_altitude(altitude - 2.0, timeout)
+
+    async def arm(self, timeout: float = 10.0) -> None:
+        """Arm, retrying while the vehicle refuses (estimate not ready, notes 7.5/7.11)."""
+        async with asyncio.timeout(timeout):
+            while True:
+                try:
+                    return await self.action.arm()
+                except ActionError:
+                    await asyncio.sleep(0.05)
 
     async def request_streams(self, hz: float = 4.0) -> None:
         for msgid in STREAM_IDS:
@@ -108,9 +132,10 @@ def ten_item_mission(flavour: str, leg: float = 40.0) -> list[MissionItem]:
         dict(north=leg, east=leg),
         dict(command=2000, frame=2, params=(0.0, 0.0, 1.0, 0.0), alt=0.0),
         dict(north=0.0, east=leg),
-        dict(command=195, north=20.0, east=20.0, alt=0.0),
+        # NaN only where ArduPilot allows it (param4 of waypoint/takeoff/land)
+        dict(command=195, north=20.0, east=20.0, alt=0.0, params=(0.0, 0.0, 0.0, 0.0)),
         dict(north=-leg / 2, east=leg),
-        dict(command=19, north=-leg / 2, east=0.0, params=(2.0, 0.0, 0.0, math.nan)),
+        dict(command=19, north=-leg / 2, east=0.0, params=(2.0, 0.0, 0.0, 0.0)),
         dict(north=0.0, east=0.0),
     ]
     items = []

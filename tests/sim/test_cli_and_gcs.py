@@ -30,6 +30,10 @@ SIM = [sys.executable, "-m", "sitl_scripts.sim_cli"]
     (["--api-port", "70000"], "--api-port"),
     (["--world", "/nonexistent/world.yaml"], "cannot read world file"),
     (["--bogus"], "unrecognized"),
+    (["--loss", "150"], "--loss"),
+    (["--latency", "-5"], "--latency"),
+    (["--link-drop", "5"], "--link-drop"),
+    (["--takeoff-refusal-s", "-1"], "--takeoff-refusal-s"),
 ])
 def test_bad_arguments_one_line_on_stderr(argv, words):
     done = subprocess.run(SIM + argv, cwd=REPO_ROOT, capture_output=True, text=True, timeout=20)

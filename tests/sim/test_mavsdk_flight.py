@@ -73,11 +73,10 @@ async def test_mavsdk_flies_ten_item_mission_and_returns(flavour, tmp_path):
         assert same_items(fence, fence_across_route())
 
         t_flight = time.monotonic()
-        await d.action.arm()
         if flavour == "ardupilot":  # arm -> GUIDED takeoff -> start (notes 7.2)
-            await d.action.set_takeoff_altitude(10.0)
-            await d.action.takeoff()
-            await d.wait_altitude(8.0, 15)
+            await d.arm_and_take_off(10.0)
+        else:
+            await d.arm()
         progress = asyncio.create_task(collect_progress(d, len(mission), 30))
         await asyncio.sleep(0.05)
         await d.mission_raw.start_mission()
@@ -136,11 +135,10 @@ async def test_in_flight_reupload_takes_effect_like_the_autopilot(flavour, tmp_p
         if flavour == "ardupilot":
             old[1] = item(1, command=22, alt=20.0, current=1)
         await d.mission_raw.upload_mission(old)
-        await d.action.arm()
         if flavour == "ardupilot":
-            await d.action.set_takeoff_altitude(10.0)
-            await d.action.takeoff()
-            await d.wait_altitude(8.0, 15)
+            await d.arm_and_take_off(10.0)
+        else:
+            await d.arm()
         await d.mission_raw.start_mission()
 
         async def wait_current(seq):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import time
 
 import pytest
 
@@ -30,11 +31,24 @@ def fly(gcs: GCS, flavour: str) -> None:
         gcs.arm_when_ready()
         assert gcs.command(176, 1, 4, 4) == 0
     else:
-        gcs.arm_when_ready()
         assert gcs.command(176, 1, 4) == 0              # GUIDED
-        assert gcs.command(22, 0, 0, 0, 0, 0, 0, 10) == 0
+        gcs.arm_when_ready()
+        take_off_when_allowed(gcs, 10.0)
         assert gcs.recv("GLOBAL_POSITION_INT", 10, lambda m: m.relative_alt > 8000)
         assert gcs.command(300) == 0                    # MISSION_START
+
+
+def take_off_when_allowed(gcs: GCS, altitude: float, timeout: float = 10.0) -> int:
+    """ArduPilot refuses the take-off for a few seconds after arming (notes 7.11): retry.
+    Returns how many times it was refused."""
+    refused = 0
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if gcs.command(22, 0, 0, 0, 0, 0, 0, altitude) == 0:
+            return refused
+        refused += 1
+        time.sleep(0.05)
+    raise AssertionError("take-off never accepted")
 
 
 def keeps_flying(gcs: GCS, after_seq: int) -> bool:
@@ -221,7 +235,7 @@ async def test_parameters_commands_and_identity(flavour):
             assert gcs.recv("PARAM_VALUE", 3, lambda m: m.param_id == name).param_value == \
                 pytest.approx(wire)
 
-            assert gcs.command(246) == 3  # reboot: honestly unsupported
+            assert gcs.command(246, 2) == 3  # shutting the autopilot down is not simulated
             assert gcs.command(31000) == 3
             assert gcs.command(512, 148) == 0
             version = gcs.recv("AUTOPILOT_VERSION", 3)
