@@ -45,7 +45,7 @@ from agent.vehicle import (
 )
 from modules.domain import Domain
 from modules.geodesy import LocalFrame
-from modules.mavlink_commands import NAVIGATION
+from modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_RETURN_TO_LAUNCH, NAVIGATION
 from modules.mission import Finish, MissionSpec, Point
 from modules.mission_schema import MissionError, mission_to_dict, parse_mission
 from modules.path_planning import FreeSpace
@@ -782,7 +782,7 @@ class Agent:
         if self.plan is None:
             return []
         frame = LocalFrame(self.plan.spec.origin)
-        nav = [(k, i) for k, i in enumerate(self.items) if i.command in (16, 19, 21) and i.frame in (5, 6)]
+        nav = [(k, i) for k, i in enumerate(self.items) if i.command in LEG_ENDS and i.frame in GLOBAL_INT_FRAMES]
         if not nav:
             return []
         geo = [(i.x / 1e7, i.y / 1e7) for _, i in nav]
@@ -837,7 +837,7 @@ class Agent:
         expected = 60.0
         if index is not None and 0 <= index < len(self.items):
             leg = self._leg_length(index)
-            if self.items[index].command == 20 and state.position is not None:
+            if self.items[index].command == NAV_RETURN_TO_LAUNCH and state.position is not None:
                 leg = math.dist(state.position, self.world.spec.home)
             expected = expected_item_time_s(self.items, index, leg, self.world.spec.cruise_speed_m_s,
                                             self.world.spec.cruise_altitude_m)

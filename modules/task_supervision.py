@@ -14,6 +14,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
+from modules.mavlink_commands import NAV_LAND, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT
 from modules.situation import Finding, Situation
 from modules.trajectory import MissionItem
 
@@ -68,11 +69,11 @@ def expected_item_time_s(items: Sequence[MissionItem], index: int, leg_length_m:
                          altitude_m: float = 0.0) -> float:
     """How long item ``index`` should stay current: its leg plus its hold, loiter, climb or descent."""
     item = items[index]
-    hold = item.param1 if item.command in (16, 19) and math.isfinite(item.param1) else 0.0
+    hold = item.param1 if item.command in (NAV_WAYPOINT, NAV_LOITER_TIME) and math.isfinite(item.param1) else 0.0
     vertical = 0.0
-    if item.command in (20, 21):  # return to launch, land: fly back, then descend
+    if item.command in (NAV_RETURN_TO_LAUNCH, NAV_LAND):  # return to launch, land: fly back, then descend
         vertical = altitude_m / DESCENT_RATE_M_S
-    elif item.command == 22:
+    elif item.command == NAV_TAKEOFF:
         vertical = altitude_m / CLIMB_RATE_M_S
     return leg_length_m / max(speed_m_s, 0.1) + hold + vertical
 
