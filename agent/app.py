@@ -42,6 +42,7 @@ from agent.vehicle import (
     StatusSample,
     StatusTextSample,
     VehicleLink,
+    total_matches,
 )
 from modules.domain import Domain
 from modules.geodesy import LocalFrame
@@ -242,8 +243,10 @@ class Agent:
         backoff = 1.0
         while True:
             try:
-                async with VehicleLink(self.config.vehicle.url, connect_timeout_s=self.config.vehicle.connect_timeout_s,
-                                       logger=self.log) as vehicle:
+                vc = self.config.vehicle
+                async with VehicleLink(vc.url, connect_timeout_s=vc.connect_timeout_s,
+                                       heartbeat_timeout_s=vc.heartbeat_timeout_s, arm_deadline_s=vc.arm_deadline_s,
+                                       enable_fence=vc.enable_fence, logger=self.log) as vehicle:
                     self.vehicle = vehicle
                     self.vehicle_connected = True
                     backoff = 1.0
@@ -327,14 +330,20 @@ class Agent:
             self._persist()
         self.supervisor = self.supervisor.observe(self._vehicle_now(), index)
 
-    async def _wait_current(self, seq: int, total: int, after_count: int) -> None:
-        """Until MISSION_CURRENT (newer than ``after_count``) reports the new mission at ``seq`` or later."""
+    async def _wait_current(self, seq: int, mission_id: int | None, total: int, after_count: int) -> None:
+        """Until MISSION_CURRENT (newer than ``after_count``) reports the new mission at ``seq`` or later.
+
+        The plan is named by ``mission_id`` where the autopilot reports one (MAVLink 2 extension);
+        otherwise the upload was read back and compared first, so the seq is the new mission's.
+        ``total`` 0 or UINT16_MAX (not reported) is no disagreement.
+        """
         def ok() -> bool:
             m = self.mission_current
             # At the resume item, or just past it (a short first leg); an old index kept by the
             # autopilot would be elsewhere and does not count.
             return (m is not None and self.mission_current_count > after_count and seq <= m.seq <= seq + 2
-                    and m.total in (total, total - 1))
+                    and total_matches(m.total, total)
+                    and (mission_id is None or m.mission_id in (0, mission_id)))
         async with self._current_changed:
             await self._current_changed.wait_for(ok)
 
@@ -651,7 +660,8 @@ class Agent:
                 # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
                 # sent after the new mission was in may confirm it.
                 await vehicle.upload(items, fence, resume=resume if in_flight else None, in_flight=in_flight,
-                                     wait_current=lambda seq: self._wait_current(seq, total, self.mission_current_count))
+                                     wait_current=lambda seq, mission_id: self._wait_current(
+                                         seq, mission_id, total, self.mission_current_count))
                 if in_flight:
                     # The skipped DO_CHANGE_SPEED, as a command.
                     await vehicle.set_speed(plan.spec.cruise_speed_m_s)
@@ -887,7 +897,8 @@ class Agent:
             return {}
         report = plan_report(self.plan)
         summary: dict[str, Any] = {"generation": self.generation, "mission": self.plan.spec.name,
-                                   **report["summary"], "dropped": dict(self.world.dropped) if self.world else {}}
+                                   **report["summary"], "dropped": dict(self.world.dropped) if self.world else {},
+                                   "fence": self._fence_summary()}
         if detail:
             summary["route"] = {"order": report["route"]["order"], "length_m": report["route"]["length_m"],
                                 "legs": [{"to": leg["to"], "path": leg["path"], "path_geo": leg["path_geo"]}
@@ -895,6 +906,23 @@ class Agent:
             summary["stop_items"] = self.plan.flight.stop_items
             summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]} for z in self.plan.spec.no_fly_zones]
         return summary
+
+    def _vehicle_status(self) -> dict[str, Any]:
+        """What the vehicle adapter knows: autopilot, what it keeps us waiting for, whether the
+        fence is enforced, and how the last upload was confirmed."""
+        v = self.vehicle
+        if v is None:
+            return {"autopilot": None, "target": None, "waiting": None, "fence": None, "upload_confirmed": None}
+        return {"autopilot": v.autopilot, "target": list(v.target), "waiting": v.waiting,
+                "fence": {"enforced": v.fence.enforced, "why": v.fence.why},
+                "upload_confirmed": v.confirmation.as_dict() if v.confirmation else None}
+
+    def _fence_summary(self) -> dict[str, Any] | None:
+        """Whether the uploaded exclusion zones are enforced by the autopilot (plan.fence)."""
+        v = self.vehicle
+        if v is None:
+            return None
+        return {"uploaded": v.fence_zones, "enforced": v.fence.enforced, "why": v.fence.why}
 
     def status(self) -> dict[str, Any]:
         state = self._estimate()
@@ -915,8 +943,7 @@ class Agent:
                         "dropped": dict(self.world.dropped), "replans": self.replan_count,
                         "last_replan": _replan_summary(self.replans[-1]) if self.replans else None,
                         "supervision": self.last_decision}
-        link = {"vehicle": {"connected": self.vehicle_connected,
-                            "autopilot": self.vehicle.autopilot if self.vehicle else None},
+        link = {"vehicle": {"connected": self.vehicle_connected, **self._vehicle_status()},
                 "mqtt": self.mqtt.state.as_dict() if self.mqtt else None}
         plan = self._plan_summary() or None
         return ev.status_payload(t=time.time(), link=link, mode=state.mode, armed=state.armed, position=position,

@@ -54,12 +54,19 @@ def _default_domain_file() -> Path:
 
 @dataclass(frozen=True, slots=True)
 class VehicleConfig:
-    """The autopilot link (MAVSDK connection URL) and the vehicle's id in MQTT topics."""
+    """The autopilot link (MAVSDK connection URL) and the vehicle's id in MQTT topics.
+
+    ``arm_deadline_s``: how long arming and take-off are retried while the autopilot refuses for a
+    passing reason (EKF, GPS, pre-arm). ``enable_fence``: turn the autopilot's polygon fence on at
+    connect (ArduPilot FENCE_ENABLE/FENCE_TYPE, PX4 GF_ACTION) so uploaded zones are enforced.
+    """
 
     url: str = "udpin://0.0.0.0:14540"
     id: str = "uav1"
     connect_timeout_s: float = 30.0
     heartbeat_timeout_s: float = 3.0
+    arm_deadline_s: float = 60.0
+    enable_fence: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,7 +213,8 @@ def check_prefix(value: Any, key: str = "mqtt.prefix") -> str:
 
 
 def _vehicle(data: Any) -> VehicleConfig:
-    d = _section(data, "vehicle", {"url", "id", "connect_timeout_s", "heartbeat_timeout_s"})
+    d = _section(data, "vehicle", {"url", "id", "connect_timeout_s", "heartbeat_timeout_s", "arm_deadline_s",
+                                   "enable_fence"})
     default = VehicleConfig()
     return VehicleConfig(
         url=check_vehicle_url(d.get("url", default.url)),
@@ -215,6 +223,9 @@ def _vehicle(data: Any) -> VehicleConfig:
                                   "vehicle.connect_timeout_s", low=0, high=3600),
         heartbeat_timeout_s=_number(d.get("heartbeat_timeout_s", default.heartbeat_timeout_s),
                                     "vehicle.heartbeat_timeout_s", low=0, high=600),
+        arm_deadline_s=_number(d.get("arm_deadline_s", default.arm_deadline_s), "vehicle.arm_deadline_s",
+                               low=0, high=3600),
+        enable_fence=_boolean(d.get("enable_fence", default.enable_fence), "vehicle.enable_fence"),
     )
 
 

@@ -83,3 +83,15 @@ class CommandRejected(AgentError):
 
 class SafetyViolation(AgentError):
     """A plan or action would cross a known zone or obstacle, leave the fence, or strand the vehicle."""
+
+
+class CommandRefused(CommandRejected):
+    """The autopilot kept refusing an arm or a take-off; the message is the one-line reason."""
+
+    def __init__(self, result: object, origin: str, reason: str) -> None:
+        super().__init__(result, origin)
+        self.reason = reason
+        self.args = (f"{origin}: {reason}",)
+
+    def __str__(self) -> str:
+        return self.args[0]

@@ -1,48 +1,68 @@
 """The vehicle adapter: MAVSDK 4 (native binding) to PX4 or ArduPilot, behind one small class.
 
-Nothing outside this module sees a MAVSDK object. What differs between the autopilots lives in
-a :class:`Dialect` (notes section 1.8/1.9/7): ArduPilot's seq 0 is home; ArduPilot streams no
-telemetry until asked; ArduPilot does not take off from an AUTO start on the ground; ArduPilot
-uploads are not atomic and keep flying the old current item; PX4 takes the item marked
-``current=1`` as the resume point of an in-flight upload.
+Nothing outside this module sees a MAVSDK object. What differs between the autopilots is data in
+a :class:`~agent.dialect.Dialect` (notes sections 1.8/1.9/7).
 
-Every upload is confirmed: the mission is downloaded again and compared item by item where the
-autopilot is not atomic, the current item is set, and MISSION_CURRENT must report it.
+Every upload is confirmed by identity, not by coincidence: the final MISSION_ACK's ``opaque_id``
+and MISSION_CURRENT's ``mission_id`` (MAVLink 2 extensions) name the plan the vehicle holds; where
+the autopilot sends no id, or its uploads are not atomic, the mission is read back and compared
+by what that autopilot keeps (:mod:`modules.mission_readback`). A ``seq`` match alone never
+confirms anything.
+
+Commands go to the discovered autopilot's system and component, never a fixed 1/1. Telemetry
+streams an autopilot must be asked for are asked for again whenever they stop: after a reboot
+(its boot time goes back), after the link returns, or when they simply fall silent.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import json
 import logging
 import math
-from collections.abc import Callable, Sequence
+import time
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
-from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.param import ParamAsync, ParamResult
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.autopilot import Autopilot
 
-from agent.errors import CommandRejected, LinkError, LinkTimeout
-from modules.mavlink_commands import MAV_CMD
+from agent.dialect import DIALECTS, Dialect
+from agent.errors import CommandRefused, CommandRejected, LinkError, LinkTimeout
+from modules.command_refusal import classify_refusal
+from modules.fence_status import FenceStatus
+from modules.mavlink_commands import MAV_CMD, MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, RESULT_ACCEPTED
+from modules.mission_readback import readback_mismatch
 from modules.trajectory import MissionItem
 
 log = logging.getLogger("umca.vehicle")
 
 VALID_SCHEMES = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
 # Messages ArduPilot must be asked for (notes 7.1): HEARTBEAT is always sent.
-ARDUPILOT_STREAMS = {
+REQUESTED_STREAMS = {
     "SYS_STATUS": 1, "GPS_RAW_INT": 24, "ATTITUDE": 30, "LOCAL_POSITION_NED": 32,
     "GLOBAL_POSITION_INT": 33, "MISSION_CURRENT": 42, "VFR_HUD": 74, "BATTERY_STATUS": 147,
     "HOME_POSITION": 242, "EXTENDED_SYS_STATE": 245,
 }
 STREAM_RATE_HZ = 4.0
+STREAM_SILENCE_S = 3.0  # no GLOBAL_POSITION_INT for this long while heartbeats arrive: ask again
+REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this is a reboot
+RETRY_PERIOD_S = 1.0  # between attempts to arm or take off while the vehicle is not ready
+STATUSTEXT_SETTLE_S = 0.3  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
+IDENTITY_WAIT_S = 2.0
+ACK_GRACE_S = 0.1  # for our copy of the final MISSION_ACK after MAVSDK reports the upload done  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
+UINT16_MAX = 65535
+AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MISSION_RESULT_ACCEPTED = 0
 
 
 # --- samples handed to the agent ------------------------------------------------------------
@@ -67,7 +87,7 @@ class PositionSample:
 
 @dataclass(frozen=True, slots=True)
 class BatterySample:
-    fraction: float
+    fraction: float  # 0..1 (MAVSDK 4 reports remaining_percent as 0..100)
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,8 +100,9 @@ class StatusSample:
 @dataclass(frozen=True, slots=True)
 class MissionCurrentSample:
     seq: int  # the autopilot's numbering
-    total: int
+    total: int  # 0 or UINT16_MAX: not reported
     state: int  # MISSION_STATE: 1 none, 2 not started, 3 active, 4 paused, 5 complete
+    mission_id: int = 0  # the plan's id (MAVLink 2 extension); 0: not reported
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,54 +119,94 @@ Sample = (PositionSample | BatterySample | StatusSample | MissionCurrentSample
           | LinkSample | StatusTextSample)
 
 
-# --- dialects -------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class UploadConfirmation:
+    """How the last upload was confirmed: ``mission_id`` (MISSION_CURRENT names it), ``opaque_id``
+    (the final MISSION_ACK named it), or ``readback`` (downloaded and compared)."""
 
-def _wire(item: MissionItem, seq: int, current: bool) -> WireItem:
-    return WireItem(seq=seq, frame=item.frame, command=item.command, current=1 if current else 0,
-                    autocontinue=item.autocontinue, param1=float(item.param1), param2=float(item.param2),
-                    param3=float(item.param3), param4=float(item.param4), x=int(item.x), y=int(item.y),
-                    z=float(item.z), mission_type=item.mission_type)
+    by: str
+    mission_id: int | None
 
-
-class Dialect:
-    """PX4: items go as they are; the resume item is marked ``current``; uploads are atomic."""
-
-    name = "px4"
-    offset = 0  # autopilot seq = our index + offset
-    atomic_upload = True
-
-    def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
-                resume: int | None) -> list[WireItem]:
-        # MAVSDK insists on exactly one item flagged current (CURRENT_INVALID otherwise).
-        current = 0 if resume is None else resume
-        return [_wire(item, k, k == current) for k, item in enumerate(items)]
-
-    def fence_to_wire(self, fence: Sequence[MissionItem]) -> list[WireItem]:
-        return [_wire(item, k, False) for k, item in enumerate(fence)]
+    def as_dict(self) -> dict[str, object]:
+        return {"by": self.by, "mission_id": self.mission_id}
 
 
-class ArduPilotDialect(Dialect):
-    """ArduPilot: a home placeholder at seq 0; verify uploads; set the current item explicitly."""
-
-    name = "ardupilot"
-    offset = 1
-    atomic_upload = False
-
-    def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
-                resume: int | None) -> list[WireItem]:
-        lat, lon, amsl = home
-        # ArduPilot ignores the current flag (the current item is set afterwards); MAVSDK wants one.
-        placeholder = WireItem(seq=0, frame=0, command=MAV_CMD["MAV_CMD_NAV_WAYPOINT"], current=1, autocontinue=1,
-                               param1=0.0, param2=0.0, param3=0.0, param4=0.0,
-                               x=round(lat * 1e7), y=round(lon * 1e7), z=float(amsl), mission_type=0)
-        return [placeholder] + [_wire(item, k + 1, False) for k, item in enumerate(items)]
+def battery_sample(battery: object) -> BatterySample:
+    """MAVSDK 4's ``remaining_percent`` is 0..100 (NaN when unknown): 1 % is 1 %, never 100 %."""
+    return BatterySample(float(getattr(battery, "remaining_percent", math.nan)) / 100.0)
 
 
-def _same_item(a: WireItem, b: WireItem) -> bool:
-    def close(p: float, q: float) -> bool:
-        return (math.isnan(p) and math.isnan(q)) or abs(p - q) <= 1e-3 * max(1.0, abs(p))
-    return (a.command == b.command and a.frame == b.frame and abs(a.x - b.x) <= 1 and abs(a.y - b.y) <= 1
-            and close(a.z, b.z) and all(close(getattr(a, f"param{i}"), getattr(b, f"param{i}")) for i in range(1, 5)))
+def total_matches(reported: int, expected: int) -> bool:
+    """MISSION_CURRENT.total agrees with a plan of ``expected`` items (ArduPilot leaves home out);
+    0 and UINT16_MAX mean the autopilot does not report it, which is no disagreement."""
+    return reported in (0, UINT16_MAX, expected, expected - 1)
+
+
+class StreamWatch:
+    """When to ask an autopilot for its telemetry again (notes 7.1: rates reset on every reboot).
+
+    Fed the boot time of each GLOBAL_POSITION_INT and each heartbeat, in our monotonic seconds;
+    ``due(now)`` says the streams should be requested again: never asked yet, the vehicle rebooted
+    (boot time went back), or heartbeats arrive but positions have stopped for ``silence_s``.
+    """
+
+    def __init__(self, silence_s: float = STREAM_SILENCE_S) -> None:
+        self.silence_s = silence_s
+        self._asked_t: float | None = None
+        self._position_t: float | None = None
+        self._heartbeat_t: float | None = None
+        self._boot_s: float | None = None
+        self._rebooted = False
+
+    def position(self, boot_s: float, now: float) -> None:
+        if self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S:
+            self._rebooted = True
+        self._boot_s = boot_s
+        self._position_t = now
+
+    def heartbeat(self, now: float) -> None:
+        self._heartbeat_t = now
+
+    def link_back(self) -> None:
+        """The link returned after a loss: the autopilot may have rebooted meanwhile."""
+        self._rebooted = True
+
+    def asked(self, now: float) -> None:
+        self._asked_t = now
+        self._rebooted = False
+
+    def due(self, now: float) -> bool:
+        if self._asked_t is None or self._rebooted:
+            return True
+        if now - self._asked_t < self.silence_s:
+            return False  # give the last request time to work
+        last = self._position_t if self._position_t is not None else self._asked_t
+        heard = self._heartbeat_t is not None and now - self._heartbeat_t < self.silence_s
+        return heard and now - last >= self.silence_s
+
+
+class HeartbeatWatch:
+    """The link is lost after ``timeout_s`` without a heartbeat from the autopilot (config
+    ``vehicle.heartbeat_timeout_s``), and back with the next one."""
+
+    def __init__(self, timeout_s: float) -> None:
+        self.timeout_s = timeout_s
+        self.last_t: float | None = None
+        self.connected = True
+
+    def beat(self, now: float) -> bool:
+        """Record a heartbeat; True if it ends a loss."""
+        self.last_t = now
+        back = not self.connected
+        self.connected = True
+        return back
+
+    def check(self, now: float) -> bool:
+        """True once, when the silence passes the timeout."""
+        if self.connected and self.last_t is not None and now - self.last_t > self.timeout_s:
+            self.connected = False
+            return True
+        return False
 
 
 # --- the link -------------------------------------------------------------------------------
@@ -153,17 +214,33 @@ def _same_item(a: WireItem, b: WireItem) -> bool:
 class VehicleLink:
     """One autopilot over one MAVSDK connection. Use as ``async with VehicleLink(url) as v:``."""
 
-    def __init__(self, url: str, *, connect_timeout_s: float = 30.0, logger: logging.Logger | None = None) -> None:
+    def __init__(self, url: str, *, connect_timeout_s: float = 30.0, heartbeat_timeout_s: float = 3.0,
+                 arm_deadline_s: float = 60.0, enable_fence: bool = False,
+                 logger: logging.Logger | None = None) -> None:
         if not url.startswith(VALID_SCHEMES):
             raise LinkError(f"vehicle url {url!r}: expected one of {', '.join(s + '...' for s in VALID_SCHEMES)}")
         self.url = url
         self.connect_timeout_s = connect_timeout_s
+        self.arm_deadline_s = arm_deadline_s
+        self.enable_fence = enable_fence
         self.log = logger or log
-        self.dialect: Dialect = Dialect()
+        self.dialect: Dialect = DIALECTS["px4"]
         self.home: tuple[float, float, float] | None = None  # lat, lon, amsl
         self._mavsdk: Mavsdk | None = None
         self._fence_uploaded: bool | None = None  # None: unknown (clear it on the first upload)
         self.autopilot = "unknown"
+        self.target = (1, AUTOPILOT_COMPONENT)  # the discovered autopilot's (system, component)
+        self.armed: bool | None = None
+        self.waiting: str | None = None  # why the vehicle keeps us waiting (arming, take-off)
+        self.fence = FenceStatus(None, "not read yet")
+        self.fence_zones = 0  # exclusion zones in the fence last uploaded
+        self.confirmation: UploadConfirmation | None = None
+        self.mission_current: MissionCurrentSample | None = None
+        self._next_mission_current = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
+        self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
+        self._text_count = 0
+        self._streams = StreamWatch()
+        self._heartbeats = HeartbeatWatch(heartbeat_timeout_s)
 
     async def __aenter__(self) -> VehicleLink:
         config = Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)
@@ -177,15 +254,17 @@ class VehicleLink:
             self.system = system
             kind = await system.autopilot_type()
             self.autopilot = {Autopilot.PX4: "px4", Autopilot.ARDUPILOT: "ardupilot"}.get(kind, "generic")
-            self.dialect = ArduPilotDialect() if self.autopilot == "ardupilot" else Dialect()
+            self.dialect = DIALECTS[self.autopilot]
+            self.target = await _target_of(system)
             self.mission = MissionRawAsync(system)
             self.telemetry = TelemetryAsync(system)
             self.action = ActionAsync(system)
             self.param = ParamAsync(system)
             self.direct = MavlinkDirectAsync(system)
-            self.log.info("vehicle: %s autopilot on %s", self.autopilot, self.url)
-            if self.autopilot == "ardupilot":
+            self.log.info("vehicle: %s autopilot %d/%d on %s", self.autopilot, *self.target, self.url)
+            if self.dialect.needs_streams:
                 await self.request_streams()
+            await self._check_fence()
         except BaseException:
             await self._mavsdk.__aexit__(None, None, None)
             raise
@@ -198,14 +277,15 @@ class VehicleLink:
 
     # -- commands ----------------------------------------------------------------------------
 
+    def _message(self, name: str, fields: dict[str, object]) -> MavlinkMessage:
+        system, component = self.target
+        body = {"target_system": system, "target_component": component, **fields}
+        return MavlinkMessage(message_name=name, system_id=0, component_id=0, target_system_id=system,
+                              target_component_id=component, fields_json=json.dumps(body))
+
     async def command_long(self, command: int, *params: float, timeout_s: float = 5.0) -> int:
-        """Send COMMAND_LONG and return the MAV_RESULT of its final COMMAND_ACK."""
-        fields = {"target_system": 1, "target_component": 1, "command": command, "confirmation": 0}
-        for k in range(7):
-            fields[f"param{k + 1}"] = float(params[k]) if k < len(params) else 0.0
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
-        message = MavlinkMessage(message_name="COMMAND_LONG", system_id=0, component_id=0, target_system_id=1,
-                                 target_component_id=1, fields_json=json.dumps(fields))
+        """Send COMMAND_LONG to the autopilot and return the MAV_RESULT of its final COMMAND_ACK."""
+        message = self._message("COMMAND_LONG", command_long_fields(command, params))
         try:
             async with asyncio.timeout(timeout_s):
                 ack = await self.direct.send_command(message)
@@ -219,11 +299,12 @@ class VehicleLink:
             return -1
 
     async def request_streams(self) -> None:
-        """ArduPilot sends nothing but heartbeats until each message is requested (notes 7.1)."""
+        """Ask for every message the agent needs (ArduPilot sends only heartbeats until asked, notes 7.1)."""
+        self._streams.asked(time.monotonic())
         interval_us = 1e6 / STREAM_RATE_HZ
-        for name, msg_id in ARDUPILOT_STREAMS.items():
-            result = await self.command_long(511, msg_id, interval_us)
-            if result != 0:
+        for name, msg_id in REQUESTED_STREAMS.items():
+            result = await self.command_long(MAV_CMD["MAV_CMD_SET_MESSAGE_INTERVAL"], msg_id, interval_us)
+            if result != RESULT_ACCEPTED:
                 self.log.warning("vehicle: stream %s refused (MAV_RESULT %d)", name, result)
 
     async def _call(self, what: str, coro) -> None:  # type: ignore[no-untyped-def]
@@ -235,31 +316,79 @@ class VehicleLink:
         except MavsdkError as exc:
             raise CommandRejected(getattr(exc, "result", exc), what) from exc
 
-    async def arm(self, *, timeout_s: float = 90.0) -> None:
-        """Arm, retrying while the autopilot refuses for a passing reason (EKF not ready, notes 7.5)."""
-        deadline = asyncio.get_running_loop().time() + timeout_s
+    # -- arming and take-off -------------------------------------------------------------------
+
+    async def _attempt(self, command: int, *params: float) -> int | None:
+        """One command; None when no acknowledgement came (a lost ACK is retried like a refusal)."""
+        try:
+            return await self.command_long(command, *params)
+        except LinkTimeout:
+            return None
+
+    async def _until_accepted(self, what: str, attempt: Callable[[], Awaitable[int | None]], deadline: float) -> None:
+        """Repeat ``attempt`` while the vehicle refuses for a passing reason, until ``deadline``.
+
+        The autopilot's STATUSTEXT since the attempt explains the refusal; it becomes ``waiting``
+        (shown in the status) and decides, with the MAV_RESULT, whether waiting can help.
+        """
+        loop = asyncio.get_running_loop()
         while True:
-            try:
-                await self._call("arm", self.action.arm())
+            mark = self._text_count
+            result = await attempt()
+            if result == RESULT_ACCEPTED:
+                self.waiting = None
                 return
-            except CommandRejected as exc:
-                if asyncio.get_running_loop().time() > deadline:
-                    raise CommandRejected(exc.result, f"arm (refused for {timeout_s:g} s)") from exc
-                self.log.info("vehicle: arming refused (%s); retrying", exc)
-                await asyncio.sleep(1.0)
+            await asyncio.sleep(STATUSTEXT_SETTLE_S)
+            refusal = classify_refusal(result, self._texts_since(mark), self.dialect.passing_results)
+            if not refusal.passing:
+                self.waiting = None
+                raise CommandRefused(result, what, f"refused: {refusal.reason}")
+            if loop.time() >= deadline:
+                self.waiting = None
+                raise CommandRefused(result, what, f"still refused after {self.arm_deadline_s:g} s: {refusal.reason}")
+            if self.waiting != f"waiting for the vehicle: {refusal.reason}":
+                self.log.info("vehicle: %s refused (%s); retrying", what, refusal.reason)
+            self.waiting = f"waiting for the vehicle: {refusal.reason}"
+            await asyncio.sleep(RETRY_PERIOD_S)
+
+    def _texts_since(self, mark: int) -> list[str]:
+        return [text for n, text in self._texts if n > mark]
+
+    async def _arm_once(self) -> int | None:
+        return await self._attempt(MAV_CMD["MAV_CMD_COMPONENT_ARM_DISARM"], 1.0)
+
+    async def arm(self, *, deadline: float | None = None) -> None:
+        """Arm, retrying while the autopilot refuses for a passing reason (EKF not ready, notes 7.5)."""
+        deadline = deadline if deadline is not None else asyncio.get_running_loop().time() + self.arm_deadline_s
+        await self._until_accepted("arm", self._arm_once, deadline)
+
+    async def _guided_takeoff_once(self, altitude_m: float) -> int | None:
+        """Re-arm if the vehicle disarmed meanwhile (ArduPilot disarms ~10 s after an idle arming),
+        select the take-off mode and take off: the first refusal is the result."""
+        if self.armed is False:
+            result = await self._arm_once()
+            if result != RESULT_ACCEPTED:
+                return result
+        mode = self.dialect.guided_takeoff_mode
+        assert mode is not None
+        result = await self._attempt(MAV_CMD["MAV_CMD_DO_SET_MODE"], MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+        if result != RESULT_ACCEPTED:
+            return result
+        return await self._attempt(MAV_CMD["MAV_CMD_NAV_TAKEOFF"], 0, 0, 0, math.nan, math.nan, math.nan, altitude_m)
 
     async def take_off_and_start(self, altitude_m: float, *,
                                  start_mission: Callable[[], bool] = lambda: True) -> None:
         """Arm and start the uploaded mission from the ground, as each autopilot needs it.
 
-        ``start_mission`` is asked once airborne (ArduPilot's climb can take a while): False leaves
-        the vehicle holding at altitude, e.g. when the operator paused meanwhile.
+        Arming and take-off are retried while refused for a passing reason, up to
+        ``arm_deadline_s`` in all. ``start_mission`` is asked once airborne (ArduPilot's climb can
+        take a while): False leaves the vehicle holding at altitude, e.g. when the operator paused.
         """
-        await self.arm()
-        if self.autopilot == "ardupilot":
-            # AUTO from the ground does not take off (notes 7.2): GUIDED take-off first.
-            await self._call("set_takeoff_altitude", self.action.set_takeoff_altitude(altitude_m))
-            await self._call("takeoff", self.action.takeoff())
+        deadline = asyncio.get_running_loop().time() + self.arm_deadline_s
+        await self.arm(deadline=deadline)
+        if self.dialect.guided_takeoff_mode is not None:
+            # AUTO from the ground does not take off (notes 7.2): a GUIDED take-off first.
+            await self._until_accepted("take-off", lambda: self._guided_takeoff_once(altitude_m), deadline)
             await self._wait_altitude(altitude_m * 0.9, timeout_s=120.0, until=lambda: not start_mission())
             if not start_mission():
                 return
@@ -295,34 +424,143 @@ class VehicleLink:
         """Make our item ``index`` the current one (autopilot numbering handled here)."""
         await self._call("set_current_mission_item", self.mission.set_current_mission_item(index + self.dialect.offset))
 
+    # -- fence parameters ----------------------------------------------------------------------
+
+    async def _read_int_param(self, name: str) -> int | None:
+        """An integer parameter, whatever MAVLink type the autopilot gives it (notes 7.7); None if unreadable."""
+        for read in (self.param.get_param_int, self.param.get_param_float):
+            try:
+                async with asyncio.timeout(3.0):
+                    return int(await read(name))
+            except MavsdkError as exc:
+                if getattr(exc, "result", None) != ParamResult.WRONG_TYPE:
+                    return None
+            except TimeoutError:
+                return None
+        return None
+
+    async def _fence_params(self, *, all_of_them: bool) -> dict[str, int | None]:
+        """The dialect's fence parameters, in order; reading stops once the fence is known to be off
+        (a missing parameter costs MAVSDK's retries, seconds, at connect) unless ``all_of_them``."""
+        params: dict[str, int | None] = {}
+        for name in self.dialect.fence_params:
+            params[name] = await self._read_int_param(name)
+            if not all_of_them and self.dialect.fence_status(params).enforced is False:
+                break
+        return params
+
+    async def _check_fence(self) -> None:
+        """Is the uploaded fence enforced? Optionally (``vehicle.enable_fence``) make it so."""
+        params = await self._fence_params(all_of_them=self.enable_fence)
+        self.fence = self.dialect.fence_status(params)
+        if self.enable_fence and self.fence.enforced is not True:
+            for name, value in self.dialect.fence_enable(params).items():
+                try:
+                    async with asyncio.timeout(3.0):
+                        await self.param.set_param_int(name, value)
+                    self.log.info("vehicle: fence: %s set to %d (vehicle.enable_fence)", name, value)
+                except (MavsdkError, TimeoutError) as exc:
+                    self.log.warning("vehicle: fence: could not set %s=%d: %s", name, value, exc)
+            self.fence = self.dialect.fence_status(await self._fence_params(all_of_them=True))
+        level = logging.INFO if self.fence.enforced else logging.WARNING
+        self.log.log(level, "vehicle: geofence %s (%s)", {True: "enforced", False: "NOT enforced",
+                                                        None: "enforcement unknown"}[self.fence.enforced],
+                     self.fence.why)
+
     # -- mission transfer ----------------------------------------------------------------------
 
-    async def upload(self, items: Sequence[MissionItem], fence: Sequence[MissionItem], *,
-                     resume: int | None, in_flight: bool, wait_current: Callable[[int], asyncio.Future] | None = None) -> None:
-        """Upload mission and fence; in flight, continue at our item ``resume``; confirm it all."""
+    async def upload(self, items: Sequence[MissionItem], fence: Sequence[MissionItem], *, resume: int | None,
+                     in_flight: bool,
+                     wait_current: Callable[[int, int | None], Awaitable[None]] | None = None) -> UploadConfirmation:
+        """Upload mission and fence; in flight, continue at our item ``resume``; confirm it all.
+
+        ``wait_current(seq, mission_id)`` waits for a MISSION_CURRENT at ``seq`` of the plan
+        ``mission_id`` (None: the autopilot names no plan; the read-back confirmed it instead).
+        """
         if self.home is None:
             raise LinkError("upload: the vehicle has not reported a home position yet")
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
         await self.upload_fence(fence)
-        await self._call("upload_mission", self.mission.upload_mission(wire))
-        if not self.dialect.atomic_upload:
-            await self._verify(wire)
+        opaque_id = await self._upload_mission(wire)
+        confirmation = await self._confirm(wire, opaque_id, wait=not in_flight)
         if in_flight and resume is not None:
-            target_seq = resume + self.dialect.offset
-            if self.autopilot == "ardupilot" or wait_current is None:
-                await self.set_current(resume)
-            if wait_current is not None:
-                try:
-                    async with asyncio.timeout(5.0):
-                        await wait_current(target_seq)
-                except TimeoutError:
-                    # PX4 may keep the old index if the current flag was ignored: set it and wait again.
-                    await self.set_current(resume)
-                    try:
-                        async with asyncio.timeout(5.0):
-                            await wait_current(target_seq)
-                    except TimeoutError:
-                        raise LinkTimeout(f"upload: MISSION_CURRENT never reported item {target_seq}") from None
+            await self._continue_at(resume, confirmation.mission_id, wait_current)
+            if confirmation.by == "opaque_id" and self._reports_mission_id():
+                confirmation = UploadConfirmation("mission_id", confirmation.mission_id)
+        self.confirmation = confirmation
+        return confirmation
+
+    async def _continue_at(self, resume: int, mission_id: int | None,
+                           wait_current: Callable[[int, int | None], Awaitable[None]] | None) -> None:
+        target_seq = resume + self.dialect.offset
+        if not self.dialect.atomic_upload or wait_current is None:
+            await self.set_current(resume)
+        if wait_current is None:
+            return
+        try:
+            async with asyncio.timeout(5.0):
+                await wait_current(target_seq, mission_id)
+        except TimeoutError:
+            # PX4 may keep the old index if the current flag was ignored: set it and wait again.
+            await self.set_current(resume)
+            try:
+                async with asyncio.timeout(5.0):
+                    await wait_current(target_seq, mission_id)
+            except TimeoutError:
+                raise LinkTimeout(f"upload: MISSION_CURRENT never reported item {target_seq}") from None
+
+    def _reports_mission_id(self) -> bool:
+        return self.mission_current is not None and self.mission_current.mission_id != 0
+
+    async def _confirm(self, wire: Sequence[WireItem], opaque_id: int, *, wait: bool) -> UploadConfirmation:
+        """Identity where the autopilot gives one; a read-back where it does not, or where its
+        uploads are not atomic and MISSION_CURRENT does not name the new plan."""
+        if opaque_id and self.dialect.atomic_upload:
+            return UploadConfirmation("opaque_id", opaque_id)
+        if opaque_id and wait and await self._mission_current_names(opaque_id):
+            return UploadConfirmation("mission_id", opaque_id)
+        await self._verify(wire)
+        return UploadConfirmation("readback", opaque_id or None)
+
+    async def _mission_current_names(self, mission_id: int) -> bool:
+        """Does the vehicle's MISSION_CURRENT (the latest, or the next within IDENTITY_WAIT_S) name
+        ``mission_id``? False when it names another plan, none (0), or does not come."""
+        if self.mission_current is not None and self.mission_current.mission_id == mission_id:
+            return True
+        try:
+            async with asyncio.timeout(IDENTITY_WAIT_S):
+                await self._next_mission_current.wait()
+        except TimeoutError:
+            return False
+        return self.mission_current is not None and self.mission_current.mission_id == mission_id
+
+    async def _upload_mission(self, wire: Sequence[WireItem]) -> int:
+        """Upload the mission plan; the ``opaque_id`` of the vehicle's final MISSION_ACK (0: none)."""
+        acks = self.direct.subscribe_message("MISSION_ACK")
+        opaque: list[int] = []
+        seen = asyncio.Event()
+
+        async def collect() -> None:
+            async for message in acks:
+                found = _accepted_opaque_id(message, self.target[0])
+                if found is not None:
+                    opaque.append(found)
+                    seen.set()
+
+        collector = asyncio.ensure_future(collect())
+        try:
+            await asyncio.sleep(0)
+            await self._call("upload_mission", self.mission.upload_mission(wire))
+            # MAVSDK hands the final ACK to both subscribers; ours may run a moment later.
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(ACK_GRACE_S):
+                    await seen.wait()
+        finally:
+            collector.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await collector
+            await acks.aclose()
+        return opaque[-1] if opaque else 0
 
     async def upload_fence(self, fence: Sequence[MissionItem]) -> None:
         """Replace the vehicle's geofence (exclusion polygons); an empty fence clears it."""
@@ -332,6 +570,7 @@ class VehicleLink:
         elif self._fence_uploaded is not False:
             await self._clear_fence()
         self._fence_uploaded = bool(fence_wire)
+        self.fence_zones = len({item.tag for item in fence})
 
     async def _clear_fence(self) -> None:
         """MAVSDK will not upload an empty list: clear the fence plan with MISSION_CLEAR_ALL.
@@ -339,13 +578,10 @@ class VehicleLink:
         The vehicle's MISSION_ACK must be in before the next transfer starts, or MAVSDK takes it
         for an answer in that transfer and fails it (PROTOCOL_ERROR).
         """
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
-        fields = {"target_system": 1, "target_component": 1, "mission_type": 1}
-        message = MavlinkMessage(message_name="MISSION_CLEAR_ALL", system_id=0, component_id=0, target_system_id=1,
-                                 target_component_id=1, fields_json=json.dumps(fields))
+        message = self._message("MISSION_CLEAR_ALL", {"mission_type": MISSION_TYPE_FENCE})
         acks = self.direct.subscribe_message("MISSION_ACK")
+        waiter = asyncio.ensure_future(anext(acks))
         try:
-            waiter = asyncio.ensure_future(anext(acks))
             await asyncio.sleep(0)
             await self.direct.send_message(message)
             async with asyncio.timeout(2.0):
@@ -359,7 +595,7 @@ class VehicleLink:
             await acks.aclose()
 
     async def _verify(self, wire: Sequence[WireItem]) -> None:
-        """Non-atomic autopilots: read the mission back and compare (notes 7.4)."""
+        """Read the mission back and compare it by what this autopilot keeps (notes 7.4, 7.10)."""
         try:
             async with asyncio.timeout(30.0):
                 held = await self.mission.download_mission()
@@ -367,33 +603,30 @@ class VehicleLink:
             raise LinkTimeout("upload check: mission download timed out") from None
         except MavsdkError as exc:
             raise CommandRejected(getattr(exc, "result", exc), "upload check: download_mission") from exc
-        # seq 0 is home on ArduPilot: the autopilot rewrites it with its own home.
-        if len(held) != len(wire) or not all(_same_item(a, b) for a, b in zip(held[1:], wire[1:], strict=False)):
-            raise CommandRejected("MISMATCH", f"upload check: the vehicle holds {len(held)} items that differ "
-                                  f"from the {len(wire)} sent")
+        mismatch = readback_mismatch(wire, held, self.dialect.readback)
+        if mismatch is not None:
+            raise CommandRejected("MISMATCH", f"upload check: {mismatch}")
 
     # -- telemetry ---------------------------------------------------------------------------
 
     async def stream(self, sink: Callable[[Sample], None]) -> None:
         """Feed every telemetry sample to ``sink`` until cancelled: one subscription per stream."""
         async with asyncio.TaskGroup() as tg:
-            tg.create_task(self._pump(self.direct.subscribe_message("GLOBAL_POSITION_INT"), _global_position, sink),
+            tg.create_task(self._pump(self.direct.subscribe_message("GLOBAL_POSITION_INT"), self._position, sink),
                            name="position")
-            tg.create_task(self._pump(self.telemetry.subscribe_battery(), lambda b: BatterySample(
-                float(b.remaining_percent) / 100.0 if b.remaining_percent > 1.0 else float(b.remaining_percent)), sink),
-                name="battery")
-            tg.create_task(self._pump(self.telemetry.subscribe_armed(), lambda a: StatusSample(armed=bool(a)), sink),
-                           name="armed")
+            tg.create_task(self._pump(self.telemetry.subscribe_battery(), battery_sample, sink), name="battery")
+            tg.create_task(self._pump(self.telemetry.subscribe_armed(), self._armed, sink), name="armed")
             tg.create_task(self._pump(self.telemetry.subscribe_in_air(), lambda a: StatusSample(in_air=bool(a)), sink),
                            name="in_air")
             tg.create_task(self._pump(self.telemetry.subscribe_flight_mode(), lambda m: StatusSample(
                 mode=getattr(m, "name", str(m)).lower()), sink), name="mode")
-            tg.create_task(self._pump(self.telemetry.subscribe_status_text(), lambda s: StatusTextSample(s.text), sink),
+            tg.create_task(self._pump(self.telemetry.subscribe_status_text(), self._status_text, sink),
                            name="statustext")
-            tg.create_task(self._pump(self.system.is_connected_state(), lambda c: LinkSample(bool(c)), sink),
-                           name="link")
-            tg.create_task(self._pump(self.direct.subscribe_message("MISSION_CURRENT"), _mission_current, sink),
+            tg.create_task(self._pump(self.direct.subscribe_message("MISSION_CURRENT"), self._mission_current, sink),
                            name="mission_current")
+            tg.create_task(self._pump(self.direct.subscribe_message("HEARTBEAT"), self._heartbeat, sink),
+                           name="heartbeat")
+            tg.create_task(self._watch_link(sink), name="link")
             tg.create_task(self._home(sink), name="home")
 
     async def _pump(self, stream, convert, sink) -> None:  # type: ignore[no-untyped-def]
@@ -406,13 +639,97 @@ class VehicleLink:
             except Exception:  # the consumer's bug must not tear the link down
                 self.log.exception("vehicle: handling %s failed", type(sample).__name__)
 
+    def _position(self, message) -> PositionSample | None:  # type: ignore[no-untyped-def]
+        if message.system_id != self.target[0]:
+            return None
+        sample = _global_position(message)
+        if sample is not None:
+            self._streams.position(sample.time_s, time.monotonic())
+        return sample
+
+    def _armed(self, armed: object) -> StatusSample:
+        self.armed = bool(armed)
+        return StatusSample(armed=self.armed)
+
+    def _status_text(self, status) -> StatusTextSample:  # type: ignore[no-untyped-def]
+        self._text_count += 1
+        self._texts.append((self._text_count, status.text))
+        return StatusTextSample(status.text)
+
+    def _mission_current(self, message) -> MissionCurrentSample | None:  # type: ignore[no-untyped-def]
+        sample = _mission_current(message)
+        if sample is not None:
+            self.mission_current = sample
+            self._next_mission_current.set()
+            self._next_mission_current = asyncio.Event()
+        return sample
+
+    def _heartbeat(self, message) -> LinkSample | None:  # type: ignore[no-untyped-def]
+        if (message.system_id, message.component_id) != self.target:
+            return None
+        if self._heartbeats.beat(time.monotonic()):
+            self.log.info("vehicle: heartbeat back")
+            self._streams.link_back()
+            return LinkSample(True)
+        self._streams.heartbeat(time.monotonic())
+        return None
+
+    async def _watch_link(self, sink: Callable[[Sample], None]) -> None:
+        """Heartbeat timeout (``vehicle.heartbeat_timeout_s``): report the loss; ask for the streams
+        again when they are due (reboot, link back, silence). A silence as long as the connect
+        timeout ends the link, and the agent connects anew."""
+        self._heartbeats.beat(time.monotonic())
+        period = min(0.5, self._heartbeats.timeout_s / 3)
+        while True:
+            await asyncio.sleep(period)
+            now = time.monotonic()
+            if self._heartbeats.check(now):
+                self.log.warning("vehicle: no heartbeat for %.1f s: link lost", self._heartbeats.timeout_s)
+                sink(LinkSample(False))
+            if not self._heartbeats.connected and now - (self._heartbeats.last_t or now) > self.connect_timeout_s:
+                raise LinkTimeout(f"no heartbeat for {self.connect_timeout_s:g} s")
+            if self._heartbeats.connected and self.dialect.needs_streams and self._streams.due(now):
+                self.log.info("vehicle: requesting the telemetry streams again")
+                with contextlib.suppress(LinkError):
+                    await self.request_streams()
+
     async def _home(self, sink: Callable[[Sample], None]) -> None:
-        if self.autopilot == "ardupilot":
+        if self.dialect.needs_streams:
             with contextlib.suppress(MavsdkError):
                 await self.telemetry.set_rate_home(1.0)
         async for home in self.telemetry.subscribe_home():
             if math.isfinite(home.latitude_deg) and math.isfinite(home.longitude_deg):
                 self.home = (home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
+
+
+async def _target_of(system) -> tuple[int, int]:  # type: ignore[no-untyped-def]
+    """The autopilot's system id and component (autopilot 1 when it has one, else its first)."""
+    system_id = int(await system.get_system_id())
+    components = [int(c) for c in await system.component_ids()]
+    component = AUTOPILOT_COMPONENT if AUTOPILOT_COMPONENT in components or not components else components[0]
+    return system_id, component
+
+
+def command_long_fields(command: int, params: Sequence[float]) -> dict[str, object]:
+    """COMMAND_LONG's fields but the target (which the link fills in); unused params are 0."""
+    fields: dict[str, object] = {"command": command, "confirmation": 0}
+    for k in range(7):
+        fields[f"param{k + 1}"] = float(params[k]) if k < len(params) else 0.0
+    return fields
+
+
+def _accepted_opaque_id(message, system_id: int) -> int | None:  # type: ignore[no-untyped-def]
+    """The ``opaque_id`` of an accepting MISSION_ACK for the mission plan from ``system_id`` (0: none sent)."""
+    if message.system_id != system_id:
+        return None
+    try:
+        fields = json.loads(message.fields_json)
+    except ValueError:
+        return None
+    if int(fields.get("type", -1)) != MISSION_RESULT_ACCEPTED or \
+            int(fields.get("mission_type", MISSION_TYPE_MISSION)) != MISSION_TYPE_MISSION:
+        return None
+    return int(fields.get("opaque_id", 0) or 0)
 
 
 def _global_position(message) -> PositionSample | None:  # type: ignore[no-untyped-def]
@@ -428,6 +745,6 @@ def _mission_current(message) -> MissionCurrentSample | None:  # type: ignore[no
     try:
         fields = json.loads(message.fields_json)
         return MissionCurrentSample(int(fields.get("seq", 0)), int(fields.get("total", 0)),
-                                    int(fields.get("mission_state", 0)))
+                                    int(fields.get("mission_state", 0)), int(fields.get("mission_id", 0) or 0))
     except (ValueError, TypeError):
         return None

@@ -11,7 +11,15 @@ vehicle:
   # 1-64 characters of [A-Za-z0-9_-].
   id: uav1
   connect_timeout_s: 30      # wait this long for the autopilot's first heartbeat at start-up
-  heartbeat_timeout_s: 3     # no heartbeat for this long = link lost (reported, then reconnected)
+  heartbeat_timeout_s: 3     # no heartbeat for this long = link lost (reported; streams asked for again when it is back)
+  arm_deadline_s: 60         # retry arming and take-off this long while refused for a passing reason
+                             # (EKF, GPS, "PreArm: ..."); a lasting refusal (calibration, battery) ends it at once
+  # The no-fly zones are uploaded as an exclusion fence, but the autopilot only enforces it when told to:
+  # ArduPilot needs FENCE_ENABLE=1 and the polygon bit (4) in FENCE_TYPE (FENCE_ACTION=0 only reports),
+  # PX4 needs GF_ACTION >= 2 (hold; 1 only warns). The status and every plan reply say whether it is
+  # enforced (plan.fence.enforced). true: the agent sets those parameters at connect (FENCE_ACTION is left
+  # as the pilot set it); false: the parameters are only read.
+  enable_fence: false
 
 mqtt:
   host: localhost

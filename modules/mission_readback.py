@@ -171,7 +171,8 @@ def readback_mismatch(sent: Sequence[WireItem], held: Sequence[WireItem], rules:
             return mismatch
     if len(held) < len(sent):
         seq = len(held)
-        return f"item {seq} ({_command_name(sent[seq].command)}): missing (the vehicle holds {len(held)} of {len(sent)})"
+        name = _command_name(sent[seq].command)
+        return f"item {seq} ({name}): missing (the vehicle holds {len(held)} of {len(sent)})"
     if len(held) > len(sent):
         return f"item {len(sent)}: held but not sent (the vehicle holds {len(held)}, {len(sent)} sent)"
     return None

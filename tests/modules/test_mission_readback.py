@@ -107,7 +107,8 @@ def test_a_truncated_mission_is_caught() -> None:
 def test_an_extra_item_is_caught() -> None:
     sent = sent_mission()
     held = [*held_by_ardupilot(sent), Item(3, 16, x=LAT, y=LON, z=20.0)]
-    assert readback_mismatch(sent, held, ARDUPILOT_READBACK) == "item 7: held but not sent (the vehicle holds 8, 7 sent)"
+    assert readback_mismatch(sent, held, ARDUPILOT_READBACK) == \
+        "item 7: held but not sent (the vehicle holds 8, 7 sent)"
 
 
 def test_px4_keeps_nan_and_the_acceptance_radius() -> None:

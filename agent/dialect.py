@@ -1,0 +1,92 @@
+"""What differs between PX4 and ArduPilot, as data: one :class:`Dialect` per autopilot.
+
+The vehicle adapter asks its dialect instead of testing a name (notes sections 1.8, 1.9, 7):
+ArduPilot's seq 0 is home; ArduPilot streams no telemetry until asked; ArduPilot does not take off
+from an AUTO start on the ground (GUIDED take-off first); ArduPilot uploads are not atomic and keep
+flying the old current item; ArduPilot answers passing pre-arm refusals with FAILED; each stores
+mission items its own way and names its fence parameters differently. PX4 takes the item marked
+``current=1`` as the resume point of an in-flight upload.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
+
+from modules.command_refusal import ARDUPILOT_PASSING, PX4_PASSING
+from modules.fence_status import (
+    ARDUPILOT_FENCE_PARAMS,
+    PX4_FENCE_PARAMS,
+    FenceStatus,
+    ardupilot_fence_enable,
+    ardupilot_fence_status,
+    px4_fence_enable,
+    px4_fence_status,
+)
+from modules.mavlink_commands import FRAME_GLOBAL, NAV_WAYPOINT
+from modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, ReadbackRules
+from modules.trajectory import MissionItem
+
+FenceParams = Mapping[str, int | None]
+
+
+def _wire(item: MissionItem, seq: int, current: bool) -> WireItem:
+    return WireItem(seq=seq, frame=item.frame, command=item.command, current=1 if current else 0,
+                    autocontinue=item.autocontinue, param1=float(item.param1), param2=float(item.param2),
+                    param3=float(item.param3), param4=float(item.param4), x=int(item.x), y=int(item.y),
+                    z=float(item.z), mission_type=item.mission_type)
+
+
+@dataclass(frozen=True)
+class Dialect:
+    """PX4 (and the generic default): items go as they are; the resume item is marked ``current``."""
+
+    name: str = "px4"
+    offset: int = 0  # autopilot seq = our index + offset
+    atomic_upload: bool = True
+    needs_streams: bool = False  # telemetry must be requested (SET_MESSAGE_INTERVAL)
+    guided_takeoff_mode: int | None = None  # custom mode to take off in before the mission starts
+    readback: ReadbackRules = PX4_READBACK
+    passing_results: frozenset[int] = PX4_PASSING
+    fence_params: tuple[str, ...] = PX4_FENCE_PARAMS
+    fence_status: Callable[[FenceParams], FenceStatus] = px4_fence_status
+    fence_enable: Callable[[FenceParams], dict[str, int]] = px4_fence_enable
+
+    def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
+                resume: int | None) -> list[WireItem]:
+        # MAVSDK insists on exactly one item flagged current (CURRENT_INVALID otherwise).
+        current = 0 if resume is None else resume
+        return [_wire(item, k, k == current) for k, item in enumerate(items)]
+
+    def fence_to_wire(self, fence: Sequence[MissionItem]) -> list[WireItem]:
+        return [_wire(item, k, False) for k, item in enumerate(fence)]
+
+
+@dataclass(frozen=True)
+class ArduPilotDialect(Dialect):
+    """ArduPilot: a home placeholder at seq 0; verify uploads; set the current item explicitly."""
+
+    name: str = "ardupilot"
+    offset: int = 1
+    atomic_upload: bool = False
+    needs_streams: bool = True
+    guided_takeoff_mode: int | None = 4  # ArduCopter GUIDED (notes 7.2)
+    readback: ReadbackRules = ARDUPILOT_READBACK
+    passing_results: frozenset[int] = ARDUPILOT_PASSING
+    fence_params: tuple[str, ...] = ARDUPILOT_FENCE_PARAMS
+    fence_status: Callable[[FenceParams], FenceStatus] = ardupilot_fence_status
+    fence_enable: Callable[[FenceParams], dict[str, int]] = ardupilot_fence_enable
+
+    def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
+                resume: int | None) -> list[WireItem]:
+        lat, lon, amsl = home
+        # ArduPilot ignores the current flag (the current item is set afterwards); MAVSDK wants one.
+        placeholder = WireItem(seq=0, frame=FRAME_GLOBAL, command=NAV_WAYPOINT, current=1, autocontinue=1,
+                               param1=0.0, param2=0.0, param3=0.0, param4=0.0,
+                               x=round(lat * 1e7), y=round(lon * 1e7), z=float(amsl), mission_type=0)
+        return [placeholder] + [_wire(item, k + 1, False) for k, item in enumerate(items)]
+
+
+DIALECTS: dict[str, Dialect] = {"px4": Dialect(), "ardupilot": ArduPilotDialect(), "generic": Dialect(name="generic")}
