@@ -57,8 +57,8 @@ STREAM_SILENCE_S = 3.0  # no GLOBAL_POSITION_INT for this long while heartbeats 
 REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this is a reboot
 RETRY_PERIOD_S = 1.0  # between attempts to arm or take off while the vehicle is not ready
 STATUSTEXT_SETTLE_S = 0.3  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
-IDENTITY_WAIT_S = 2.0
-ACK_GRACE_S = 0.1  # for our copy of the final MISSION_ACK after MAVSDK reports the upload done  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
+IDENTITY_WAIT_S = 2.0  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
+ACK_GRACE_S = 0.1  # our copy of the final MISSION_ACK may follow MAVSDK's report of the upload
 UINT16_MAX = 65535
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -374,7 +374,8 @@ class VehicleLink:
         result = await self._attempt(MAV_CMD["MAV_CMD_DO_SET_MODE"], MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
         if result != RESULT_ACCEPTED:
             return result
-        return await self._attempt(MAV_CMD["MAV_CMD_NAV_TAKEOFF"], 0, 0, 0, math.nan, math.nan, math.nan, altitude_m)
+        # Position 0/0: take off where it stands (mavlink_direct's JSON cannot carry NaN).
+        return await self._attempt(MAV_CMD["MAV_CMD_NAV_TAKEOFF"], 0, 0, 0, 0, 0, 0, altitude_m)
 
     async def take_off_and_start(self, altitude_m: float, *,
                                  start_mission: Callable[[], bool] = lambda: True) -> None:

@@ -31,7 +31,6 @@ from agent.vehicle import (
 from modules.trajectory import MissionItem
 from sitl_scripts.sim.harness import running_sim
 
-
 # --- small parts ------------------------------------------------------------------------------
 
 def test_battery_percent_is_0_to_100() -> None:
@@ -131,7 +130,7 @@ async def test_ardupilot_streams_are_requested_again_when_they_stop() -> None:
 
 
 async def test_ardupilot_arming_waits_for_the_ekf_and_says_why() -> None:
-    async with linked("ardupilot", speedup=1.0, extra_args=("--ekf-delay", "4")) as (link, samples):
+    async with linked("ardupilot", speedup=1.0, extra_args=("--ekf-delay", "4")) as (link, _):
         seen: list[str] = []
         arming = asyncio.create_task(link.arm())
         while not arming.done():
@@ -145,7 +144,7 @@ async def test_ardupilot_arming_waits_for_the_ekf_and_says_why() -> None:
 
 
 async def test_a_lasting_refusal_ends_the_wait_at_once() -> None:
-    async with linked("ardupilot", arm_deadline_s=60.0) as (link, samples):
+    async with linked("ardupilot", arm_deadline_s=60.0) as (link, _):
         await link.param.set_param_float("BATT_LOW_PCT", 200.0)  # every battery is now "below minimum"
         loop = asyncio.get_running_loop()
         t0 = loop.time()
@@ -156,7 +155,7 @@ async def test_a_lasting_refusal_ends_the_wait_at_once() -> None:
 
 @pytest.mark.parametrize(("flavour", "by"), [("ardupilot", "mission_id"), ("px4", "opaque_id")])
 async def test_upload_is_confirmed_by_identity(flavour: str, by: str) -> None:
-    async with linked(flavour) as (link, samples):
+    async with linked(flavour) as (link, _):
         await until(lambda: link.home is not None, 10, "home")
         assert link.home is not None
         confirmation = await link.upload(three_items(link.home), [], resume=None, in_flight=False)
@@ -176,3 +175,14 @@ async def test_fence_parameters_are_read_and_can_be_enabled() -> None:
 async def test_commands_are_addressed_to_the_discovered_ids() -> None:
     async with linked("px4") as (link, _):
         assert link.target == (1, 1)
+
+
+async def test_ardupilot_takes_off_in_guided_then_flies_the_mission() -> None:
+    """Arm, GUIDED take-off by raw commands (MAV_RESULT seen, so refusals can be judged), then AUTO."""
+    async with linked("ardupilot", speedup=10.0) as (link, samples):
+        await until(lambda: link.home is not None, 10, "home")
+        assert link.home is not None
+        await link.upload(three_items(link.home), [], resume=None, in_flight=False)
+        async with asyncio.timeout(60):
+            await link.take_off_and_start(10.0)
+        await until(lambda: any(isinstance(s, PositionSample) and s.rel_alt_m > 9 for s in samples), 10, "airborne")
