@@ -54,7 +54,12 @@ def _default_domain_file() -> Path:
 
 @dataclass(frozen=True, slots=True)
 class VehicleConfig:
-    """The autopilot link (MAVSDK connection URL) and the vehicle's id in MQTT topics."""
+    """The autopilot link (MAVSDK connection URL) and the vehicle's id in MQTT topics.
+
+    ``arm_deadline_s``: how long arming and take-off are retried while the autopilot refuses for a
+    passing reason (EKF, GPS, pre-arm). ``enable_fence``: turn the autopilot's polygon fence on at
+    connect (ArduPilot FENCE_ENABLE/FENCE_TYPE, PX4 GF_ACTION) so uploaded zones are enforced.
+    """
 
     url: str = "udpin://0.0.0.0:14540"
     id: str = "uav1"
@@ -62,6 +67,8 @@ class VehicleConfig:
     heartbeat_timeout_s: float = 3.0
     max_range_m: float | None = None  # hard cap on one plan's distance (None: the mission's, if any)
     endurance_s: float | None = None  # flight time on a full pack (None: the mission's vehicle.endurance)
+    arm_deadline_s: float = 60.0
+    enable_fence: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,7 +217,7 @@ def check_prefix(value: Any, key: str = "mqtt.prefix") -> str:
 
 def _vehicle(data: Any) -> VehicleConfig:
     d = _section(data, "vehicle", {"url", "id", "connect_timeout_s", "heartbeat_timeout_s", "max_range_m",
-                                   "endurance_s"})
+                                   "endurance_s", "arm_deadline_s", "enable_fence"})
     default = VehicleConfig()
     return VehicleConfig(
         max_range_m=None if d.get("max_range_m") is None
@@ -223,6 +230,9 @@ def _vehicle(data: Any) -> VehicleConfig:
                                   "vehicle.connect_timeout_s", low=0, high=3600),
         heartbeat_timeout_s=_number(d.get("heartbeat_timeout_s", default.heartbeat_timeout_s),
                                     "vehicle.heartbeat_timeout_s", low=0, high=600),
+        arm_deadline_s=_number(d.get("arm_deadline_s", default.arm_deadline_s), "vehicle.arm_deadline_s",
+                               low=0, high=3600),
+        enable_fence=_boolean(d.get("enable_fence", default.enable_fence), "vehicle.enable_fence"),
     )
 
 

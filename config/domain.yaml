@@ -81,7 +81,7 @@ tasks:
       - command: MAV_CMD_VIDEO_START_CAPTURE
         params: [0, 0, 0, 0]
       - command: MAV_CMD_NAV_LOITER_TIME
-        params: [$duration, 0, 0, nan]
+        params: [$duration, 0, 0, 0]  # no NaN: ArduPilot refuses it here (AP_Mission::sanity_check_params)
         at: stop
       - command: MAV_CMD_VIDEO_STOP_CAPTURE
         params: [0, 0, 0, 0]
@@ -97,7 +97,7 @@ tasks:
         at: target
         altitude: 0
       - command: MAV_CMD_NAV_LOITER_TIME
-        params: [$duration, 0, 0, nan]
+        params: [$duration, 0, 0, 0]  # no NaN: ArduPilot refuses it here
         at: stop
       - command: MAV_CMD_DO_SET_ROI_NONE
         params: [0, 0, 0, 0]
