@@ -55,8 +55,11 @@ REQUESTED_STREAMS = {
 STREAM_RATE_HZ = 4.0
 STREAM_SILENCE_S = 3.0  # no GLOBAL_POSITION_INT for this long while heartbeats arrive: ask again
 REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this is a reboot
-RETRY_PERIOD_S = 1.0  # between attempts to arm or take off while the vehicle is not ready
-STATUSTEXT_SETTLE_S = 0.3  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
+# Between attempts to arm or take off while the vehicle is not ready. Short: ArduPilot disarms ~10 s
+# after an idle arming (notes 7.2) and refuses take-off for ~3 s after arming (7.11), so a slow retry
+# (and a simulator at speed-up) can chase the disarm forever.
+RETRY_PERIOD_S = 0.2
+STATUSTEXT_SETTLE_S = 0.15  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
 IDENTITY_WAIT_S = 2.0  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
 ACK_GRACE_S = 0.1  # our copy of the final MISSION_ACK may follow MAVSDK's report of the upload
 UINT16_MAX = 65535

@@ -153,13 +153,16 @@ async def test_a_lasting_refusal_ends_the_wait_at_once() -> None:
         assert loop.time() - t0 < 10
 
 
-@pytest.mark.parametrize(("flavour", "by"), [("ardupilot", "mission_id"), ("px4", "opaque_id")])
+# PX4 (>= 1.14) names its plan in MISSION_ACK.opaque_id and MISSION_CURRENT.mission_id; ArduPilot
+# sends neither (its MISSION_CURRENT fills seq/total/state/mode only), so its upload is read back.
+@pytest.mark.parametrize(("flavour", "by"), [("ardupilot", "readback"), ("px4", "opaque_id")])
 async def test_upload_is_confirmed_by_identity(flavour: str, by: str) -> None:
     async with linked(flavour) as (link, _):
         await until(lambda: link.home is not None, 10, "home")
         assert link.home is not None
         confirmation = await link.upload(three_items(link.home), [], resume=None, in_flight=False)
-        assert confirmation.by == by and confirmation.mission_id
+        assert confirmation.by == by
+        assert (confirmation.mission_id is not None) == (by != "readback")
 
 
 async def test_fence_parameters_are_read_and_can_be_enabled() -> None:

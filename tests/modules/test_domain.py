@@ -26,7 +26,9 @@ def test_the_domain_file_parses(domain) -> None:
 
 def test_templates_keep_variables_and_nan(domain) -> None:
     loiter = domain.tasks["record_video"].commands[1]
-    assert loiter.params[0] == "$duration" and math.isnan(loiter.params[3]) and loiter.at == "stop"
+    assert loiter.params[0] == "$duration" and loiter.params[3] == 0.0 and loiter.at == "stop"  # ArduPilot: no NaN
+    take_off = [c for t in domain.tasks.values() for c in t.commands if c.name == "MAV_CMD_NAV_TAKEOFF"]
+    assert take_off and all(math.isnan(c.params[3]) for c in take_off)  # NaN yaw: "keep heading"
     servo = domain.tasks["release_servo"].commands[0]
     assert servo.params[:2] == ("$servo", "$servo_pwm")
     assert domain.tasks["inspect_target"].commands[0].at == "target"
