@@ -169,6 +169,8 @@ class Agent:
         self._inbox: asyncio.Queue[Inbound] = asyncio.Queue(config.agent.max_queued_events)
         self._safety_inbox: asyncio.Queue[Inbound] = asyncio.Queue()  # never refused, see _intake
         self._pending_ids: set[str] = set()  # queued or being handled
+        self._preemptible: asyncio.Task[None] | None = None  # the ordinary event in progress
+        self._preempted_by = ""
         self._received_at: dict[str, float] = {}  # event id -> monotonic receipt, until its reply
         self._busy_refusals = 0
         self._busy_logged_t = -math.inf
@@ -190,7 +192,7 @@ class Agent:
             self._tasks = tg
             tg.create_task(self._vehicle_loop(), name="vehicle")
             tg.create_task(self._mqtt_loop(), name="mqtt")
-            tg.create_task(self._event_loop(self._inbox), name="events")
+            tg.create_task(self._event_loop(self._inbox, preemptible=True), name="events")
             tg.create_task(self._event_loop(self._safety_inbox), name="safety-events")
             tg.create_task(self._supervision_loop(), name="supervision")
             tg.create_task(self._status_loop(), name="status")
@@ -463,20 +465,48 @@ class Agent:
 
     # -- events ------------------------------------------------------------------------------------
 
-    async def _event_loop(self, inbox: asyncio.Queue[Inbound]) -> None:
+    async def _event_loop(self, inbox: asyncio.Queue[Inbound], *, preemptible: bool = False) -> None:
         """One lane's events, strictly in order; whatever one raises, it is answered and the
-        lane goes on."""
+        lane goes on. In the ordinary (``preemptible``) lane each event runs as its own task, so
+        that a pause or return home can cancel a replan or upload in progress (``_preempt``)."""
+        assert self._tasks is not None
         while True:
             item = await inbox.get()
             try:
-                await self._process(item)
-            except Exception:
-                self.log.exception("event %s: internal error (the agent carries on)", item.event_id)
-                with contextlib.suppress(Exception):
+                if not preemptible:
+                    await self._process_guarded(item)
+                    continue
+                task = self._tasks.create_task(self._process_guarded(item), name=f"event {item.event_id}")
+                self._preemptible = task
+                await asyncio.wait({task})
+                if task.cancelled():
                     await self._reply(item.event_id, ev.ReplyResult.FAILED,
-                                      "internal error in the agent (logged on the vehicle); nothing changed")
+                                      f"superseded by {self._preempted_by}: the replan was cancelled, nothing changed")
             finally:
+                self._preemptible = None
                 self._pending_ids.discard(item.event_id)
+
+    async def _process_guarded(self, item: Inbound) -> None:
+        try:
+            await self._process(item)
+        except Exception:
+            self.log.exception("event %s: internal error (the agent carries on)", item.event_id)
+            with contextlib.suppress(Exception):
+                await self._reply(item.event_id, ev.ReplyResult.FAILED,
+                                  "internal error in the agent (logged on the vehicle); nothing changed")
+
+    async def _preempt(self, by: str) -> None:
+        """A safety event first: cancel the ordinary event being planned or uploaded (the previous
+        mission stays in force; the safety command then sets what the vehicle flies)."""
+        task = self._preemptible
+        if task is None or task.done():
+            return
+        self._preempted_by = by
+        self.log.warning("%s: cancelling the replan in progress (%s)", by, task.get_name())
+        task.cancel()
+        await asyncio.wait({task})
+        if self.vehicle is not None:
+            await self.vehicle.cancel_upload()
 
     async def _process(self, item: Inbound) -> None:
         event = item.event
@@ -540,6 +570,8 @@ class Agent:
         await self._reply(event.id, ev.ReplyResult.ACCEPTED, "returning home: recorded, not flown; send resume to fly it")
 
     async def _command(self, event: ev.Event) -> None:
+        if isinstance(event, ev.Pause | ev.ReturnHome):
+            await self._preempt(event.type)
         vehicle = self.vehicle
         if vehicle is None:
             await self._reply(event.id, ev.ReplyResult.FAILED, "no vehicle connected")

@@ -538,6 +538,12 @@ class VehicleLink:
             return False
         return self.mission_current is not None and self.mission_current.mission_id == mission_id
 
+    async def cancel_upload(self) -> None:
+        """Abandon a mission transfer in progress (its caller was cancelled), so that the next
+        upload does not find the protocol busy. Harmless when none is running."""
+        with contextlib.suppress(Exception):
+            await self.mission.cancel_mission_upload()
+
     async def _upload_mission(self, wire: Sequence[WireItem]) -> int:
         """Upload the mission plan; the ``opaque_id`` of the vehicle's final MISSION_ACK (0: none)."""
         acks = self.direct.subscribe_message("MISSION_ACK")

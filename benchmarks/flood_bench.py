@@ -36,6 +36,10 @@ import aiomqtt  # noqa: E402
 from agent_bench import AGENT_CONFIG, MISSION, PREFIX, VID, machine_info  # noqa: E402
 from hostile import hostile_events  # noqa: E402
 
+from agent.errors import EventError  # noqa: E402
+from agent.events import parse_event  # noqa: E402
+from modules.geodesy import LocalFrame  # noqa: E402
+from modules.mission import GeoPoint  # noqa: E402
 from sitl_scripts.broker import mosquitto_broker  # noqa: E402
 from sitl_scripts.sim.harness import running_sim  # noqa: E402
 
@@ -53,9 +57,18 @@ def flood(count: int) -> tuple[list[bytes], dict[str, float]]:
     valid = [json.dumps({"v": 1, "id": f"flood-{k}", "type": "add_target",
                          "target": {"id": f"F{k}", "at": [150 + k % 40, 150 + k // 40], "task": "photo"}}).encode()
              for k in range(count // 2)]
-    hostile = [p for p in hostile_events(7, count) if b"fz-" in p][: count - len(valid)]
+    hostile = [p for p in hostile_events(7, count * 2) if b"fz-" in p and not _valid(p)][: count - len(valid)]
     payloads = [p for pair in itertools.zip_longest(valid, hostile) for p in pair if p is not None]
     return payloads, {}
+
+
+def _valid(payload: bytes) -> bool:
+    """Still a valid event (a mutation can leave one intact): not part of the hostile half."""
+    try:
+        parse_event(payload, max_bytes=65536, frame=LocalFrame(GeoPoint(47.397742, 8.545594, 488.0)))
+    except EventError:
+        return False
+    return True
 
 
 def pct(xs: list[float], q: float) -> float:
