@@ -47,11 +47,12 @@ from agent.vehicle import (
 from modules.domain import Domain
 from modules.feasibility import EnergyBudget, infeasibility
 from modules.geodesy import LocalFrame
-from modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_RETURN_TO_LAUNCH, NAVIGATION
+from modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAVIGATION
 from modules.mission import Finish, MissionSpec, Point
 from modules.mission_schema import MissionError, mission_to_dict, parse_mission
 from modules.path_planning import FreeSpace
 from modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World, apply_change
+from modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from modules.plan_export import plan_report
 from modules.planning import Plan, PlanningFailure, VehicleSituation
 from modules.routing import world_of
@@ -69,6 +70,7 @@ REPLAN_COOLDOWN_S = 3.0
 REMEMBERED_REPLIES = 256
 SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
 MISSION_COMPLETE = 5
+FINISH_COMMANDS = frozenset({NAV_RETURN_TO_LAUNCH, NAV_LAND})
 LAUNCHING_REASONS = frozenset({"start_mission", "resume", "restart"})  # replans that may take off
 
 
@@ -153,6 +155,8 @@ class Agent:
         self.clock = VehicleClock()
         self._last_sample_wall = -math.inf
         self.freshness = Freshness()  # may supervision judge from the telemetry it has?
+        self.authority = Authority()  # who has the vehicle: the agent or a pilot
+        self._taking_off = False
         self.supervisor = TaskSupervisor()
         self.vehicle: VehicleLink | None = None
         self.vehicle_connected = False
@@ -247,6 +251,8 @@ class Agent:
         self.phase = state["phase"]
         self.returning_home = bool(state.get("returning_home", False))
         self.paused = bool(state.get("paused", False))
+        if self.paused:
+            self.authority = Authority(commanded=HOLD)  # the hold it finds is the operator's pause, ours
         self._source_digest = state.get("source")
         self.initial_mission = None
         self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
@@ -312,6 +318,8 @@ class Agent:
         elif isinstance(sample, StatusSample):
             was_in_air = e.in_air
             e = e.with_status(now, armed=sample.armed, in_air=sample.in_air, mode=sample.mode)
+            if sample.mode is not None or sample.in_air is not None:
+                self._observe_control(now, e)
             if sample.in_air and self.phase == "planned":
                 self.phase = "airborne"
                 self._persist()
@@ -333,6 +341,20 @@ class Agent:
         elif isinstance(sample, StatusTextSample):
             self.status_text = ([*self.status_text, sample.text])[-10:]
         self.estimator = e
+
+    def _observe_control(self, now: float, e: StateEstimator) -> None:
+        before = self.authority
+        self.authority = before.observe(now, e.mode, in_air=e.in_air, taking_off=self._taking_off,
+                                        finishing=self._finishing(),
+                                        mode_name=self.vehicle.autopilot_mode if self.vehicle else "")
+        if self.paused and before.commanded == HOLD and self.authority.commanded == MISSION:
+            self.paused = False  # someone put the vehicle back into the mission: the pause is over
+            self.log.warning("pause ended: the vehicle was put back into the mission by someone else")
+        if self.authority.control is not before.control:
+            if self.authority.pilot_has_control:
+                self.log.warning("%s: the agent stops commanding modes (it keeps planning)", self.authority.describe())
+            else:
+                self.log.info("control back with the agent (vehicle in %s)", self.authority.shown_mode)
 
     def _notify_current(self) -> None:
         async def notify() -> None:
@@ -577,15 +599,23 @@ class Agent:
             await self._reply(event.id, ev.ReplyResult.FAILED, "no vehicle connected")
             return
         if isinstance(event, ev.Pause):
+            if self.authority.pilot_has_control:
+                await self._reply(event.id, ev.ReplyResult.REJECTED,
+                                  f"{self.authority.describe()}: the agent does not command modes; "
+                                  f"send resume to take control back")
+                return
             was_paused, self.paused = self.paused, True  # first: an upload finishing meanwhile must not resume
             try:
-                await vehicle.hold()
+                await self._select_mode(HOLD)
             except AgentError:
                 self.paused = was_paused
                 raise
             self._persist()
         elif isinstance(event, ev.Resume):
             self.paused = False
+            if self.authority.pilot_has_control:
+                self.log.warning("resume: the operator takes control back from the pilot (%s)", self.authority.shown_mode)
+            self.authority = self.authority.take_back(self._now())
             self._persist()
             if self.returning_home and self.world is not None:
                 # Resume after a return home: back to the remaining goals.
@@ -598,13 +628,15 @@ class Agent:
                 await self._replan(None, reason="resume", event_id=event.id, event_type=event.type,
                                    received=self._now(), geometry_changed=False)
                 return
-            await vehicle.resume()
+            await self._select_mode(MISSION)
         else:
             if not self._estimate().in_air:
                 await self._reply(event.id, ev.ReplyResult.REJECTED, "the vehicle is on the ground")
                 return
             async with self._plan_lock:
                 outcome = await self._return_home("operator request")
+            if self.authority.pilot_has_control:
+                outcome = f"{self.authority.describe()}: the way home is uploaded, not started"
             await self._reply(event.id, ev.ReplyResult.ACCEPTED, outcome)
             return
         await self._reply(event.id, ev.ReplyResult.ACCEPTED)
@@ -762,7 +794,12 @@ class Agent:
                           plan.route.length_m, record.planned_ms, record.upload_ms)
         # The plan first: whoever receives the reply finds the retained plan already current.
         await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
-        if event_id is not None:
+        if event_id is not None and airborne and self.authority.pilot_has_control:
+            # Uploaded, so a pilot who hands back finds it current; not started: not our mode to choose.
+            left_out = f"; left out: {', '.join(sorted(dropped))}" if dropped else ""
+            await self._reply(event_id, ev.ReplyResult.ACCEPTED,
+                              f"{self.authority.describe()}: plan uploaded, not started{left_out}")
+        elif event_id is not None:
             result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
             await self._reply(event_id, result, dropped=dropped)
 
@@ -787,12 +824,38 @@ class Agent:
         vehicle = self.vehicle
         if vehicle is None:
             return
+        self.authority = self.authority.commanding(MISSION)
+        self._taking_off = True
         try:
-            # Paused during the climb: stay at altitude; resume starts the mission.
-            await vehicle.take_off_and_start(altitude_m, start_mission=lambda: not self.paused)
+            # Paused during the climb (or a pilot took over): stay at altitude; resume starts the mission.
+            await vehicle.take_off_and_start(
+                altitude_m, start_mission=lambda: not self.paused and not self.authority.pilot_has_control)
         except AgentError as exc:
             self.last_decision = f"take-off failed: {exc}"
             self.log.error("take-off failed: %s (the mission stays uploaded; send resume or start_mission)", exc)
+        finally:
+            self._taking_off = False
+
+    async def _select_mode(self, mode: str) -> bool:
+        """Select ``mode`` (hold, mission, return to launch) — only while the agent has control: a
+        mode somebody else chose is never overridden. Returns whether the command was sent."""
+        vehicle = self.vehicle
+        if vehicle is None:
+            raise LinkError("no vehicle connected")
+        if self.authority.pilot_has_control:
+            self.log.info("not selecting %s: %s", mode, self.authority.describe())
+            return False
+        self.authority = self.authority.commanding(mode)
+        command = {HOLD: vehicle.hold, MISSION: vehicle.resume, RETURN: vehicle.return_home}[mode]
+        await command()
+        return True
+
+    def _finishing(self) -> bool:
+        """The vehicle flies the mission's own end (its return or landing item), or has finished."""
+        index = self.supervisor.current_index
+        if self.phase == "finished":
+            return True
+        return index is not None and 0 <= index < len(self.items) and self.items[index].command in FINISH_COMMANDS
 
     def _record(self, record: ReplanRecord) -> None:
         self.replans.append(record)
@@ -838,14 +901,17 @@ class Agent:
                 await vehicle.upload(items, fence, resume=resume if in_flight else None, in_flight=in_flight,
                                      wait_current=lambda seq, mission_id: self._wait_current(
                                          seq, mission_id, total, self.mission_current_count))
-                if in_flight:
-                    # The skipped DO_CHANGE_SPEED, as a command.
-                    await vehicle.set_speed(plan.spec.cruise_speed_m_s)
-                    if not self.paused and self.estimator.mode == "hold":
-                        # PX4 holds after a fence breach (or the agent held for want of a safe
-                        # plan); a new safe plan is flown. RTL, LAND and manual modes are the
-                        # pilot's or a failsafe's: never overridden.
-                        await vehicle.resume()
+                if in_flight and not self.authority.pilot_has_control:
+                    # The skipped DO_CHANGE_SPEED, as a command. Not fatal: ArduPilot refuses it
+                    # outside AUTO/GUIDED, and the mission is uploaded either way.
+                    try:
+                        await vehicle.set_speed(plan.spec.cruise_speed_m_s)
+                    except (LinkError, CommandRejected) as exc:
+                        self.log.warning("upload: speed command refused (%s); the mission keeps its own", exc)
+                    if not self.paused and self.authority.commanded == HOLD:
+                        # The agent held for want of a safe plan: a new safe plan is flown. A hold
+                        # the agent did not select is the pilot's or a failsafe's: never overridden.
+                        await self._select_mode(MISSION)
             except (LinkError, CommandRejected) as exc:
                 last_error = exc
                 self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
@@ -880,7 +946,7 @@ class Agent:
         except ValidationError as exc:
             self.log.error("upload failed and the previous mission is no longer safe (%s): holding", exc)
             with contextlib.suppress(LinkError, CommandRejected):
-                await self.vehicle.hold()
+                await self._select_mode(HOLD)
             return
         fence = tuple(i for i in self.plan.flight.fence if i.tag.partition(":")[2] not in self._withheld_fence)
         with contextlib.suppress(LinkError, CommandRejected):
@@ -904,9 +970,10 @@ class Agent:
         if current_unsafe and self.vehicle is not None and self.estimator.in_air:
             if self.config.agent.no_safe_plan == "return_home":
                 action = await self._return_home(reason)
-            else:
-                await self.vehicle.hold()
+            elif await self._select_mode(HOLD):
                 action = "holding position"
+            else:
+                action = f"{self.authority.describe()}: not commanding a hold"
         if event_id is not None:
             suffix = f"; {action}" if action else ("; the current mission is still safe and continues"
                                                    if self.plan is not None else "")
@@ -922,7 +989,7 @@ class Agent:
         through a known zone). The caller holds the plan lock. Returns what was done."""
         assert self.vehicle is not None
         if self.world is None:
-            await self.vehicle.return_home()  # no mission, no known zones: the autopilot's RTL
+            await self._select_mode(RETURN)  # no mission, no known zones: the autopilot's RTL
             return "returning to launch"
         self.returning_home = True
         self.world = self.world.with_dropped({t: f"returned home: {reason}" for t in self.world.pending_targets()})
@@ -934,7 +1001,7 @@ class Agent:
             await self._upload(plan, in_flight=True, world_spec=self.world.spec)
         except (PlanningFailure, ValidationError, LinkError, CommandRejected) as exc:
             self.log.warning("return home: no planned route (%s); holding instead of a straight RTL", exc)
-            await self.vehicle.hold()
+            await self._select_mode(HOLD)
             return "holding position: no zone-free way home"
         self.plan = plan
         await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
@@ -1015,6 +1082,9 @@ class Agent:
         if stale is not None:
             self.last_decision = f"continue: {stale}"
             return
+        if self.authority.pilot_has_control:
+            self.last_decision = f"continue: {self.authority.describe()}; planning, not commanding"
+            return
         if state.mode not in SUPERVISED_MODES:
             # The pilot or a failsafe (RTL, land, manual) has the vehicle: watch, do not replan.
             self.last_decision = f"continue: the autopilot flies {state.mode}; not replanning"
@@ -1052,7 +1122,7 @@ class Agent:
             async with self._plan_lock:
                 await self._return_home(decision.reason)
         elif decision.action is Action.HOLD and self.vehicle is not None:
-            await self.vehicle.hold()
+            await self._select_mode(HOLD)
 
     def _clear_of(self, zone_ids: set[str], state: VehicleState) -> bool:
         if state.position is None or self.world is None:
@@ -1127,8 +1197,10 @@ class Agent:
         link = {"vehicle": {"connected": self.vehicle_connected, **self._vehicle_status()},
                 "mqtt": self.mqtt.state.as_dict() if self.mqtt else None}
         plan = self._plan_summary() or None
+        control = {"by": str(self.authority.control), "mode": self.authority.shown_mode,
+                   "commanded": self.authority.commanded}
         return ev.status_payload(t=time.time(), link=link, mode=state.mode, armed=state.armed, position=position,
-                                 battery=battery, progress=progress, plan=plan)
+                                 battery=battery, progress=progress, plan=plan, control=control)
 
     async def _status_loop(self) -> None:
         self.notifier.ready()

@@ -31,6 +31,28 @@ from modules.trajectory import MissionItem
 
 FenceParams = Mapping[str, int | None]
 
+# HEARTBEAT.custom_mode as each autopilot names it, for the operator ("pilot has control (LOITER)").
+# ArduCopter: the mode numbers of ArduCopter's mode.h (Mode::Number).
+ARDUCOPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+                    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE", 16: "POSHOLD",
+                    17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+                    22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL"}
+# PX4: custom_mode = main << 16 | sub << 24 (px4_custom_mode.h).
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
+                  8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
+PX4_AUTO_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
+                  9: "PRECLAND", 10: "VTOL_TAKEOFF"}
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main, f"MODE_{main}")
+    return f"{name}.{PX4_AUTO_MODES.get(sub, sub)}" if main == 4 else name
+
+
+def ardupilot_mode_name(custom_mode: int) -> str:
+    return ARDUCOPTER_MODES.get(custom_mode, f"MODE_{custom_mode}")
+
 
 def _wire(item: MissionItem, seq: int, current: bool) -> WireItem:
     return WireItem(seq=seq, frame=item.frame, command=item.command, current=1 if current else 0,
@@ -53,6 +75,7 @@ class Dialect:
     fence_params: tuple[str, ...] = PX4_FENCE_PARAMS
     fence_status: Callable[[FenceParams], FenceStatus] = px4_fence_status
     fence_enable: Callable[[FenceParams], dict[str, int]] = px4_fence_enable
+    mode_name: Callable[[int], str] = px4_mode_name
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:
@@ -78,6 +101,7 @@ class ArduPilotDialect(Dialect):
     fence_params: tuple[str, ...] = ARDUPILOT_FENCE_PARAMS
     fence_status: Callable[[FenceParams], FenceStatus] = ardupilot_fence_status
     fence_enable: Callable[[FenceParams], dict[str, int]] = ardupilot_fence_enable
+    mode_name: Callable[[int], str] = ardupilot_mode_name
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:

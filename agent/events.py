@@ -499,7 +499,7 @@ def error_payload(reason: str, payload: bytes, *, t: float) -> dict[str, Any]:
 def status_payload(*, t: float, link: Mapping[str, Any], mode: str | None, armed: bool | None,
                    position: Mapping[str, Any] | None, battery: Mapping[str, Any] | None,
                    progress: Mapping[str, Any] | None,
-                   plan: Mapping[str, Any] | None) -> dict[str, Any]:
+                   plan: Mapping[str, Any] | None, control: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The retained ``{prefix}/VID/status`` message while the agent is online.
 
     ``position`` is ``{"lat": deg, "lon": deg, "rel_alt_m": m}``; ``link`` carries one entry
@@ -509,7 +509,7 @@ def status_payload(*, t: float, link: Mapping[str, Any], mode: str | None, armed
             "armed": armed, "position": None if position is None else dict(position),
             "battery": None if battery is None else dict(battery),
             "progress": None if progress is None else dict(progress),
-            "plan": None if plan is None else dict(plan)}
+            "plan": None if plan is None else dict(plan), "control": None if control is None else dict(control)}
 
 
 def offline_payload(*, t: float | None = None) -> dict[str, Any]:

@@ -240,6 +240,7 @@ class VehicleLink:
         self.confirmation: UploadConfirmation | None = None
         self.mission_current: MissionCurrentSample | None = None
         self._next_mission_current = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
+        self.autopilot_mode = ""  # HEARTBEAT.custom_mode in the autopilot's own words (LOITER, AUTO.MISSION)
         self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
         self._text_count = 0
         self._streams = StreamWatch()
@@ -677,6 +678,8 @@ class VehicleLink:
     def _heartbeat(self, message) -> LinkSample | None:  # type: ignore[no-untyped-def]
         if (message.system_id, message.component_id) != self.target:
             return None
+        with contextlib.suppress(ValueError, TypeError, AttributeError, KeyError):
+            self.autopilot_mode = self.dialect.mode_name(int(json.loads(message.fields_json)["custom_mode"]))
         if self._heartbeats.beat(time.monotonic()):
             self.log.info("vehicle: heartbeat back")
             self._streams.link_back()
