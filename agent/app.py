@@ -67,6 +67,7 @@ log = logging.getLogger("umca.agent")
 SUPERVISION_PERIOD_S = 0.5
 TELEMETRY_STALE_S = 3.0
 REPLAN_COOLDOWN_S = 3.0
+SUPERVISION_ROUND_LIMIT_S = 120.0  # a round busy longer (a replan stuck) no longer counts as alive
 REMEMBERED_REPLIES = 256
 SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
 MISSION_COMPLETE = 5
@@ -168,11 +169,15 @@ class Agent:
         self.status_text: list[str] = []
         self._space_cache: tuple[tuple, FreeSpace] | None = None
         self._plan_lock = asyncio.Lock()
-        self._current_changed = asyncio.Condition()
+        self._current_changed = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
         self._vehicle_ready = asyncio.Event()
         self._inbox: asyncio.Queue[Inbound] = asyncio.Queue(config.agent.max_queued_events)
         self._safety_inbox: asyncio.Queue[Inbound] = asyncio.Queue()  # never refused, see _intake
         self._pending_ids: set[str] = set()  # queued or being handled
+        self._unsaved: dict[str, Any] | None = None  # state waiting for _persist_loop
+        self._unsaved_event = asyncio.Event()
+        self._supervised_t = -math.inf  # the supervision loop's last round (for the watchdog)
+        self._supervising = False
         self._preemptible: asyncio.Task[None] | None = None  # the ordinary event in progress
         self._preempted_by = ""
         self._received_at: dict[str, float] = {}  # event id -> monotonic receipt, until its reply
@@ -181,7 +186,6 @@ class Agent:
         self._last_replan_t = -math.inf
         self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
-        self._notifications: set[asyncio.Task[None]] = set()
         self._tasks: asyncio.TaskGroup | None = None
         self._take_off_task: asyncio.Task[None] | None = None
         self.paused = False
@@ -192,6 +196,7 @@ class Agent:
 
     async def run(self) -> None:
         self._restore()
+        self._supervised_t = self._now()
         async with asyncio.TaskGroup() as tg:
             self._tasks = tg
             tg.create_task(self._vehicle_loop(), name="vehicle")
@@ -201,6 +206,7 @@ class Agent:
             tg.create_task(self._supervision_loop(), name="supervision")
             tg.create_task(self._status_loop(), name="status")
             tg.create_task(self._autostart(), name="autostart")
+            tg.create_task(self._persist_loop(), name="persist")
 
     def _now(self) -> float:
         return asyncio.get_running_loop().time()
@@ -258,12 +264,33 @@ class Agent:
         self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
 
     def _persist(self) -> None:
+        """Queue the state for the store; ``_persist_loop`` writes it (fsync) off the event loop, so a
+        telemetry callback never blocks on the disk. Writes coalesce: the latest state wins."""
         if self.world is None:
             return
-        self.store.save({"phase": self.phase, "mission": mission_to_dict(self.world.spec),
+        self._unsaved = {"phase": self.phase, "mission": mission_to_dict(self.world.spec),
                          "done": sorted(self.world.done), "dropped": dict(self.world.dropped),
                          "generation": self.generation, "source": self._source_digest,
-                         "returning_home": self.returning_home, "paused": self.paused, "saved_t": time.time()})
+                         "returning_home": self.returning_home, "paused": self.paused, "saved_t": time.time()}
+        self._unsaved_event.set()
+
+    async def _persist_loop(self) -> None:
+        try:
+            while True:
+                await self._unsaved_event.wait()
+                await self._flush_state()
+        finally:
+            if self._unsaved is not None:  # cancelled (shutdown): the last state still reaches the disk
+                self.store.save(self._unsaved)
+
+    async def _flush_state(self) -> None:
+        self._unsaved_event.clear()
+        state, self._unsaved = self._unsaved, None
+        if state is not None:
+            try:
+                await asyncio.to_thread(self.store.save, state)
+            except OSError as exc:
+                self.log.error("state: cannot save (%s); the flight goes on", exc)
 
     # -- vehicle -----------------------------------------------------------------------------------
 
@@ -357,12 +384,9 @@ class Agent:
                 self.log.info("control back with the agent (vehicle in %s)", self.authority.shown_mode)
 
     def _notify_current(self) -> None:
-        async def notify() -> None:
-            async with self._current_changed:
-                self._current_changed.notify_all()
-        task = asyncio.get_running_loop().create_task(notify())
-        self._notifications.add(task)  # keep a reference until it has run
-        task.add_done_callback(self._notifications.discard)
+        """Wake every waiter of ``_wait_current`` (synchronously: no task outside the TaskGroup)."""
+        self._current_changed.set()
+        self._current_changed = asyncio.Event()
 
     def _track_progress(self, sample: MissionCurrentSample) -> None:
         if self.world is None or not self.items or self.confirmed_generation != self.generation:
@@ -397,8 +421,8 @@ class Agent:
             return (m is not None and self.mission_current_count > after_count and seq <= m.seq <= seq + 2
                     and total_matches(m.total, total)
                     and (mission_id is None or m.mission_id in (0, mission_id)))
-        async with self._current_changed:
-            await self._current_changed.wait_for(ok)
+        while not ok():
+            await self._current_changed.wait()
 
     # -- MQTT --------------------------------------------------------------------------------------
 
@@ -467,7 +491,8 @@ class Agent:
 
     async def _reply(self, event_id: str, result: ev.ReplyResult, reason: str | None = None,
                      dropped: dict[str, str] | None = None) -> None:
-        plan = self._plan_summary() if result in (ev.ReplyResult.REPLANNED, ev.ReplyResult.REPLANNED_WITH_DROPS) else None
+        replanned = result in (ev.ReplyResult.REPLANNED, ev.ReplyResult.REPLANNED_WITH_DROPS)
+        plan = self._plan_summary() if replanned else None
         received = self._received_at.pop(event_id, None)
         handled_ms = None if received is None else (self._now() - received) * 1e3
         if reason is None or not reason.startswith("busy:"):
@@ -586,10 +611,12 @@ class Agent:
             except MissionError as exc:
                 await self._reply(event.id, ev.ReplyResult.REJECTED, str(exc))
                 return
-            waiting = {t: world.dropped.get(t, "returning home: send resume to fly it") for t in world.pending_targets()}
+            waiting = {t: world.dropped.get(t, "returning home: send resume to fly it")
+                       for t in world.pending_targets()}
             self.world = world.with_dropped(waiting)
             self._persist()
-        await self._reply(event.id, ev.ReplyResult.ACCEPTED, "returning home: recorded, not flown; send resume to fly it")
+        await self._reply(event.id, ev.ReplyResult.ACCEPTED,
+                          "returning home: recorded, not flown; send resume to fly it")
 
     async def _command(self, event: ev.Event) -> None:
         if isinstance(event, ev.Pause | ev.ReturnHome):
@@ -614,7 +641,8 @@ class Agent:
         elif isinstance(event, ev.Resume):
             self.paused = False
             if self.authority.pilot_has_control:
-                self.log.warning("resume: the operator takes control back from the pilot (%s)", self.authority.shown_mode)
+                self.log.warning("resume: the operator takes control back from the pilot (%s)",
+                                 self.authority.shown_mode)
             self.authority = self.authority.take_back(self._now())
             self._persist()
             if self.returning_home and self.world is not None:
@@ -1064,12 +1092,20 @@ class Agent:
     async def _supervision_loop(self) -> None:
         while True:
             await asyncio.sleep(SUPERVISION_PERIOD_S)
+            self._supervised_t, self._supervising = self._now(), True
             try:
                 await self._supervise()
             except AgentError as exc:
                 self.log.warning("supervision: %s", exc)
             except Exception:
                 self.log.exception("supervision: internal error (supervision continues)")
+            finally:
+                self._supervised_t, self._supervising = self._now(), False
+
+    def _supervision_alive(self) -> bool:
+        """Its rounds keep coming, or one is busy with a replan (bounded by the upload's own timeouts)."""
+        since = self._now() - self._supervised_t
+        return since < 3 * SUPERVISION_PERIOD_S + 1.0 or (self._supervising and since < SUPERVISION_ROUND_LIMIT_S)
 
     async def _supervise(self) -> None:
         if self.world is None or self.plan is None or self.phase != "airborne" or self._plan_lock.locked():
@@ -1092,7 +1128,8 @@ class Agent:
         situation = self._assess(self.world.spec)
         if situation is None:
             return
-        if self._withheld_fence and not situation.has(Finding.INSIDE_ZONE) and self._clear_of(self._withheld_fence, state):
+        if self._withheld_fence and not situation.has(Finding.INSIDE_ZONE) \
+                and self._clear_of(self._withheld_fence, state):
             await self._restore_fence()
         index = self.supervisor.current_index
         expected = 60.0
@@ -1155,7 +1192,8 @@ class Agent:
                                 "legs": [{"to": leg["to"], "path": leg["path"], "path_geo": leg["path_geo"]}
                                          for leg in report["route"]["legs"]]}
             summary["stop_items"] = self.plan.flight.stop_items
-            summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]} for z in self.plan.spec.no_fly_zones]
+            summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]}
+                                for z in self.plan.spec.no_fly_zones]
         return summary
 
     def _vehicle_status(self) -> dict[str, Any]:
@@ -1178,7 +1216,8 @@ class Agent:
     def status(self) -> dict[str, Any]:
         state = self._estimate()
         pos = self.last_position
-        position = None if pos is None else {"lat": pos.lat_deg, "lon": pos.lon_deg, "rel_alt_m": round(pos.rel_alt_m, 2)}
+        position = None if pos is None else {"lat": pos.lat_deg, "lon": pos.lon_deg,
+                                             "rel_alt_m": round(pos.rel_alt_m, 2)}
         if position is not None and state.position is not None:
             position["x_m"], position["y_m"] = round(state.position[0], 2), round(state.position[1], 2)
         battery = None if state.battery_fraction is None else {
@@ -1210,7 +1249,11 @@ class Agent:
                 await self._publish(ev.STATUS, self.status(), retain=True)
             except Exception:
                 self.log.exception("status: could not build the status")
-            self.notifier.watchdog()
+            if self._supervision_alive():
+                self.notifier.watchdog()  # systemd restarts an agent whose supervision has stopped
+            elif self._now() - self._supervised_t > 3 * SUPERVISION_PERIOD_S + 1.0:
+                self.log.error("supervision has not run for %.0f s: not feeding the watchdog",
+                               self._now() - self._supervised_t)
             await asyncio.sleep(period)
 
 
