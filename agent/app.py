@@ -47,7 +47,7 @@ from agent.vehicle import (
 from modules.domain import Domain
 from modules.feasibility import EnergyBudget, infeasibility
 from modules.geodesy import LocalFrame
-from modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAVIGATION
+from modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
 from modules.mission import Finish, MissionSpec, Point
 from modules.mission_schema import MissionError, mission_to_dict, parse_mission
 from modules.path_planning import FreeSpace
@@ -915,12 +915,12 @@ class Agent:
         total = len(items) + vehicle.dialect.offset
         # Resume at the first navigation item: a DO_ item made current is executed and left at
         # once, so MISSION_CURRENT would never confirm it (and MAVSDK's set_current never returns).
-        resume = next((k for k, item in enumerate(items) if item.command in NAVIGATION), 0)
+        resume = next((k for k, item in enumerate(items) if item.is_navigation), 0)
         last_error: Exception | None = None
         # A zone the vehicle is inside stays out of the geofence until it has left: the autopilot's
         # breach action (hold) would otherwise pin it inside, fighting the way out.
         escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
-        fence = tuple(i for i in plan.flight.fence if i.tag.partition(":")[2] not in escaping)
+        fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
         for attempt in range(1, attempts + 1):
             self.generation += 1
             try:
@@ -949,7 +949,7 @@ class Agent:
             self.confirmed_generation = self.generation
             self._confirmed_count = self.mission_current_count
             self.supervisor = TaskSupervisor(stalls=self.supervisor.stalls)
-            self._withheld_fence = escaping & {i.tag.partition(":")[2] for i in plan.flight.fence}
+            self._withheld_fence = escaping & {i.subject for i in plan.flight.fence}
             return
         # Nothing new was confirmed: progress keeps following the previous mission's items.
         self.generation = self.confirmed_generation
@@ -963,7 +963,7 @@ class Agent:
         assert self.vehicle is not None and self.plan is not None
         items = self.items
         resume = self.supervisor.current_index or 0
-        resume = next((k for k in range(resume, len(items)) if items[k].command in NAVIGATION), resume)
+        resume = next((k for k in range(resume, len(items)) if items[k].is_navigation), resume)
         state = self._estimate()
         ahead = renumber(items[resume:])
         try:
@@ -976,7 +976,7 @@ class Agent:
             with contextlib.suppress(LinkError, CommandRejected):
                 await self._select_mode(HOLD)
             return
-        fence = tuple(i for i in self.plan.flight.fence if i.tag.partition(":")[2] not in self._withheld_fence)
+        fence = tuple(i for i in self.plan.flight.fence if i.subject not in self._withheld_fence)
         with contextlib.suppress(LinkError, CommandRejected):
             await self.vehicle.upload(items, fence, resume=resume, in_flight=True)
             self.log.warning("upload failed; previous mission restored at item %d", resume)

@@ -581,7 +581,7 @@ class VehicleLink:
         elif self._fence_uploaded is not False:
             await self._clear_fence()
         self._fence_uploaded = bool(fence_wire)
-        self.fence_zones = len({item.tag for item in fence})
+        self.fence_zones = len({item.subject for item in fence})
 
     async def _clear_fence(self) -> None:
         """MAVSDK will not upload an empty list: clear the fence plan with MISSION_CLEAR_ALL.

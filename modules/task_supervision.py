@@ -35,17 +35,11 @@ class Decision:
     reason: str = ""
 
 
-def stop_of(tag: str) -> str | None:
-    kind, _, subject = tag.partition(":")
-    # "task:finish" is the mission's landing or return, not a stop (the id is reserved).
-    return subject if kind in ("stop", "task") and subject and subject != "finish" else None
-
-
 def last_item_of_stops(items: Sequence[MissionItem]) -> dict[str, int]:
     """For each stop, the index of the last item that belongs to it."""
     last: dict[str, int] = {}
     for k, item in enumerate(items):
-        stop = stop_of(item.tag)
+        stop = item.stop
         if stop is not None:
             last[stop] = k
     return last

@@ -8,6 +8,7 @@ Local ENU metres become WGS84 here, at the boundary, and nowhere earlier.
 
 from __future__ import annotations
 
+import enum
 import math
 from dataclasses import dataclass, replace
 
@@ -19,6 +20,7 @@ from modules.mavlink_commands import (
     MAV_CMD,
     MISSION_TYPE_FENCE,
     MISSION_TYPE_MISSION,
+    NAVIGATION,
     POSITIONAL,
 )
 from modules.mission import MissionSpec, Point
@@ -31,9 +33,28 @@ CORNER_ACCEPTANCE_M = 0.5
 PHOTO_SETTLE_S = 1.0
 
 
+class ItemRole(enum.StrEnum):
+    """What a mission item is for (never sent to the vehicle). TSM marks a stop done once the
+    vehicle is past its ``STOP`` item and the ``TASK`` items after it; the agent withholds a zone's
+    ``ZONE`` fence items while the vehicle is still inside it."""
+
+    COMMAND = "command"  # anything else
+    TAKEOFF = "takeoff"
+    SPEED = "speed"
+    ESCAPE = "escape"  # the way out of a zone the vehicle is in
+    CORNER = "corner"  # a corner on the way to ``subject``
+    STOP = "stop"  # the arrival at stop ``subject``
+    TASK = "task"  # a task command of stop ``subject`` (``finish``: the mission's own end)
+    HOME = "home"
+    ZONE = "zone"  # a fence vertex of zone ``subject``
+
+
+FINISH_SUBJECT = "finish"  # the subject of the mission's own end (a reserved stop id)
+
+
 @dataclass(frozen=True, slots=True)
 class MissionItem:
-    """A MAVLink ``MISSION_ITEM_INT``, plus ``tag``: what the item is for (not sent)."""
+    """A MAVLink ``MISSION_ITEM_INT``, plus ``role`` and ``subject``: what the item is for (not sent)."""
 
     seq: int
     frame: int
@@ -48,7 +69,25 @@ class MissionItem:
     current: int = 0
     autocontinue: int = 1
     mission_type: int = MISSION_TYPE_MISSION
-    tag: str = ""
+    role: ItemRole = ItemRole.COMMAND
+    subject: str = ""  # the stop, zone or leg the role is about
+
+    @property
+    def tag(self) -> str:
+        """``role:subject`` (``stop:T1``), for people and the plan report; code reads the fields."""
+        return f"{self.role}:{self.subject}" if self.subject else str(self.role)
+
+    @property
+    def is_navigation(self) -> bool:
+        """The vehicle moves to (or holds at) it: the one definition TGM, TSM and the agent share."""
+        return self.command in NAVIGATION
+
+    @property
+    def stop(self) -> str | None:
+        """The stop this item belongs to (its arrival or one of its tasks), if any."""
+        if self.role in (ItemRole.STOP, ItemRole.TASK) and self.subject and self.subject != FINISH_SUBJECT:
+            return self.subject
+        return None
 
     @property
     def lat_deg(self) -> float:
@@ -90,18 +129,20 @@ class _Builder:
         self.local: list[tuple[int, Point]] = []
 
     def add(self, command: int, params: tuple[float, float, float, float], *, at: Point | None = None,
-            altitude_m: float | None = None, tag: str = "") -> int:
+            altitude_m: float | None = None, role: ItemRole = ItemRole.COMMAND, subject: str = "") -> int:
         seq = len(self.items)
         if at is None:
-            self.items.append(MissionItem(seq, FRAME_MISSION, command, *params, tag=tag))
+            self.items.append(MissionItem(seq, FRAME_MISSION, command, *params, role=role, subject=subject))
         else:
             z = self.altitude_m if altitude_m is None else altitude_m
-            self.items.append(MissionItem(seq, FRAME_GLOBAL_RELATIVE_ALT_INT, command, *params, z=z, tag=tag))
+            self.items.append(MissionItem(seq, FRAME_GLOBAL_RELATIVE_ALT_INT, command, *params, z=z, role=role,
+                                          subject=subject))
             self.local.append((seq, at))
         return seq
 
-    def waypoint(self, at: Point, *, hold_s: float, acceptance_m: float, tag: str) -> int:
-        return self.add(MAV_CMD["MAV_CMD_NAV_WAYPOINT"], (hold_s, acceptance_m, 0.0, math.nan), at=at, tag=tag)
+    def waypoint(self, at: Point, *, hold_s: float, acceptance_m: float, role: ItemRole, subject: str = "") -> int:
+        return self.add(MAV_CMD["MAV_CMD_NAV_WAYPOINT"], (hold_s, acceptance_m, 0.0, math.nan), at=at, role=role,
+                        subject=subject)
 
     def build(self) -> tuple[MissionItem, ...]:
         geo = self.frame.to_geodetic_many([p for _, p in self.local])
@@ -118,9 +159,9 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
     time_s = 0.0
     if plan.start is not None:
         for cmd in plan.start.commands:
-            b.add(cmd.command, cmd.params, at=route.start, altitude_m=spec.cruise_altitude_m, tag="takeoff")
+            b.add(cmd.command, cmd.params, at=route.start, altitude_m=spec.cruise_altitude_m, role=ItemRole.TAKEOFF)
         time_s += spec.cruise_altitude_m / CLIMB_RATE_M_S
-    b.add(MAV_CMD["MAV_CMD_DO_CHANGE_SPEED"], (1.0, spec.cruise_speed_m_s, -1.0, 0.0), tag="speed")
+    b.add(MAV_CMD["MAV_CMD_DO_CHANGE_SPEED"], (1.0, spec.cruise_speed_m_s, -1.0, 0.0), role=ItemRole.SPEED)
     stop_items: dict[str, int] = {}
     legs = list(route.legs)
     for leg in legs:
@@ -129,13 +170,13 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
         for k, corner in enumerate(leg.path[1:-1]):
             escape = route.escape is not None and leg is legs[0] and k == 0
             b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M,
-                       tag="escape" if escape else f"corner:{leg.to}")
+                       role=ItemRole.ESCAPE if escape else ItemRole.CORNER, subject="" if escape else leg.to)
         target = targets.get(leg.to)
         hold = target.duration_s if target is not None and target.task in ("photo", "drop") else 0.0
         if target is not None and target.task == "photo":
             hold = max(hold, PHOTO_SETTLE_S)
         stop_items[leg.to] = b.waypoint(positions[leg.to], hold_s=hold, acceptance_m=spec.acceptance_radius_m,
-                                        tag=f"stop:{leg.to}")
+                                        role=ItemRole.STOP, subject=leg.to)
         time_s += hold
         for task in plan.service.get(leg.to, ()):
             for cmd in task.commands:
@@ -147,22 +188,23 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
         last_stop = route.order[-1] if route.order else None
         if legs and legs[-1].to == HOME:
             for corner in legs[-1].path[1:-1]:
-                b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M, tag="corner:home")
-            b.waypoint(spec.home, hold_s=0.0, acceptance_m=spec.acceptance_radius_m, tag="home")
+                b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M, role=ItemRole.CORNER,
+                           subject="home")
+            b.waypoint(spec.home, hold_s=0.0, acceptance_m=spec.acceptance_radius_m, role=ItemRole.HOME)
         for cmd in plan.finish.commands:
             where = positions[last_stop] if last_stop else route.start
-            _add_command(b, cmd, where, where, "finish")
+            _add_command(b, cmd, where, where, FINISH_SUBJECT)
         time_s += spec.cruise_altitude_m / DESCENT_RATE_M_S
     fence = geofence_items(spec)
     return FlightPlan(b.build(), fence, route.length_m, time_s, stop_items)
 
 
 def _add_command(b: _Builder, cmd: Command, stop: Point, target: Point, subject: str) -> None:
-    tag = f"task:{subject}"
     if cmd.at is None or cmd.command not in POSITIONAL:
-        b.add(cmd.command, cmd.params, tag=tag)
+        b.add(cmd.command, cmd.params, role=ItemRole.TASK, subject=subject)
     else:
-        b.add(cmd.command, cmd.params, at=stop if cmd.at == "stop" else target, altitude_m=cmd.altitude_m, tag=tag)
+        b.add(cmd.command, cmd.params, at=stop if cmd.at == "stop" else target, altitude_m=cmd.altitude_m,
+              role=ItemRole.TASK, subject=subject)
 
 
 def geofence_items(spec: MissionSpec) -> tuple[MissionItem, ...]:
@@ -174,7 +216,8 @@ def geofence_items(spec: MissionSpec) -> tuple[MissionItem, ...]:
         for lat, lon in geo:
             items.append(MissionItem(len(items), FRAME_GLOBAL_INT, MAV_CMD["MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION"],
                                      float(len(zone.polygon)), x=round(lat * 1e7), y=round(lon * 1e7),
-                                     mission_type=MISSION_TYPE_FENCE, tag=f"zone:{zone.id}"))
+                                     mission_type=MISSION_TYPE_FENCE, role=ItemRole.ZONE,
+                                     subject=zone.id))
     return tuple(items)
 
 

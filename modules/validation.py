@@ -26,7 +26,7 @@ from modules.mavlink_commands import (
     POSITIONAL,
 )
 from modules.mission import MissionSpec, Point
-from modules.trajectory import MissionItem
+from modules.trajectory import ItemRole, MissionItem
 
 GEO_ROUNDING_M = 0.02  # 1e-7 deg of latitude is 1.1 cm: positions may move this much on the wire
 
@@ -128,8 +128,8 @@ def validate_items(spec: MissionSpec, items: Sequence[MissionItem], *, start: Po
     for target in spec.targets:
         if target.id not in pending:
             continue
-        arrivals = sum(1 for i in items if i.tag == f"stop:{target.id}")
-        actions = sum(1 for i in items if i.tag == f"task:{target.id}")
+        arrivals = sum(1 for i in items if i.role is ItemRole.STOP and i.subject == target.id)
+        actions = sum(1 for i in items if i.role is ItemRole.TASK and i.subject == target.id)
         if arrivals != 1:
             problems.append(f"target {target.id}: visited {arrivals} times, expected once")
         elif actions == 0:

@@ -24,7 +24,7 @@ from modules.perception import (
 from modules.situation import Finding, assess
 from modules.state_estimation import StateEstimator
 from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
-from modules.trajectory import MissionItem
+from modules.trajectory import ItemRole, MissionItem
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 
@@ -179,7 +179,8 @@ def test_deviation_from_the_current_leg_and_stale_telemetry() -> None:
 def _items() -> list[MissionItem]:
     tags = ["takeoff", "speed", "corner:W1", "stop:W1", "stop:T1", "task:T1", "stop:T2", "task:T2", "home", "task:finish"]
     commands = [22, 178, 16, 16, 16, 2000, 16, 2000, 16, 20]
-    return [MissionItem(k, 6, c, tag=t) for k, (c, t) in enumerate(zip(commands, tags, strict=True))]
+    typed = [(ItemRole(t.partition(":")[0]), t.partition(":")[2]) for t in tags]
+    return [MissionItem(k, 6, c, role=r, subject=sub) for k, (c, (r, sub)) in enumerate(zip(commands, typed, strict=True))]
 
 
 def test_stops_are_done_once_the_vehicle_moved_past_their_items() -> None:

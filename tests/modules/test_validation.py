@@ -9,7 +9,7 @@ from chain_helpers import spec_of, square
 
 from modules.geodesy import LocalFrame
 from modules.mavlink_commands import FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, MAV_CMD
-from modules.trajectory import MissionItem, renumber
+from modules.trajectory import ItemRole, MissionItem, renumber
 from modules.validation import ValidationError, flown_legs, leg_clearances, validate_items
 
 OBSTACLE = {"id": "O1", "polygon": square(50, 0, 10)}  # between home and W1 (100, 0)
@@ -17,14 +17,20 @@ SPEC = spec_of(obstacles=[OBSTACLE], targets=[{"id": "T1", "at": [0, 100], "task
 FRAME = LocalFrame(SPEC.origin)
 
 
+def role_of(tag: str) -> dict:
+    """``stop:W1`` -> the item's typed role and subject."""
+    role, _, subject = tag.partition(":")
+    return {"role": ItemRole(role), "subject": subject} if tag else {}
+
+
 def at(cmd: str, point, *, params=(0.0, 2.0, 0.0, math.nan), z=30.0, tag="") -> MissionItem:
     lat, lon = FRAME.to_geodetic(point)
     return MissionItem(0, FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_CMD[cmd], *params,
-                       x=round(lat * 1e7), y=round(lon * 1e7), z=z, tag=tag)
+                       x=round(lat * 1e7), y=round(lon * 1e7), z=z, **role_of(tag))
 
 
 def do(cmd: str, params=(0.0, 0.0, 0.0, 0.0), tag="") -> MissionItem:
-    return MissionItem(0, FRAME_MISSION, MAV_CMD[cmd], *params, tag=tag)
+    return MissionItem(0, FRAME_MISSION, MAV_CMD[cmd], *params, **role_of(tag))
 
 
 def mission(*middle: MissionItem) -> tuple[MissionItem, ...]:
