@@ -387,14 +387,16 @@ def write_mission(directory: Path, mission: dict[str, Any]) -> Path:
 @contextlib.asynccontextmanager
 async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None = None, *,
                  start_agent: bool = True, with_mission: bool = True, speedup: float = SPEEDUP,
-                 registry: list[Flight] | None = None, sim_args: tuple[str, ...] = ()) -> AsyncIterator[Flight]:
+                 registry: list[Flight] | None = None, sim_args: tuple[str, ...] = (),
+                 agent_config: str = AGENT_CONFIG) -> AsyncIterator[Flight]:
     """mosquitto + the simulated vehicle + the agent (``--mission`` if given); SIGTERM at the end.
 
+    ``agent_config`` is the agent's YAML configuration (default: ``AGENT_CONFIG``).
     After the block: ``f.trace`` holds the complete trace, ``f.agent_exits`` the exit codes.
     """
     directory.mkdir(parents=True, exist_ok=True)
     config = directory / "agent.yaml"
-    config.write_text(AGENT_CONFIG)
+    config.write_text(agent_config)
     mission_file = write_mission(directory, mission) if mission is not None else None
     broker = MosquittoBroker()
     await broker.start()
