@@ -161,11 +161,19 @@ class StreamWatch:
         self._boot_s: float | None = None
         self._rebooted = False
 
-    def position(self, boot_s: float, now: float) -> None:
-        if self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S:
+    def position(self, boot_s: float, now: float) -> bool:
+        """Record a position's boot time; True if it shows a reboot (the boot time went back)."""
+        rebooted = self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S
+        if rebooted:
             self._rebooted = True
         self._boot_s = boot_s
         self._position_t = now
+        return rebooted
+
+    @property
+    def boot_s(self) -> float | None:
+        """The vehicle's boot time in the latest position (None: none yet)."""
+        return self._boot_s
 
     def heartbeat(self, now: float) -> None:
         self._heartbeat_t = now
@@ -654,7 +662,9 @@ class VehicleLink:
             return None
         sample = _global_position(message)
         if sample is not None:
-            self._streams.position(sample.time_s, time.monotonic())
+            before = self._streams.boot_s
+            if self._streams.position(sample.time_s, time.monotonic()):
+                self.log.warning("vehicle: the autopilot rebooted (boot time %.1f s, was %.1f s)", sample.time_s, before)
         return sample
 
     def _armed(self, armed: object) -> StatusSample:

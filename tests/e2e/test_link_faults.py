@@ -16,7 +16,7 @@ from __future__ import annotations
 import asyncio
 import math
 import re
-import threading
+import time
 
 import pytest
 
@@ -101,4 +101,154 @@ async def test_replan_over_a_lossy_link_flies_a_whole_mission(flavour, tmp_path,
     flown = [targets[s] for s in final_order if s in targets]
     assert_completed_at_home(f, serviced=flown,
                              not_serviced=[] if "TN" in final_order else [LOSS_NEW])
+    assert f.agent_exits == [0]
+
+
+# --- 2. link outages mid-mission ----------------------------------------------------------------
+
+DROP_SPEEDUP = 5.0
+# The agent's default heartbeat timeout (3 s) in wall seconds at this speed-up: a vehicle second
+# is 1/5 of a wall second, so the drops below are as long, against the timeout, as on a real link.
+DROP_AGENT_CONFIG = AGENT_CONFIG.replace("  connect_timeout_s: 30\n",
+                                         f"  connect_timeout_s: 30\n  heartbeat_timeout_s: {3.0 / DROP_SPEEDUP:g}\n")
+DROP_TARGET = {"id": "T1", "at": [0, 700], "task": "photo"}
+# (at, seconds) of vehicle time: mid out-leg (take-off done by ~35 s, T1 reached at ~120 s) and
+# mid way home (~125 s to ~210 s).
+DROPS = [(55.0, 5.0), (145.0, 20.0)]
+
+
+def outages(statuses: list[dict]) -> list[tuple[float, float]]:
+    """(start, end) wall times of the spells in which the status said the vehicle link was lost."""
+    spells, start = [], None
+    for s in statuses:
+        if s.get("state") != "online":
+            continue
+        connected = s["link"]["vehicle"]["connected"]
+        if not connected and start is None:
+            start = s["_wall"]
+        elif connected and start is not None:
+            spells.append((start, s["_wall"]))
+            start = None
+    if start is not None:
+        spells.append((start, math.inf))
+    return spells
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_link_outages_mid_leg_are_reported_and_ridden_out(flavour, tmp_path, flights) -> None:
+    """A 5 s and a 20 s outage of the API link mid-leg: the status says the link is lost and back,
+    the autopilot flies on, the agent does not replan, re-launch or lose the mission."""
+    drop_args = tuple(a for at, length in DROPS for a in ("--link-drop", f"{at:g}:{length:g}"))
+    async with flight(tmp_path, flavour, mission("e2e-drops", [DROP_TARGET]), registry=flights,
+                      speedup=DROP_SPEEDUP, agent_config=DROP_AGENT_CONFIG, sim_args=drop_args) as f:
+        airborne = await f.wait_airborne(timeout=60)
+        replans_before = progress(airborne)["replans"]
+        await f.wait_finished(timeout=120)
+
+    trace = f.trace
+    # The drops fell mid-leg: airborne in the mission, at cruise speed, no item reached meanwhile.
+    samples = track(trace)
+    for at, length in DROPS:
+        inside = [e for e in samples if at <= e["t"] <= at + length]
+        assert inside and all(e["speed"] > 4.0 and e["alt"] > 20.0 for e in inside), \
+            f"the drop at {at} s is not mid-leg: {inside[:1]} .. {inside[-1:]}"
+        assert not [e for e in of(trace, "item_reached") if at <= e["t"] <= at + length], f"waypoint in drop {at}"
+
+    spells = outages(f.statuses)
+    reported = [round((end - start) * DROP_SPEEDUP, 1) for start, end in spells]
+    print(f"\n{flavour}: outages reported by the status, in vehicle seconds: {reported} "
+          f"(drops {[length for _, length in DROPS]} s, heartbeat timeout 3 s)")
+    assert len(spells) == len(DROPS), f"the status reported {len(spells)} outages: {reported}"
+    assert all(math.isfinite(end) for _, end in spells), "the link never came back in the status"
+    # Lost from the heartbeat timeout to the end of the drop: ~2 s and ~17 s (one status period slack).
+    assert 0 < reported[0] <= 5.0 + 2.5, reported
+    assert 10.0 <= reported[1] <= 20.0 + 2.5, reported
+
+    log = f.log_text()
+    assert not re.findall(r"umca\.agent: supervision: .*", log), re.findall(r"umca\.agent: supervision: .*", log)
+    final = [s for s in f.statuses if s.get("state") == "online"][-1]
+    assert progress(final)["replans"] == replans_before, (replans_before, progress(final)["last_replan"])
+    assert log.count("vehicle: ardupilot autopilot") + log.count("vehicle: px4 autopilot") == 1, "reconnected"
+    assert_completed_at_home(f, serviced=[DROP_TARGET])
+    assert f.agent_exits == [0]
+
+
+# --- 3. an autopilot reboot on the ground -------------------------------------------------------
+
+REBOOT_TARGET = {"id": "T1", "at": [0, 150], "task": "photo"}
+MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
+
+
+def reboot_from_ground_station(port: int) -> int | None:
+    """A ground station on the (clean) GCS link sends 246 param1=1; the COMMAND_ACK result."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    try:
+        assert gcs.wait_heartbeat(timeout=10) is not None, "no heartbeat on the GCS link"
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            gcs.mav.command_long_send(1, 1, MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0, 1, 0, 0, 0, 0, 0, 0)
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0,
+                                 condition=f"COMMAND_ACK.command=={MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN}")
+            if ack is not None:
+                return int(ack.result)
+        return None
+    finally:
+        gcs.close()
+
+
+def fresh_positions(statuses: list[dict]) -> int:
+    """How many different raw fixes (the last GLOBAL_POSITION_INT's lat/lon, not the filtered
+    estimate, which moves by itself) these statuses report: GPS noise moves a fresh one."""
+    return len({(s["position"]["lat"], s["position"]["lon"]) for s in statuses
+                if s.get("state") == "online" and s.get("position")})
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_reboot_on_the_ground_after_landing(flavour, tmp_path, flights) -> None:
+    """Reboot after the mission landed: the agent sees it, telemetry comes back in the status
+    (ArduPilot: only because the agent asks for its streams again), and nothing launches."""
+    async with flight(tmp_path, flavour, mission("e2e-reboot", [REBOOT_TARGET]), registry=flights,
+                      sim_args=("--gps-noise", "0.5")) as f:
+        await f.wait_finished(timeout=60)
+        await asyncio.sleep(1.0)
+        n_before = len(f.statuses)
+        assert fresh_positions(f.statuses[-8:]) >= 3, "telemetry not fresh before the reboot"
+        result = await asyncio.to_thread(reboot_from_ground_station, f.sim.gcs_port)
+        assert result == 0, f"reboot refused: MAV_RESULT {result}"
+        rebooted_wall = time.monotonic()  # the observer's clock (``_wall``)
+
+        # Telemetry fresh again: 2 s of statuses (8), all from after the reboot, showing a moving
+        # (noisy) position; what was buffered before it does not count.
+        def fresh_again():  # type: ignore[no-untyped-def]
+            after = [s for s in f.statuses if s.get("state") == "online" and s["_wall"] > rebooted_wall + 0.3]
+            return len(after) >= 8 and fresh_positions(after[-8:]) >= 4 and after[-1]
+        await f._wait(fresh_again, 20, "fresh telemetry after the reboot")
+        back_s = time.monotonic() - rebooted_wall - 2.0  # minus the 2 s window
+        await asyncio.sleep(2.0)  # would anything launch now?
+        after = [s for s in f.statuses[n_before:] if s.get("state") == "online"]
+
+    trace = f.trace
+    reboot = of(trace, "reboot")
+    assert len(reboot) == 1, reboot
+    t_reboot = reboot[0]["t"]
+    log = f.log_text()
+    print(f"\n{flavour}: telemetry fresh again in the status ~{back_s:.1f} s (wall) after the reboot")
+    assert "vehicle: the autopilot rebooted" in log, "the agent did not see the reboot"
+    if flavour == "ardupilot":
+        assert "requesting the telemetry streams again" in log
+    assert all(s["armed"] is False for s in after), [s["armed"] for s in after]
+    assert all(s["battery"] for s in after[-8:]), "no battery in the status after the reboot"
+    assert len(of(trace, "takeoff_started")) == 1, of(trace, "takeoff_started")
+    assert not [e for e in of(trace, "armed") if e["armed"] and e["t"] > t_reboot], "armed after the reboot"
+    assert not [e for e in of(trace, "command") if e["t"] > t_reboot and e["command"] in (400, 22, 300)
+                and e.get("params", [0])[0] != 0], "arm/take-off/start sent after the reboot"
+    assert len(service_events(trace, tuple(REBOOT_TARGET["at"]), "photo")) == 1
+    assert progress(after[-1])["phase"] == "finished"
     assert f.agent_exits == [0]
