@@ -118,12 +118,16 @@ DROPS = [(55.0, 5.0), (145.0, 20.0)]
 
 
 def outages(statuses: list[dict]) -> list[tuple[float, float]]:
-    """(start, end) wall times of the spells in which the status said the vehicle link was lost."""
-    spells, start = [], None
+    """(start, end) wall times of the spells in which the status said the vehicle link was lost
+    (after it was first up: before that the agent is still connecting)."""
+    spells, start, up = [], None, False
     for s in statuses:
         if s.get("state") != "online":
             continue
         connected = s["link"]["vehicle"]["connected"]
+        up = up or connected
+        if not up:
+            continue
         if not connected and start is None:
             start = s["_wall"]
         elif connected and start is not None:
