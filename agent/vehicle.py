@@ -494,8 +494,15 @@ class VehicleLink:
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
         await self.upload_fence(fence)
         opaque_id = await self._upload_mission(wire)
+        # An autopilot whose uploads are not atomic (ArduPilot) flies on into the new plan as soon
+        # as the transfer ends (at the running item's index + 1): set the resume item at once. Set
+        # after the read-back, which can take seconds on a lossy link, it would send the vehicle
+        # back over stops it has flown meanwhile (the mission rewound and serviced twice).
+        early = in_flight and resume is not None and not self.dialect.atomic_upload
+        if early:
+            await self.set_current(resume)
         confirmation = await self._confirm(wire, opaque_id, wait=not in_flight)
-        if in_flight and resume is not None:
+        if in_flight and resume is not None and not early:
             await self._continue_at(resume, confirmation.mission_id, wait_current)
             if confirmation.by == "opaque_id" and self._reports_mission_id():
                 confirmation = UploadConfirmation("mission_id", confirmation.mission_id)
@@ -505,9 +512,8 @@ class VehicleLink:
     async def _continue_at(self, resume: int, mission_id: int | None,
                            wait_current: Callable[[int, int | None], Awaitable[None]] | None) -> None:
         target_seq = resume + self.dialect.offset
-        if not self.dialect.atomic_upload or wait_current is None:
-            await self.set_current(resume)
         if wait_current is None:
+            await self.set_current(resume)
             return
         try:
             async with asyncio.timeout(5.0):
