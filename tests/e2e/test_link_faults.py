@@ -42,6 +42,10 @@ def mission_uploads(trace: list[dict]) -> list[dict]:
 # --- 1. in-flight replan over a lossy link ------------------------------------------------------
 
 LOSS_PCT = 20
+# Mission-protocol timeouts are wall time on both ends, so a lossy transfer takes as many wall
+# seconds at any speed-up; at 20x the vehicle would fly 20x as far meanwhile (a 3 s upload: 480 m).
+# 5x keeps that within reach of a real link (a 3 s upload: 120 m).
+LOSS_SPEEDUP = 5.0
 LOSS_SEED = 7
 LOSS_TARGETS = [
     {"id": "T1", "at": [-60, 420], "task": "photo"},
@@ -51,12 +55,12 @@ LOSS_TARGETS = [
 LOSS_NEW = {"id": "TN", "at": [120, 520], "task": "photo"}
 
 
-@pytest.mark.timeout(150)
+@pytest.mark.timeout(200)
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 async def test_replan_over_a_lossy_link_flies_a_whole_mission(flavour, tmp_path, flights) -> None:
     """20 % loss each way (seeded): an add_target in flight is uploaded (retried as needed) and
     the vehicle holds and flies a whole mission, the old or the new one, never a torn one."""
-    async with flight(tmp_path, flavour, mission("e2e-loss", LOSS_TARGETS), registry=flights,
+    async with flight(tmp_path, flavour, mission("e2e-loss", LOSS_TARGETS), registry=flights, speedup=LOSS_SPEEDUP,
                       sim_args=("--loss", str(LOSS_PCT), "--seed", str(LOSS_SEED))) as f:
         await f.wait_airborne(timeout=90)
         before = f.current_plan()["route"]["order"]
@@ -67,7 +71,7 @@ async def test_replan_over_a_lossy_link_flies_a_whole_mission(flavour, tmp_path,
             assert "TN" in final_order, final_order
         else:
             assert final_order == before, (before, final_order)
-        await f.wait_finished(timeout=120)
+        await f.wait_finished(timeout=150)
 
     log = f.log_text()
     failed_attempts = re.findall(r"upload attempt (\d+)/(\d+) failed: (.*)", log)
