@@ -161,11 +161,19 @@ class StreamWatch:
         self._boot_s: float | None = None
         self._rebooted = False
 
-    def position(self, boot_s: float, now: float) -> None:
-        if self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S:
+    def position(self, boot_s: float, now: float) -> bool:
+        """Record a position's boot time; True if it shows a reboot (the boot time went back)."""
+        rebooted = self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S
+        if rebooted:
             self._rebooted = True
         self._boot_s = boot_s
         self._position_t = now
+        return rebooted
+
+    @property
+    def boot_s(self) -> float | None:
+        """The vehicle's boot time in the latest position (None: none yet)."""
+        return self._boot_s
 
     def heartbeat(self, now: float) -> None:
         self._heartbeat_t = now
@@ -487,8 +495,15 @@ class VehicleLink:
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
         await self.upload_fence(fence)
         opaque_id = await self._upload_mission(wire)
+        # An autopilot whose uploads are not atomic (ArduPilot) flies on into the new plan as soon
+        # as the transfer ends (at the running item's index + 1): set the resume item at once. Set
+        # after the read-back, which can take seconds on a lossy link, it would send the vehicle
+        # back over stops it has flown meanwhile (the mission rewound and serviced twice).
+        early = in_flight and resume is not None and not self.dialect.atomic_upload
+        if early:
+            await self.set_current(resume)
         confirmation = await self._confirm(wire, opaque_id, wait=not in_flight)
-        if in_flight and resume is not None:
+        if in_flight and resume is not None and not early:
             await self._continue_at(resume, confirmation.mission_id, wait_current)
             if confirmation.by == "opaque_id" and self._reports_mission_id():
                 confirmation = UploadConfirmation("mission_id", confirmation.mission_id)
@@ -498,9 +513,8 @@ class VehicleLink:
     async def _continue_at(self, resume: int, mission_id: int | None,
                            wait_current: Callable[[int, int | None], Awaitable[None]] | None) -> None:
         target_seq = resume + self.dialect.offset
-        if not self.dialect.atomic_upload or wait_current is None:
-            await self.set_current(resume)
         if wait_current is None:
+            await self.set_current(resume)
             return
         try:
             async with asyncio.timeout(5.0):
@@ -655,7 +669,9 @@ class VehicleLink:
             return None
         sample = _global_position(message)
         if sample is not None:
-            self._streams.position(sample.time_s, time.monotonic())
+            before = self._streams.boot_s
+            if self._streams.position(sample.time_s, time.monotonic()):
+                self.log.warning("vehicle: the autopilot rebooted (boot time %.1f s, was %.1f s)", sample.time_s, before)
         return sample
 
     def _armed(self, armed: object) -> StatusSample:
