@@ -9,8 +9,12 @@ Both are wired so the agent connects exactly as to the built-in vehicle
   configuration, so with PX4 ``--api-port``/``--gcs-port`` must stay at their defaults.
   ``--home`` and ``--speedup`` go through ``PX4_HOME_LAT/LON/ALT`` and ``PX4_SIM_SPEED_FACTOR``.
 - ArduPilot: ``$ARDUPILOT_DIR/build/sitl/bin/arducopter`` (``./waf configure --board sitl &&
-  ./waf copter``), or ``$ARDUPILOT_BIN``; run with ``--model +``, the copter defaults, and
-  serial0/serial1 as UDP clients to API_PORT/GCS_PORT.
+  ./waf copter``), or ``$ARDUPILOT_BIN``; run with ``--model +``, the copter defaults
+  (``Tools/autotest/default_params/copter.parm`` of ``$ARDUPILOT_DIR``, or of the source tree
+  ``$ARDUPILOT_BIN`` was built in), a wiped EEPROM, serial0/serial1 as UDP clients to
+  API_PORT/GCS_PORT and serial2 closed. ``--instance N`` is its ``-I N`` (its TCP and RC-input
+  ports shift by 10*N: use a different N for each SITL on one host). It runs in ``--workdir``
+  (eeprom.bin, logs/, terrain/), by default a temporary directory removed when it exits.
 
 Exit codes: the SITL's own, or 3 when it is not installed (one line on stderr says what).
 """
@@ -48,9 +52,24 @@ def px4_command(args: argparse.Namespace) -> tuple[list[str], dict[str, str], st
     if args.home:
         lat, lon, alt = args.home.split(",")
         env.update(PX4_HOME_LAT=lat, PX4_HOME_LON=lon, PX4_HOME_ALT=alt)
-    rootfs = tempfile.mkdtemp(prefix="px4-sitl-")
+    rootfs = _workdir(args, "px4-sitl-")
     etc = Path(root) / "build" / "px4_sitl_default" / "etc"
     return [str(binary), "-d", str(etc)], env, rootfs
+
+
+COPTER_DEFAULTS = Path("Tools") / "autotest" / "default_params" / "copter.parm"
+
+
+def ardupilot_defaults(binary: Path, root: str | None) -> Path | None:
+    """copter.parm of ``root``, else of the tree ``binary`` was built in (build/sitl/bin/)."""
+    trees = [Path(root)] if root else []
+    built_in = binary.resolve().parents
+    if len(built_in) > 3:
+        trees.append(built_in[3])
+    for tree in trees:
+        if (tree / COPTER_DEFAULTS).is_file():
+            return tree / COPTER_DEFAULTS
+    return None
 
 
 def ardupilot_command(args: argparse.Namespace) -> tuple[list[str], dict[str, str], str] | str:
@@ -65,16 +84,26 @@ def ardupilot_command(args: argparse.Namespace) -> tuple[list[str], dict[str, st
     if not binary.is_file():
         return f"ArduPilot SITL not built: {binary} missing (./waf configure --board sitl " \
                f"&& ./waf copter)"
-    cmd = [str(binary), "--model", "+", "--speedup", f"{args.speedup:g}", "-I0",
+    if not 0 <= args.instance <= 200:
+        return f"--instance must be within 0..200, got {args.instance}"
+    defaults = ardupilot_defaults(binary, root)
+    if defaults is None:
+        return f"ArduPilot copter defaults not found ({COPTER_DEFAULTS}): set ARDUPILOT_DIR to " \
+               f"the source tree"
+    cmd = [str(binary), "--model", "+", "--speedup", f"{args.speedup:g}", f"-I{args.instance}", "-w",
+           "--defaults", str(defaults),
            "--serial0", f"udpclient:127.0.0.1:{args.api_port}",
-           "--serial1", f"udpclient:127.0.0.1:{args.gcs_port}"]
+           "--serial1", f"udpclient:127.0.0.1:{args.gcs_port}", "--serial2", "none"]
     if args.home:
         cmd += ["--home", f"{args.home},0"]
-    if root:
-        defaults = Path(root) / "Tools" / "autotest" / "default_params" / "copter.parm"
-        if defaults.is_file():
-            cmd += ["--defaults", str(defaults)]
-    return cmd, dict(os.environ), tempfile.mkdtemp(prefix="ardupilot-sitl-")
+    return cmd, dict(os.environ), _workdir(args, "ardupilot-sitl-")
+
+
+def _workdir(args: argparse.Namespace, prefix: str) -> str:
+    if args.workdir:
+        Path(args.workdir).mkdir(parents=True, exist_ok=True)
+        return args.workdir
+    return tempfile.mkdtemp(prefix=prefix)
 
 
 def launch(args: argparse.Namespace) -> int:
@@ -85,8 +114,12 @@ def launch(args: argparse.Namespace) -> int:
     if shutil.which(cmd[0]) is None and not os.access(cmd[0], os.X_OK):
         return _fail(f"{cmd[0]} is not executable")
     print(f"READY external={args.external} connect=udpin://0.0.0.0:{args.api_port} "
-          f"cmd={' '.join(cmd)}", flush=True)
+          f"gcs=udpin:0.0.0.0:{args.gcs_port} workdir={cwd} cmd={' '.join(cmd)}", flush=True)
     proc = subprocess.Popen(cmd, env=env, cwd=cwd)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda s, _f: proc.send_signal(s))
-    return proc.wait()
+    try:
+        return proc.wait()
+    finally:
+        if not args.workdir:
+            shutil.rmtree(cwd, ignore_errors=True)

@@ -66,6 +66,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="obstacles file (YAML/JSON, polygons in local metres about home)")
     parser.add_argument("--external", choices=("px4", "ardupilot"), default=None,
                         help="launch the real PX4 or ArduPilot SITL instead (see docs/simulator.md)")
+    parser.add_argument("--instance", type=int, default=0, metavar="N",
+                        help="with --external ardupilot: its -I N (TCP/RC-in ports + 10*N; default 0)")
+    parser.add_argument("--workdir", default=None, metavar="DIR",
+                        help="with --external: run the SITL here and keep it (eeprom, logs); "
+                             "default a temporary directory, removed at exit")
 
 
 def _config(args: argparse.Namespace):

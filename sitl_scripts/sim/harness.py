@@ -100,6 +100,54 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
         await terminate(proc)
 
 
+@contextlib.asynccontextmanager
+async def running_external(autopilot: str, *, speedup: float = 5.0, instance: int = 0,
+                           home: str | None = None, api_port: int | None = None,
+                           gcs_port: int | None = None, workdir: str | os.PathLike | None = None,
+                           log: str | os.PathLike | None = None,
+                           startup_timeout: float = 10.0) -> AsyncIterator[SimHandle]:
+    """Run the real SITL (``umca sim --external px4|ardupilot``) until the block exits.
+
+    Its console goes to ``log`` (else nowhere: a pipe nobody reads would stall it), its files to
+    ``workdir``. Raises RuntimeError with the launcher's one-line reason when it is not installed.
+    The handle has no trace: the ground truth is the SITL's own MAVLink (``gcs_url``).
+    """
+    api_port = api_port or free_udp_port()
+    gcs_port = gcs_port or free_udp_port()
+    args = [sys.executable, "-m", "sitl_scripts.sim_cli", "--external", autopilot,
+            "--speedup", f"{speedup:g}", "--api-port", str(api_port), "--gcs-port", str(gcs_port),
+            "--instance", str(instance)]
+    if home:
+        args += ["--home", home]
+    if workdir is not None:
+        args += ["--workdir", str(workdir)]
+    sink = open(log, "ab") if log is not None else open(os.devnull, "wb")  # noqa: SIM115
+    proc = await asyncio.create_subprocess_exec(
+        *args, cwd=str(REPO_ROOT), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+
+    async def drain(stream: asyncio.StreamReader) -> None:
+        while chunk := await stream.read(65536):
+            sink.write(chunk)
+            sink.flush()
+
+    drains: list[asyncio.Task[None]] = []
+    try:
+        line = await asyncio.wait_for(proc.stdout.readline(), startup_timeout)
+        if not line.startswith(b"READY"):
+            err = (await proc.stderr.read()).decode()
+            raise RuntimeError(f"{autopilot} SITL did not start: {line.decode()}{err}".strip())
+        sink.write(line)
+        drains = [asyncio.create_task(drain(proc.stdout)), asyncio.create_task(drain(proc.stderr))]
+        yield SimHandle(autopilot, api_port, gcs_port, None, proc)
+    finally:
+        await terminate(proc)
+        for task in drains:
+            with contextlib.suppress(asyncio.CancelledError):
+                await asyncio.wait_for(task, 5.0)
+        sink.close()
+
+
 async def terminate(proc: asyncio.subprocess.Process, timeout_s: float = 10.0) -> None:
     """SIGTERM (a clean exit: traces flushed, vehicle left flying), SIGKILL if it hangs."""
     if proc.returncode is None:

@@ -387,20 +387,24 @@ def write_mission(directory: Path, mission: dict[str, Any]) -> Path:
 @contextlib.asynccontextmanager
 async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None = None, *,
                  start_agent: bool = True, with_mission: bool = True, speedup: float = SPEEDUP,
-                 registry: list[Flight] | None = None, sim_args: tuple[str, ...] = ()) -> AsyncIterator[Flight]:
+                 registry: list[Flight] | None = None, sim_args: tuple[str, ...] = (),
+                 vehicle: SimHandle | None = None, agent_config: str = AGENT_CONFIG) -> AsyncIterator[Flight]:
     """mosquitto + the simulated vehicle + the agent (``--mission`` if given); SIGTERM at the end.
 
     After the block: ``f.trace`` holds the complete trace, ``f.agent_exits`` the exit codes.
+    ``vehicle``: an already running vehicle (a real SITL, tests/sitl) instead of the built-in
+    simulator; it is left running and ``f.trace`` stays empty.
     """
     directory.mkdir(parents=True, exist_ok=True)
     config = directory / "agent.yaml"
-    config.write_text(AGENT_CONFIG)
+    config.write_text(agent_config)
     mission_file = write_mission(directory, mission) if mission is not None else None
     broker = MosquittoBroker()
     await broker.start()
     try:
-        async with running_sim(flavour=flavour, speedup=speedup, trace=directory / "trace.jsonl",
-                               extra_args=sim_args) as sim:
+        vehicle_cm = contextlib.nullcontext(vehicle) if vehicle is not None else running_sim(
+            flavour=flavour, speedup=speedup, trace=directory / "trace.jsonl", extra_args=sim_args)
+        async with vehicle_cm as sim:
             observer = Observer(broker.host, broker.port)
             await observer.start()
             f = Flight(directory, flavour, broker, sim, observer, mission_file, directory / "state", config,
@@ -414,7 +418,8 @@ async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None =
             finally:
                 await f.stop_agent()
                 await observer.stop()
-        f.trace = read_trace(str(directory / "trace.jsonl"))
+        if vehicle is None:
+            f.trace = read_trace(str(directory / "trace.jsonl"))
     finally:
         await broker.stop()
         broker.cleanup()

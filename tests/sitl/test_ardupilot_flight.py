@@ -1,0 +1,158 @@
+"""The real agent process flying the real ArduCopter SITL (speed-up 5), two flights.
+
+Mission: three photo targets in a fixed order (T1 north, T2 north-east, T3 east) and an obstacle
+on the way home. Ground truth is the SITL's own GLOBAL_POSITION_INT and HEARTBEAT, recorded on a
+second MAVLink link (its serial1, a pilot's ground station), not the agent's view.
+
+1. ``test_zone_and_target_in_flight``: when T1 is done, a no-fly zone across the leg being flown
+   (T1 -> T2) and then a new target T4: both replanned; the vehicle never enters the zone, passes
+   within 5 m of T4 (the agent reports it done) and of T1-T3, one take-off, lands at home.
+2. ``test_pilot_hold_keeps_control``: when T1 is done the pilot switches to LOITER from the ground
+   station; a new target sent meanwhile is answered "pilot has control" and the vehicle STAYS in
+   LOITER (the agent never puts it back into AUTO); the status says who has control. The pilot
+   switches back to AUTO: the mission continues with T4 and completes at home.
+
+Each prints one ``SITL timings`` line (boot to armed, uploads, replan to accepted).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import re
+import time
+
+import pytest
+from shapely.geometry import LineString, Point, Polygon
+
+from e2e.harness import AGENT_CONFIG, Flight, done, flight
+from modules.mission_schema import parse_mission
+from modules.scenarios import zone_across
+
+from .conftest import require
+from .ground_station import AUTO, LOITER, GroundStation
+
+require("ardupilot")
+
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
+
+T = {
+    "T1": {"id": "T1", "at": [0, 150], "task": "photo"},
+    "T2": {"id": "T2", "at": [220, 150], "task": "photo", "after": ["T1"]},
+    "T3": {"id": "T3", "at": [220, 0], "task": "photo", "after": ["T2"]},
+}
+T4 = {"id": "T4", "at": [110, 70], "task": "photo"}
+O1 = {"id": "O1", "polygon": [[100, -15], [120, -15], [120, 15], [100, 15]]}
+MISSION = {
+    "version": 1, "name": "sitl-ardupilot",
+    "origin": {"lat": 47.397742, "lon": 8.545594, "alt": 488.0}, "home": [0, 0],
+    "cruise_altitude": 25, "cruise_speed": 8, "safety_margin": 5, "finish": "return_home",
+    "targets": list(T.values()), "obstacles": [O1],
+}
+# The real SITL's take-off and landing are slow next to the built-in simulator's.
+CONFIG = AGENT_CONFIG.replace("connect_timeout_s: 30", "connect_timeout_s: 60")
+HOME = (0.0, 0.0)
+
+
+def _upload_ms(log: str) -> list[int]:
+    return [int(m) for m in re.findall(r"uploaded in (\d+) ms", log)]
+
+
+def timings(f: Flight, gcs: GroundStation, started: float) -> dict[str, object]:
+    armed = next((b.t for b in gcs.beats if b.armed), None)
+    replans = [r for r in f.replies.values() if r.get("result", "").startswith("replanned")]
+    accepted = [s["progress"]["last_replan"] for s in f.statuses
+                if (s.get("progress") or {}).get("last_replan", {}) and s["progress"]["last_replan"].get("event_id")]
+    by_event = {a["event_id"]: a for a in accepted}
+    return {"boot_to_armed_s": None if armed is None else round(armed - started, 1),
+            "upload_ms": _upload_ms(f.log_text()),
+            "replan_to_accepted_ms": {k: v["accepted_ms"] for k, v in by_event.items()},
+            "replies_handled_ms": [r.get("handled_ms") for r in replans]}
+
+
+def assert_flown_home(f: Flight, gcs: GroundStation, targets: list[dict]) -> None:
+    """One take-off, each target passed within 5 m, landed and disarmed at home, agent exit 0."""
+    assert gcs.take_offs() == 1, f"{gcs.take_offs()} take-offs"
+    for target in targets:
+        closest = gcs.closest(tuple(target["at"]))
+        assert closest <= 5.0, f"{target['id']} at {target['at']}: closest pass {closest:.1f} m"
+    last = gcs.fixes[-1]
+    assert last.rel_alt < 1.0 and math.dist((last.x, last.y), HOME) < 3.0, f"ended at {last}"
+    assert not gcs.beats[-1].armed, "still armed at the end"
+    assert f.agent_exits == [0], f.agent_exits
+
+
+async def wait_until(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if value := predicate():
+            return value
+        await asyncio.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path, flights) -> None:
+    gcs, started = ardupilot_gcs, time.monotonic()
+    spec = parse_mission(MISSION)
+    async with flight(tmp_path, "ardupilot", MISSION, registry=flights, vehicle=ardupilot_sitl,
+                      agent_config=CONFIG) as f:
+        await f.wait_airborne(timeout=90)
+        status = await f.wait_done("T1", timeout=60)
+        here = (status["position"]["x_m"], status["position"]["y_m"])
+
+        # (a) a zone across the leg being flown, ahead of the vehicle.
+        zone = zone_across(spec, here, tuple(T["T2"]["at"]), "ZA", half_width_m=40, half_length_m=20)
+        za = [list(p) for p in zone.polygon]
+        sent = time.monotonic()
+        reply = await f.send({"type": "add_no_fly_zone", "zone": {"id": "ZA", "polygon": za}})
+        assert reply["result"] == "replanned", reply
+        assert "T2" not in done(f.status()), "T2 done before the zone was in: the test is too slow"
+        leg = next(leg["path"] for leg in f.current_plan()["route"]["legs"] if leg["to"] == "T2")
+        assert not LineString(leg).intersects(Polygon(za))
+
+        # (b) a new target.
+        reply = await f.send({"type": "add_target", "target": T4})
+        assert reply["result"] == "replanned", reply
+        assert "T4" in f.current_plan()["route"]["order"]
+
+        final = await f.wait_finished(timeout=150)
+        assert sorted(final["progress"]["done"]) == ["T1", "T2", "T3", "T4"], final["progress"]
+    print(f"\nSITL timings {json.dumps(timings(f, gcs, started))}")
+
+    inside = [fix for fix in gcs.fixes if fix.t >= sent and Polygon(za).contains(Point(fix.x, fix.y))]
+    assert not inside, f"the SITL's own position entered ZA: {inside[:3]}"
+    assert gcs.first_within(tuple(T4["at"]), 5.0, since=sent) is not None, "never within 5 m of T4"
+    assert_flown_home(f, gcs, [*T.values(), T4])
+
+
+async def test_pilot_hold_keeps_control(ardupilot_sitl, ardupilot_gcs, tmp_path, flights) -> None:
+    gcs, started = ardupilot_gcs, time.monotonic()
+    async with flight(tmp_path, "ardupilot", MISSION, registry=flights, vehicle=ardupilot_sitl,
+                      agent_config=CONFIG) as f:
+        await f.wait_airborne(timeout=90)
+        await f.wait_done("T1", timeout=60)
+
+        # The pilot takes the vehicle: LOITER from the ground station.
+        held = await asyncio.to_thread(gcs.set_mode, LOITER)
+        await f.wait_status(lambda s: (s.get("control") or {}).get("by") == "pilot", timeout=10,
+                            what="status control.by pilot")
+        assert f.status()["control"] == {"by": "pilot", "mode": "LOITER"}, f.status().get("control")
+
+        reply = await f.send({"type": "add_target", "target": T4})
+        assert "pilot has control" in (reply.get("reason") or ""), reply
+        await asyncio.sleep(3.0)  # 15 s of vehicle time: the agent must leave the mode alone
+        modes = gcs.modes_since(held)
+        assert modes and set(modes) == {LOITER}, f"the mode left LOITER under the pilot: {sorted(set(modes))}"
+        assert "T2" not in done(f.status())
+
+        # The pilot hands back: AUTO; the mission continues with T4.
+        handed = await asyncio.to_thread(gcs.set_mode, AUTO)
+        await f.wait_status(lambda s: (s.get("control") or {}).get("by") == "agent", timeout=10,
+                            what="status control.by agent")
+        final = await f.wait_finished(timeout=150)
+        assert sorted(final["progress"]["done"]) == ["T1", "T2", "T3", "T4"], final["progress"]
+    print(f"\nSITL timings {json.dumps(timings(f, gcs, started))}")
+
+    assert gcs.first_within(tuple(T4["at"]), 5.0, since=handed) is not None, "never within 5 m of T4"
+    assert_flown_home(f, gcs, [*T.values(), T4])
