@@ -9,6 +9,7 @@ the agent's log tail and the SITL's last status texts.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import socket
@@ -78,11 +79,24 @@ def _ground_station(request: pytest.FixtureRequest, sitl: SimHandle) -> Iterator
     gcs.start()
     yield gcs
     gcs.close()
+    gcs.save(request.getfixturevalue("tmp_path") / "ground_truth.jsonl")
     report = getattr(request.node, "_e2e_call", None)
     if report is not None and report.failed:
         print("\n===== SITL status texts (ground-station link) =====")
         for t, text in gcs.texts[-40:]:
             print(f"{t:.1f} {text}")
+
+
+@pytest.fixture(autouse=True)
+def keep_mqtt_record(tmp_path, flights) -> Iterator[None]:  # noqa: F811  (the e2e fixture)
+    """Everything the agent published, as JSON lines in ``mqtt.jsonl`` beside its log."""
+    yield
+    with (tmp_path / "mqtt.jsonl").open("w") as out:
+        for f in flights:
+            for kind, items in (("status", f.statuses), ("plan", f.plans), ("error", f.errors),
+                                ("reply", list(f.replies.values()))):
+                for item in items:
+                    out.write(json.dumps({"kind": kind, **item}) + "\n")
 
 
 @pytest.fixture

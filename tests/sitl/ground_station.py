@@ -9,6 +9,8 @@ mode switch sends.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 import os
 import threading
@@ -25,7 +27,7 @@ from modules.geodesy import LocalFrame  # noqa: E402
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND = 0, 3, 4, 5, 6, 9
 MODE_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
 ARMED_FLAG = mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-STREAMS_HZ = {"GLOBAL_POSITION_INT": 10.0, "EXTENDED_SYS_STATE": 2.0}
+STREAMS_HZ = {"GLOBAL_POSITION_INT": 10.0, "MISSION_CURRENT": 4.0}
 
 
 @dataclass(frozen=True)
@@ -54,6 +56,7 @@ class GroundStation:
         self.texts: list[tuple[float, str]] = []
         self.camera: list[tuple[float, tuple[float, float]]] = []
         self.acks: list[tuple[float, int, int]] = []  # (t, command, result)
+        self.current: list[tuple[float, int]] = []  # MISSION_CURRENT (t, seq)
         self._stop = threading.Event()
         self._send_lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
@@ -94,6 +97,9 @@ class GroundStation:
                 self.texts.append((now, msg.text))
             elif kind == "CAMERA_FEEDBACK":
                 self.camera.append((now, self.frame.to_local(msg.lat / 1e7, msg.lng / 1e7)))
+            elif kind == "MISSION_CURRENT":
+                if not self.current or self.current[-1][1] != msg.seq:
+                    self.current.append((now, msg.seq))
             elif kind == "COMMAND_ACK":
                 self.acks.append((now, msg.command, msg.result))
 
@@ -120,6 +126,18 @@ class GroundStation:
                                                 mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)
         raise AssertionError(f"the SITL did not switch to {MODE_NAMES.get(custom_mode, custom_mode)} "
                              f"in {timeout:g} s; last texts: {self.texts[-5:]}")
+
+    def save(self, path: os.PathLike[str] | str) -> None:
+        """The whole record as JSON lines (``fix``, ``beat``, ``text``, ``current``, ``ack``)."""
+        rows = [{"ev": "fix", **dataclasses.asdict(f)} for f in self.fixes]
+        rows += [{"ev": "beat", "t": b.t, "mode": MODE_NAMES.get(b.mode, b.mode), "armed": b.armed}
+                 for b in self.beats]
+        rows += [{"ev": "text", "t": t, "text": text} for t, text in self.texts]
+        rows += [{"ev": "current", "t": t, "seq": seq} for t, seq in self.current]
+        rows += [{"ev": "ack", "t": t, "command": c, "result": r} for t, c, r in self.acks]
+        with open(path, "w") as out:
+            for row in sorted(rows, key=lambda r: r["t"]):
+                out.write(json.dumps(row) + "\n")
 
     # --- what the record shows ---------------------------------------------------------------
 

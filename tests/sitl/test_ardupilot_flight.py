@@ -31,7 +31,7 @@ from modules.mission_schema import parse_mission
 from modules.scenarios import zone_across
 
 from .conftest import require
-from .ground_station import AUTO, LOITER, GroundStation
+from .ground_station import AUTO, LOITER, MODE_NAMES, GroundStation
 
 require("ardupilot")
 
@@ -135,16 +135,16 @@ async def test_pilot_hold_keeps_control(ardupilot_sitl, ardupilot_gcs, tmp_path,
 
         # The pilot takes the vehicle: LOITER from the ground station.
         held = await asyncio.to_thread(gcs.set_mode, LOITER)
-        await f.wait_status(lambda s: (s.get("control") or {}).get("by") == "pilot", timeout=10,
-                            what="status control.by pilot")
-        assert f.status()["control"] == {"by": "pilot", "mode": "LOITER"}, f.status().get("control")
+        await f.wait_status(lambda s: s.get("mode") == "hold", timeout=10, what="the agent seeing LOITER")
 
         reply = await f.send({"type": "add_target", "target": T4})
-        assert "pilot has control" in (reply.get("reason") or ""), reply
         await asyncio.sleep(3.0)  # 15 s of vehicle time: the agent must leave the mode alone
-        modes = gcs.modes_since(held)
-        assert modes and set(modes) == {LOITER}, f"the mode left LOITER under the pilot: {sorted(set(modes))}"
+        modes = [MODE_NAMES.get(m, m) for m in gcs.modes_since(held)]
+        assert modes and set(modes) == {"LOITER"}, \
+            f"the mode left LOITER under the pilot: {list(dict.fromkeys(modes))}; reply {reply}"
         assert "T2" not in done(f.status())
+        assert "pilot has control" in (reply.get("reason") or ""), reply
+        assert f.status().get("control") == {"by": "pilot", "mode": "LOITER"}, f.status().get("control")
 
         # The pilot hands back: AUTO; the mission continues with T4.
         handed = await asyncio.to_thread(gcs.set_mode, AUTO)
