@@ -745,6 +745,8 @@ def _accepted_opaque_id(message, system_id: int) -> int | None:  # type: ignore[
 def _global_position(message) -> PositionSample | None:  # type: ignore[no-untyped-def]
     try:
         f = json.loads(message.fields_json)
+        if f["lat"] == 0 and f["lon"] == 0:
+            return None  # ArduPilot streams 0, 0 until its EKF has an origin: no position yet
         return PositionSample(f["time_boot_ms"] / 1e3, f["lat"] / 1e7, f["lon"] / 1e7, f["relative_alt"] / 1e3,
                               f["vx"] / 100.0, f["vy"] / 100.0, f["vz"] / 100.0)
     except (ValueError, TypeError, KeyError):

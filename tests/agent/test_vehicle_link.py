@@ -25,6 +25,7 @@ from agent.vehicle import (
     Sample,
     StreamWatch,
     VehicleLink,
+    _global_position,
     battery_sample,
     total_matches,
 )
@@ -48,6 +49,20 @@ def test_commands_go_to_the_discovered_autopilot() -> None:
     fields = json.loads(message.fields_json)
     assert (message.target_system_id, message.target_component_id) == (42, 1)
     assert (fields["target_system"], fields["target_component"]) == (42, 1)
+
+
+def test_no_position_before_the_ekf_has_an_origin() -> None:
+    """A real ArduCopter streams GLOBAL_POSITION_INT with lat = lon = 0 until its EKF has an
+    origin; taken as a fix, it put the agent's position estimate thousands of km off for the first
+    ~75 s of vehicle time (tests/sitl found it)."""
+    class Message:
+        def __init__(self, lat: int, lon: int) -> None:
+            self.fields_json = json.dumps({"time_boot_ms": 1000, "lat": lat, "lon": lon, "relative_alt": 0,
+                                           "vx": 0, "vy": 0, "vz": 0})
+
+    assert _global_position(Message(0, 0)) is None
+    sample = _global_position(Message(473977420, 85455940))
+    assert sample is not None and sample.lat_deg == pytest.approx(47.397742)
 
 
 @pytest.mark.parametrize(("reported", "ok"), [(10, True), (9, True), (0, True), (65535, True), (7, False)])
