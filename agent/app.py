@@ -839,8 +839,13 @@ class Agent:
                                      wait_current=lambda seq, mission_id: self._wait_current(
                                          seq, mission_id, total, self.mission_current_count))
                 if in_flight:
-                    # The skipped DO_CHANGE_SPEED, as a command.
-                    await vehicle.set_speed(plan.spec.cruise_speed_m_s)
+                    # The skipped DO_CHANGE_SPEED, as a command. ArduCopter refuses it outside
+                    # AUTO/GUIDED (a pilot's LOITER, RTL): the mission is in all the same.
+                    try:
+                        await vehicle.set_speed(plan.spec.cruise_speed_m_s)
+                    except CommandRejected as exc:
+                        self.log.warning("upload: speed %.1f m/s not set in mode %s (%s); the mission is in",
+                                         plan.spec.cruise_speed_m_s, self.estimator.mode, exc)
                     if not self.paused and self.estimator.mode == "hold":
                         # PX4 holds after a fence breach (or the agent held for want of a safe
                         # plan); a new safe plan is flown. RTL, LAND and manual modes are the
