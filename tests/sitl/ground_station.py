@@ -27,7 +27,7 @@ from modules.geodesy import LocalFrame  # noqa: E402
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND = 0, 3, 4, 5, 6, 9
 MODE_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
 ARMED_FLAG = mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-STREAMS_HZ = {"GLOBAL_POSITION_INT": 10.0, "MISSION_CURRENT": 4.0}
+STREAMS_HZ = {"GLOBAL_POSITION_INT": 10.0, "MISSION_CURRENT": 4.0, "EXTENDED_SYS_STATE": 4.0}
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,10 @@ class GroundStation:
         self.texts: list[tuple[float, str]] = []
         self.camera: list[tuple[float, tuple[float, float]]] = []
         self.acks: list[tuple[float, int, int]] = []  # (t, command, result)
-        self.current: list[tuple[float, int]] = []  # MISSION_CURRENT (t, seq)
+        self.current: list[tuple[float, int]] = []  # MISSION_CURRENT (t, seq), changes only
+        self.landed: list[tuple[float, int]] = []  # EXTENDED_SYS_STATE (t, landed_state), changes only
+        self._sticks_centred = False
+        self._last_override = 0.0
         self._stop = threading.Event()
         self._send_lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
@@ -83,9 +86,12 @@ class GroundStation:
                 msg = self.link.recv_match(blocking=True, timeout=0.2)
             except (OSError, ValueError):
                 continue
+            now = time.monotonic()
+            if self._sticks_centred and now - self._last_override > 0.2:
+                self._override(1500)
+                self._last_override = now
             if msg is None:
                 continue
-            now = time.monotonic()
             kind = msg.get_type()
             if kind == "GLOBAL_POSITION_INT":
                 x, y = self.frame.to_local(msg.lat / 1e7, msg.lon / 1e7)
@@ -100,6 +106,9 @@ class GroundStation:
             elif kind == "MISSION_CURRENT":
                 if not self.current or self.current[-1][1] != msg.seq:
                     self.current.append((now, msg.seq))
+            elif kind == "EXTENDED_SYS_STATE":
+                if not self.landed or self.landed[-1][1] != msg.landed_state:
+                    self.landed.append((now, msg.landed_state))
             elif kind == "COMMAND_ACK":
                 self.acks.append((now, msg.command, msg.result))
 
@@ -107,6 +116,21 @@ class GroundStation:
         p = (list(params) + [0.0] * 7)[:7]
         with self._send_lock:
             self.link.mav.command_long_send(self.link.target_system, 1, command, 0, *p)
+
+    def centre_sticks(self, on: bool) -> None:
+        """A pilot's hands on the sticks, centred (RC_CHANNELS_OVERRIDE, refreshed at 5 Hz), or off
+        (released). The SITL has no RC: its throttle reads low, and in LOITER a low throttle is
+        the pilot asking to descend, so without this a pilot's Hold lands the copter."""
+        self._sticks_centred = on
+        if not on:
+            for _ in range(3):
+                self._override(0)  # 0: back to the RC input
+
+    def _override(self, pwm: int) -> None:
+        ignore = 65535
+        with self._send_lock:
+            self.link.mav.rc_channels_override_send(self.link.target_system, 1, pwm, pwm, pwm, pwm,
+                                                    ignore, ignore, ignore, ignore)
 
     def set_mode(self, custom_mode: int, timeout: float = 5.0) -> float:
         """Switch mode as a pilot's ground station does (MAV_CMD_DO_SET_MODE, then SET_MODE as the
@@ -134,6 +158,7 @@ class GroundStation:
                  for b in self.beats]
         rows += [{"ev": "text", "t": t, "text": text} for t, text in self.texts]
         rows += [{"ev": "current", "t": t, "seq": seq} for t, seq in self.current]
+        rows += [{"ev": "landed_state", "t": t, "state": state} for t, state in self.landed]
         rows += [{"ev": "ack", "t": t, "command": c, "result": r} for t, c, r in self.acks]
         with open(path, "w") as out:
             for row in sorted(rows, key=lambda r: r["t"]):

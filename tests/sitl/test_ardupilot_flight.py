@@ -55,20 +55,19 @@ CONFIG = AGENT_CONFIG.replace("connect_timeout_s: 30", "connect_timeout_s: 60")
 HOME = (0.0, 0.0)
 
 
-def _upload_ms(log: str) -> list[int]:
-    return [int(m) for m in re.findall(r"uploaded in (\d+) ms", log)]
-
-
-def timings(f: Flight, gcs: GroundStation, started: float) -> dict[str, object]:
-    armed = next((b.t for b in gcs.beats if b.armed), None)
-    replans = [r for r in f.replies.values() if r.get("result", "").startswith("replanned")]
-    accepted = [s["progress"]["last_replan"] for s in f.statuses
-                if (s.get("progress") or {}).get("last_replan", {}) and s["progress"]["last_replan"].get("event_id")]
-    by_event = {a["event_id"]: a for a in accepted}
-    return {"boot_to_armed_s": None if armed is None else round(armed - started, 1),
-            "upload_ms": _upload_ms(f.log_text()),
-            "replan_to_accepted_ms": {k: v["accepted_ms"] for k, v in by_event.items()},
-            "replies_handled_ms": [r.get("handled_ms") for r in replans]}
+def timings(f: Flight, gcs: GroundStation) -> dict[str, object]:
+    """Boot (first heartbeat) to armed, in wall and vehicle seconds; each plan's planning and
+    upload time (the agent's log); each event's receipt-to-reply time; the speed-up achieved."""
+    first, armed = gcs.beats[0].t, next((b.t for b in gcs.beats if b.armed), None)
+    armed_fix = next((x for x in gcs.fixes if armed is not None and x.t >= armed), None)
+    plans = re.findall(r"plan \d+ \(([\w_]+)[^)]*\).*planned in ([\d.]+) ms, uploaded in (\d+) ms", f.log_text())
+    span = gcs.fixes[-1].t - gcs.fixes[0].t
+    return {"boot_to_armed_s": None if armed is None else round(armed - first, 1),
+            "boot_to_armed_vehicle_s": None if armed_fix is None else round(armed_fix.boot_ms / 1e3, 1),
+            "plans": [{"reason": r, "planned_ms": float(p), "upload_ms": int(u)} for r, p, u in plans],
+            "event_to_reply_ms": {r["id"].split("-")[1]: r.get("handled_ms") for r in f.replies.values()},
+            "speedup": round((gcs.fixes[-1].boot_ms - gcs.fixes[0].boot_ms) / 1e3 / span, 2),
+            "wall_s": round(gcs.fixes[-1].t - first, 1)}
 
 
 def assert_flown_home(f: Flight, gcs: GroundStation, targets: list[dict]) -> None:
@@ -83,17 +82,8 @@ def assert_flown_home(f: Flight, gcs: GroundStation, targets: list[dict]) -> Non
     assert f.agent_exits == [0], f.agent_exits
 
 
-async def wait_until(predicate, timeout: float, what: str):  # type: ignore[no-untyped-def]
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if value := predicate():
-            return value
-        await asyncio.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
-
-
 async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path, flights) -> None:
-    gcs, started = ardupilot_gcs, time.monotonic()
+    gcs = ardupilot_gcs
     spec = parse_mission(MISSION)
     async with flight(tmp_path, "ardupilot", MISSION, registry=flights, vehicle=ardupilot_sitl,
                       agent_config=CONFIG) as f:
@@ -118,7 +108,7 @@ async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path
 
         final = await f.wait_finished(timeout=150)
         assert sorted(final["progress"]["done"]) == ["T1", "T2", "T3", "T4"], final["progress"]
-    print(f"\nSITL timings {json.dumps(timings(f, gcs, started))}")
+    print(f"\nSITL timings {json.dumps(timings(f, gcs))}")
 
     inside = [fix for fix in gcs.fixes if fix.t >= sent and Polygon(za).contains(Point(fix.x, fix.y))]
     assert not inside, f"the SITL's own position entered ZA: {inside[:3]}"
@@ -127,13 +117,14 @@ async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path
 
 
 async def test_pilot_hold_keeps_control(ardupilot_sitl, ardupilot_gcs, tmp_path, flights) -> None:
-    gcs, started = ardupilot_gcs, time.monotonic()
+    gcs = ardupilot_gcs
     async with flight(tmp_path, "ardupilot", MISSION, registry=flights, vehicle=ardupilot_sitl,
                       agent_config=CONFIG) as f:
         await f.wait_airborne(timeout=90)
         await f.wait_done("T1", timeout=60)
 
         # The pilot takes the vehicle: LOITER from the ground station.
+        gcs.centre_sticks(True)  # in LOITER the sticks fly it: centred, it stays put
         held = await asyncio.to_thread(gcs.set_mode, LOITER)
         await f.wait_status(lambda s: s.get("mode") == "hold", timeout=10, what="the agent seeing LOITER")
 
@@ -143,16 +134,20 @@ async def test_pilot_hold_keeps_control(ardupilot_sitl, ardupilot_gcs, tmp_path,
         assert modes and set(modes) == {"LOITER"}, \
             f"the mode left LOITER under the pilot: {list(dict.fromkeys(modes))}; reply {reply}"
         assert "T2" not in done(f.status())
-        assert "pilot has control" in (reply.get("reason") or ""), reply
-        assert f.status().get("control") == {"by": "pilot", "mode": "LOITER"}, f.status().get("control")
+        loitered = [fix for fix in gcs.fixes if fix.t >= held]
+        assert min(fix.rel_alt for fix in loitered) > 20, "the vehicle sank in LOITER"
+        assert reply["result"] == "accepted" and "pilot has control" in (reply.get("reason") or ""), reply
+        control = f.status().get("control") or {}
+        assert (control.get("by"), control.get("mode")) == ("pilot", "LOITER"), control
 
         # The pilot hands back: AUTO; the mission continues with T4.
         handed = await asyncio.to_thread(gcs.set_mode, AUTO)
+        gcs.centre_sticks(False)
         await f.wait_status(lambda s: (s.get("control") or {}).get("by") == "agent", timeout=10,
                             what="status control.by agent")
         final = await f.wait_finished(timeout=150)
         assert sorted(final["progress"]["done"]) == ["T1", "T2", "T3", "T4"], final["progress"]
-    print(f"\nSITL timings {json.dumps(timings(f, gcs, started))}")
+    print(f"\nSITL timings {json.dumps(timings(f, gcs))}")
 
     assert gcs.first_within(tuple(T4["at"]), 5.0, since=handed) is not None, "never within 5 m of T4"
     assert_flown_home(f, gcs, [*T.values(), T4])
