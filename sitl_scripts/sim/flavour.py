@@ -116,6 +116,9 @@ class Flavour:
     # refused once the position estimate is first reported (notes 7.5, 7.11).
     default_takeoff_refusal_s: float = 0.0
     default_arm_refusals: int = 0
+    # GLOBAL_POSITION_INT at lat = lon = 0 until the position estimate is ready (ArduCopter streams
+    # it so until its EKF has an origin, measured in tests/sitl; PX4 sends none then).
+    zero_position_before_ekf: bool = False
 
     def mode(self, name: str) -> Mode:
         for m in self.modes:
@@ -240,7 +243,7 @@ class ArduPilotFlavour(Flavour):
         super().__init__(
             name="ardupilot", autopilot=3, modes=modes, boot_mode="STABILIZE",
             hold_mode="LOITER", mission_mode="AUTO", rtl_mode="RTL", land_mode="LAND",
-            takeoff_mode="GUIDED", guided_mode="GUIDED",
+            takeoff_mode="GUIDED", guided_mode="GUIDED", zero_position_before_ekf=True,
             params={
                 "WPNAV_SPEED": (1000.0, REAL32),      # cm/s
                 "WPNAV_SPEED_UP": (250.0, REAL32),    # cm/s

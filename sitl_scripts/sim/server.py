@@ -290,6 +290,8 @@ class SimServer:
                                           cog if speed > 0.2 else 65535, 12)
         if msgid == GLOBAL_POSITION_INT:
             lat, lon, amsl, rel, _, _ = v.reported_position()
+            if fl.zero_position_before_ekf and not v.ekf_ready:
+                lat = lon = amsl = rel = 0.0
             hdg = int((math.degrees(v.yaw) % 360) * 100)
             return mav.global_position_int_encode(
                 t_ms, int(lat * 1e7), int(lon * 1e7), int(amsl * 1000), int(rel * 1000),
