@@ -323,6 +323,9 @@ class Agent:
     def _on_sample(self, sample: Sample) -> None:
         now = self._now()
         e = self.estimator
+        if self.vehicle is not None and self.vehicle.autopilot_mode != self.authority.mode_name \
+                and self.vehicle.autopilot_mode:
+            self.authority = dataclasses.replace(self.authority, mode_name=self.vehicle.autopilot_mode)
         if not isinstance(sample, LinkSample | StatusTextSample):  # telemetry, not news about the link
             self._last_sample_wall = now
             self.freshness = self.freshness.observe(now, position=isinstance(sample, PositionSample),
@@ -378,10 +381,12 @@ class Agent:
             self.paused = False  # someone put the vehicle back into the mission: the pause is over
             self.log.warning("pause ended: the vehicle was put back into the mission by someone else")
         if self.authority.control is not before.control:
+            # MAVSDK's mode name: the autopilot's own (from HEARTBEAT) may still be the one before.
             if self.authority.pilot_has_control:
-                self.log.warning("%s: the agent stops commanding modes (it keeps planning)", self.authority.describe())
+                self.log.warning("pilot has control (mode %s): the agent stops commanding modes (it keeps planning)",
+                                 e.mode)
             else:
-                self.log.info("control back with the agent (vehicle in %s)", self.authority.shown_mode)
+                self.log.info("control back with the agent (mode %s)", e.mode)
 
     def _notify_current(self) -> None:
         """Wake every waiter of ``_wait_current`` (synchronously: no task outside the TaskGroup)."""

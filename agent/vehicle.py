@@ -59,6 +59,7 @@ REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this 
 # after an idle arming (notes 7.2) and refuses take-off for ~3 s after arming (7.11), so a slow retry
 # (and a simulator at speed-up) can chase the disarm forever.
 RETRY_PERIOD_S = 0.2
+TAKEN_OFF_M = 1.5  # above this (relative altitude, armed) the vehicle has taken off
 STATUSTEXT_SETTLE_S = 0.15  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
 IDENTITY_WAIT_S = 2.0  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
 ACK_GRACE_S = 0.1  # our copy of the final MISSION_ACK may follow MAVSDK's report of the upload
@@ -248,6 +249,7 @@ class VehicleLink:
         self.confirmation: UploadConfirmation | None = None
         self.mission_current: MissionCurrentSample | None = None
         self._next_mission_current = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
+        self.rel_alt_m = 0.0  # the latest GLOBAL_POSITION_INT: a take-off whose ACK was lost still climbs
         self.autopilot_mode = ""  # HEARTBEAT.custom_mode in the autopilot's own words (LOITER, AUTO.MISSION)
         self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
         self._text_count = 0
@@ -331,10 +333,12 @@ class VehicleLink:
     # -- arming and take-off -------------------------------------------------------------------
 
     async def _attempt(self, command: int, *params: float) -> int | None:
-        """One command; None when no acknowledgement came (a lost ACK is retried like a refusal)."""
+        """One command; None when no acknowledgement came (a lost ACK, or the link busy or failing
+        for a moment, is retried like a passing refusal until the deadline)."""
         try:
             return await self.command_long(command, *params)
-        except LinkTimeout:
+        except LinkError as exc:
+            self.log.info("vehicle: command %d not acknowledged (%s); retrying", command, exc)
             return None
 
     async def _until_accepted(self, what: str, attempt: Callable[[], Awaitable[int | None]], deadline: float) -> None:
@@ -377,6 +381,8 @@ class VehicleLink:
     async def _guided_takeoff_once(self, altitude_m: float) -> int | None:
         """Re-arm if the vehicle disarmed meanwhile (ArduPilot disarms ~10 s after an idle arming),
         select the take-off mode and take off: the first refusal is the result."""
+        if self.armed and self.rel_alt_m > TAKEN_OFF_M:
+            return RESULT_ACCEPTED  # it climbs: an earlier take-off was accepted, its ACK lost
         if self.armed is False:
             result = await self._arm_once()
             if result != RESULT_ACCEPTED:
@@ -405,7 +411,15 @@ class VehicleLink:
             await self._wait_altitude(altitude_m * 0.9, timeout_s=120.0, until=lambda: not start_mission())
             if not start_mission():
                 return
-        await self._call("start_mission", self.mission.start_mission())
+        await self._until_accepted("mission start", self._start_mission_once, deadline + 60.0)
+
+    async def _start_mission_once(self) -> int | None:
+        try:
+            await self._call("start_mission", self.mission.start_mission())
+        except (LinkError, CommandRejected) as exc:  # a lossy link: MAVSDK gave up on its retries this time
+            self.log.info("vehicle: mission start not confirmed (%s); retrying", exc)
+            return None
+        return RESULT_ACCEPTED
 
     async def _wait_altitude(self, altitude_m: float, timeout_s: float,
                              until: Callable[[], bool] = lambda: False) -> None:
@@ -669,6 +683,7 @@ class VehicleLink:
             return None
         sample = _global_position(message)
         if sample is not None:
+            self.rel_alt_m = sample.rel_alt_m
             before = self._streams.boot_s
             if self._streams.position(sample.time_s, time.monotonic()):
                 self.log.warning("vehicle: the autopilot rebooted (boot time %.1f s, was %.1f s)", sample.time_s, before)
