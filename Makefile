@@ -5,7 +5,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test install bench bench-agent clean
+.PHONY: demo test install wheel-check bench bench-agent clean
 
 $(BIN)/umca: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -21,6 +21,21 @@ demo: install
 test: install
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
 	$(BIN)/python -m pytest -q
+	$(MAKE) --no-print-directory wheel-check
+
+# As a stranger would: the built wheel (not editable) in a fresh venv, run from an empty directory.
+WHEEL_CHECK ?= /tmp/umca-wheel-check
+wheel-check: install
+	rm -rf $(WHEEL_CHECK) && mkdir -p $(WHEEL_CHECK)/dist $(WHEEL_CHECK)/run
+	$(BIN)/pip wheel --quiet --no-deps -w $(WHEEL_CHECK)/dist .
+	$(PY) -m venv $(WHEEL_CHECK)/venv
+	$(WHEEL_CHECK)/venv/bin/pip install --quiet "$$(ls $(WHEEL_CHECK)/dist/umca-*.whl)[demo]"
+	cd $(WHEEL_CHECK)/run && ! $(WHEEL_CHECK)/venv/bin/python -c "import agent" 2>/dev/null \
+	  && ! $(WHEEL_CHECK)/venv/bin/python -c "import modules" 2>/dev/null \
+	  && $(WHEEL_CHECK)/venv/bin/umca plan "$$($(WHEEL_CHECK)/venv/bin/python -c \
+	     'import importlib.resources as r; print(r.files("umca.config") / "missions" / "complex.yaml")')" --out plan \
+	  && $(WHEEL_CHECK)/venv/bin/umca demo --out out \
+	  && test -s out/report.md && test -s plan/mission.plan && echo "wheel-check: ok (umca from a wheel, run in $(WHEEL_CHECK)/run)"
 
 # The peer pipeline (extremitypathfinder pins numpy<2) lives in its own venv, never in ours.
 PEERS ?= .venv-peers

@@ -26,14 +26,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from agent import events as ev
-from agent.config import AgentConfig
-from agent.errors import AgentError, CommandRejected, EventError, LinkError, SafetyViolation
-from agent.mqtt import MqttLink
-from agent.planner import timed_plan
-from agent.sdnotify import Notifier
-from agent.state_store import StateStore
-from agent.vehicle import (
+from umca.agent import events as ev
+from umca.agent.config import AgentConfig
+from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError, SafetyViolation
+from umca.agent.mqtt import MqttLink
+from umca.agent.planner import timed_plan
+from umca.agent.sdnotify import Notifier
+from umca.agent.state_store import StateStore
+from umca.agent.vehicle import (
     BatterySample,
     LinkSample,
     MissionCurrentSample,
@@ -44,23 +44,23 @@ from agent.vehicle import (
     VehicleLink,
     total_matches,
 )
-from modules.domain import Domain
-from modules.feasibility import EnergyBudget, infeasibility
-from modules.geodesy import LocalFrame
-from modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
-from modules.mission import Finish, MissionSpec, Point
-from modules.mission_schema import MissionError, mission_to_dict, parse_mission
-from modules.path_planning import FreeSpace
-from modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World, apply_change
-from modules.pilot_authority import HOLD, MISSION, RETURN, Authority
-from modules.plan_export import plan_report
-from modules.planning import Plan, PlanningFailure, VehicleSituation
-from modules.routing import world_of
-from modules.situation import Finding, assess
-from modules.state_estimation import Freshness, StateEstimator, VehicleState
-from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
-from modules.trajectory import renumber
-from modules.validation import ValidationError, validate_items
+from umca.modules.domain import Domain
+from umca.modules.feasibility import EnergyBudget, infeasibility
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
+from umca.modules.mission import Finish, MissionSpec, Point
+from umca.modules.mission_schema import MissionError, mission_to_dict, parse_mission
+from umca.modules.path_planning import FreeSpace
+from umca.modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World, apply_change
+from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
+from umca.modules.plan_export import plan_report
+from umca.modules.planning import Plan, PlanningFailure, VehicleSituation
+from umca.modules.routing import world_of
+from umca.modules.situation import Finding, assess
+from umca.modules.state_estimation import Freshness, StateEstimator, VehicleState
+from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
+from umca.modules.trajectory import renumber
+from umca.modules.validation import ValidationError, validate_items
 
 log = logging.getLogger("umca.agent")
 

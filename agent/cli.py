@@ -14,11 +14,11 @@ from collections.abc import Sequence
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "plan": ("agent.plan_cli", "plan a mission file offline: .plan, plan.json, map and tree"),
-    "run": ("agent.run_cli", "run the onboard agent against an autopilot and an MQTT broker"),
-    "demo": ("agent.demo_cli", "fly a demo: embedded broker, simulated vehicle, agent, events"),
-    "sim": ("sitl_scripts.sim_cli", "run the built-in simulated vehicle (MAVLink over UDP)"),
-    "inject": ("sitl_scripts.inject_cli", "publish one operator event over MQTT"),
+    "plan": ("umca.agent.plan_cli", "plan a mission file offline: .plan, plan.json, map and tree"),
+    "run": ("umca.agent.run_cli", "run the onboard agent against an autopilot and an MQTT broker"),
+    "demo": ("umca.agent.demo_cli", "fly a demo: embedded broker, simulated vehicle, agent, events"),
+    "sim": ("umca.sitl_scripts.sim_cli", "run the built-in simulated vehicle (MAVLink over UDP)"),
+    "inject": ("umca.sitl_scripts.inject_cli", "publish one operator event over MQTT"),
 }
 
 

@@ -23,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from agent.errors import ConfigError
+from umca.agent.errors import ConfigError
 
 __all__ = [
     "AgentConfig",
@@ -49,7 +49,7 @@ _PREFIX = re.compile(r"[^#+/\s]+(/[^#+/\s]+)*")
 
 
 def _default_domain_file() -> Path:
-    return Path(str(resources.files("config").joinpath("domain.yaml")))
+    return Path(str(resources.files("umca.config").joinpath("domain.yaml")))
 
 
 @dataclass(frozen=True, slots=True)

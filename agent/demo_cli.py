@@ -39,7 +39,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=240.0, help="give up after this many wall seconds (default 240)")
 
 
+def missing_extra(*modules: str) -> str | None:
+    """The modules of the ``umca[demo]`` extra that are not installed, as one line, or None."""
+    import importlib.util
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    return None if not missing else f"needs the demo extra: pip install 'umca[demo]' (missing: {', '.join(missing)})"
+
+
 def run(args: argparse.Namespace) -> int:
+    if (why := missing_extra("pymavlink", "amqtt", "matplotlib")) is not None:
+        print(f"umca demo: {why}", file=sys.stderr)
+        return 2
     if args.speedup <= 0 or args.speedup > 100:
         print("umca demo: --speedup must be in (0, 100]", file=sys.stderr)
         return 2
@@ -71,8 +81,8 @@ class Observer:
 
 
 async def _demo(args: argparse.Namespace) -> int:
-    from agent.mission_io import load_mission
-    from modules.mission_schema import MissionError
+    from umca.agent.mission_io import load_mission
+    from umca.modules.mission_schema import MissionError
 
     mission_path = Path(args.mission) if args.mission else _packaged_mission()
     try:
@@ -101,20 +111,20 @@ async def _demo(args: argparse.Namespace) -> int:
 
 def _packaged_mission() -> Path:
     from importlib import resources
-    return Path(str(resources.files("config").joinpath("missions", DEFAULT_MISSION)))
+    return Path(str(resources.files("umca.config").joinpath("missions", DEFAULT_MISSION)))
 
 
 async def _broker(stack: contextlib.AsyncExitStack, args: argparse.Namespace) -> tuple[str, int]:
     if args.mqtt_host:
         return args.mqtt_host, args.mqtt_port
-    from sitl_scripts.broker import embedded_broker
+    from umca.sitl_scripts.broker import embedded_broker
     host, port = await stack.enter_async_context(embedded_broker())
     print(f"broker   embedded MQTT broker on {host}:{port}")
     return host, port
 
 
 async def _simulator(stack: contextlib.AsyncExitStack, args: argparse.Namespace, spec, out: Path):  # type: ignore[no-untyped-def]
-    from sitl_scripts.sim.harness import running_sim
+    from umca.sitl_scripts.sim.harness import running_sim
     home = f"{spec.origin.lat_deg},{spec.origin.lon_deg},{spec.origin.alt_m}"
     trace = out / "trace.jsonl"
     trace.unlink(missing_ok=True)
@@ -137,7 +147,7 @@ async def _agent(stack: contextlib.AsyncExitStack, args: argparse.Namespace, mis
     log = (out / "agent.log").open("wb")
     stack.callback(log.close)
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "agent.cli", "run", "--config", str(config), "--mission", str(mission),
+        sys.executable, "-m", "umca.agent.cli", "run", "--config", str(config), "--mission", str(mission),
         stdout=log, stderr=asyncio.subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     print(f"agent    umca run (pid {proc.pid}), log in {out / 'agent.log'}")
     stack.push_async_callback(_stop_agent, proc)
@@ -145,7 +155,7 @@ async def _agent(stack: contextlib.AsyncExitStack, args: argparse.Namespace, mis
 
 
 async def _stop_agent(proc: asyncio.subprocess.Process) -> None:
-    from sitl_scripts.sim.harness import terminate
+    from umca.sitl_scripts.sim.harness import terminate
     await terminate(proc)
 
 
@@ -249,8 +259,8 @@ class _Script:
         """The mission with the targets the operator added (for the report's map)."""
         import dataclasses
 
-        from modules.geodesy import LocalFrame
-        from modules.mission_schema import parse_target
+        from umca.modules.geodesy import LocalFrame
+        from umca.modules.mission_schema import parse_target
         frame = LocalFrame(self.spec.origin)
         extra = tuple(parse_target(t, "target", frame) for t in self.added_targets)
         return dataclasses.replace(self.spec, targets=self.spec.targets + extra)
@@ -306,7 +316,7 @@ class _Script:
         """A zone across the next leg the vehicle will fly (not the one it is on: fair warning)."""
         import shapely
 
-        from modules.scenarios import zone_across
+        from umca.modules.scenarios import zone_across
         legs = [leg for leg in plan.get("route", {}).get("legs", []) if len(leg.get("path", [])) >= 2]
         stops = {w.id: w.at for w in self.spec.waypoints} | {t.id: t.at for t in self.spec.targets}
         pos = observer.status.get("position") or {}
@@ -329,10 +339,10 @@ class _Script:
 def _report(out: Path, spec, observer: Observer, trace_path: Path | None, completed: bool) -> int:  # type: ignore[no-untyped-def]
     import shapely
 
-    from agent.render import render_map
-    from modules.geodesy import LocalFrame
-    from modules.mission import NoFlyZone
-    from sitl_scripts.sim.trace import read_trace
+    from umca.agent.render import render_map
+    from umca.modules.geodesy import LocalFrame
+    from umca.modules.mission import NoFlyZone
+    from umca.sitl_scripts.sim.trace import read_trace
 
     events = read_trace(str(trace_path)) if trace_path and trace_path.exists() else []
     frame = LocalFrame(spec.origin)
@@ -356,7 +366,7 @@ def _report(out: Path, spec, observer: Observer, trace_path: Path | None, comple
     missed = sorted({t.id for t in spec.targets} - serviced - dropped)
     ok = completed and complete and not entered and not breaches and not missed
 
-    from modules.routing import Leg, Route
+    from umca.modules.routing import Leg, Route
     routes = []
     for plan in observer.plans:
         legs = tuple(Leg(leg["to"], tuple(tuple(p) for p in leg["path"]), 0.0) for leg in plan.get("route", {}).get("legs", []))

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
 
-from modules.command_refusal import ARDUPILOT_PASSING, PX4_PASSING
-from modules.fence_status import (
+from umca.modules.command_refusal import ARDUPILOT_PASSING, PX4_PASSING
+from umca.modules.fence_status import (
     ARDUPILOT_FENCE_PARAMS,
     PX4_FENCE_PARAMS,
     FenceStatus,
@@ -25,9 +25,9 @@ from modules.fence_status import (
     px4_fence_enable,
     px4_fence_status,
 )
-from modules.mavlink_commands import FRAME_GLOBAL, NAV_WAYPOINT
-from modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, ReadbackRules
-from modules.trajectory import MissionItem
+from umca.modules.mavlink_commands import FRAME_GLOBAL, NAV_WAYPOINT
+from umca.modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, ReadbackRules
+from umca.modules.trajectory import MissionItem
 
 FenceParams = Mapping[str, int | None]
 

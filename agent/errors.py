@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from modules.limits import one_line
+from umca.modules.limits import one_line
 
 __all__ = [
     "AgentError",

@@ -14,7 +14,7 @@ topic                          dir   QoS/ret.  payload
 
 ``parse_event`` turns a payload into one of the typed, frozen event classes below or raises
 :class:`~agent.errors.EventError`; target and zone entries are held to the mission file's own
-rules (:mod:`modules.mission_schema`), so an event can never carry what a file could not.
+rules (:mod:`umca.modules.mission_schema`), so an event can never carry what a file could not.
 ``config/schemas/events.v1.json`` is the same contract as a JSON Schema, for other tools.
 The outbound builders are pure: they take the time ``t`` (seconds since the Unix epoch) from
 the caller and return plain dicts ready for ``json.dumps``.
@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, ClassVar, TypeAlias
 
-from agent.errors import EventError
-from modules.geodesy import LocalFrame
-from modules.limits import MAX_EVENT_ID_CHARS, LimitExceeded, check_document, load_json, shown
-from modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
-from modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
+from umca.agent.errors import EventError
+from umca.modules.geodesy import LocalFrame
+from umca.modules.limits import MAX_EVENT_ID_CHARS, LimitExceeded, check_document, load_json, shown
+from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
+from umca.modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
 
 __all__ = [
     "EVENT_TYPES",

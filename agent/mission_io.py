@@ -13,11 +13,11 @@ from typing import Any
 
 import yaml
 
-from modules.domain import Domain, DomainError, parse_domain
-from modules.geodesy import LocalFrame
-from modules.limits import LimitExceeded, load_json, load_yaml
-from modules.mission import MissionSpec, NoFlyZone
-from modules.mission_schema import MissionError, parse_mission, parse_origin, zones_from_geojson
+from umca.modules.domain import Domain, DomainError, parse_domain
+from umca.modules.geodesy import LocalFrame
+from umca.modules.limits import LimitExceeded, load_json, load_yaml
+from umca.modules.mission import MissionSpec, NoFlyZone
+from umca.modules.mission_schema import MissionError, parse_mission, parse_origin, zones_from_geojson
 
 MAX_FILE_BYTES = 8 * 1024 * 1024
 
@@ -90,7 +90,7 @@ def load_mission(path: str | Path, *, zones_files: tuple[str | Path, ...] = ()) 
 
 
 def default_domain_path() -> Path:
-    return Path(str(resources.files("config").joinpath("domain.yaml")))
+    return Path(str(resources.files("umca.config").joinpath("domain.yaml")))
 
 
 def load_domain(path: str | Path | None = None) -> Domain:

@@ -33,9 +33,9 @@ from typing import Any
 
 import aiomqtt
 
-from agent.config import MqttConfig, TlsConfig
-from agent.errors import LinkTimeout
-from agent.events import Topics, offline_payload
+from umca.agent.config import MqttConfig, TlsConfig
+from umca.agent.errors import LinkTimeout
+from umca.agent.events import Topics, offline_payload
 
 __all__ = ["MqttLink", "MqttLinkState", "tls_context"]
 
@@ -105,7 +105,7 @@ class MqttLink:
             are counted in ``state.dropped_incoming``.
         publish_timeout_s: how long one QoS 1 publish may wait for the broker's PUBACK before it
             is retried on the next connection.
-        logger: defaults to ``logging.getLogger("agent.mqtt")``.
+        logger: defaults to ``logging.getLogger("umca.agent.mqtt")``.
         clock: wall-clock time for ``state.since_t`` and the goodbye message.
     """
 
@@ -118,7 +118,7 @@ class MqttLink:
         self._base = f"{config.prefix}/{vehicle_id}"
         self._max_outgoing = max_queued_outgoing
         self._publish_timeout_s = publish_timeout_s
-        self._log = logger or logging.getLogger("agent.mqtt")
+        self._log = logger or logging.getLogger("umca.agent.mqtt")
         self._clock = clock
 
         self._outbox: collections.deque[_Outgoing] = collections.deque()

@@ -52,14 +52,14 @@ def _infeasible(out: Path, name: str, stage: str, reason: str, unreachable: dict
 
 
 def run(args: argparse.Namespace) -> int:
-    from agent.mission_io import load_domain, load_mission
-    from agent.planner import timed_plan
-    from modules.domain import DomainError
-    from modules.feasibility import EnergyBudget, infeasibility
-    from modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4
-    from modules.mission_schema import MissionError
-    from modules.plan_export import plan_report, qgc_plan
-    from modules.planning import PlanningFailure
+    from umca.agent.mission_io import load_domain, load_mission
+    from umca.agent.planner import timed_plan
+    from umca.modules.domain import DomainError
+    from umca.modules.feasibility import EnergyBudget, infeasibility
+    from umca.modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4
+    from umca.modules.mission_schema import MissionError
+    from umca.modules.plan_export import plan_report, qgc_plan
+    from umca.modules.planning import PlanningFailure
 
     out = Path(args.out)
     try:
@@ -87,9 +87,16 @@ def run(args: argparse.Namespace) -> int:
     _write_atomic(out / "plan.json", json.dumps(plan_report(plan, times.as_dict()), indent=2).encode())
     _write_atomic(out / "tree.dot", plan.tree.to_dot().encode())
     if not args.no_images:
-        from agent.render import render_map, render_tree
-        render_map(out / "map.png", spec, plan.route)
-        render_tree(out / "tree.png", plan.tree)
+        try:
+            from umca.agent.render import render_map, render_tree
+        except ImportError:  # matplotlib is in the umca[demo] extra, not on every companion computer
+            for name in ("map.png", "tree.png"):
+                (out / name).unlink(missing_ok=True)
+            print("umca plan: map.png and tree.png skipped (matplotlib not installed: pip install 'umca[demo]')",
+                  file=sys.stderr)
+        else:
+            render_map(out / "map.png", spec, plan.route)
+            render_tree(out / "tree.png", plan.tree)
     if not args.quiet:
         s = plan.route
         print(f"{spec.name}: {len(s.order)} stops in order {' '.join(s.order)}")

@@ -1,6 +1,6 @@
 """The planning chain as the agent runs it: each stage timed with a real clock.
 
-The chain itself (:mod:`modules.planning`) has no clock; this is where wall time is measured.
+The chain itself (:mod:`umca.modules.planning`) has no clock; this is where wall time is measured.
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
-from modules.domain import Domain
-from modules.mission import MissionSpec
-from modules.path_planning import FreeSpace
-from modules.planning import Plan, VehicleSituation, plan_dropping_unreachable, plan_mission
+from umca.modules.domain import Domain
+from umca.modules.mission import MissionSpec
+from umca.modules.path_planning import FreeSpace
+from umca.modules.planning import Plan, VehicleSituation, plan_dropping_unreachable, plan_mission
 
 
 @dataclass

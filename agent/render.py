@@ -12,9 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import shapely
 
-from modules.decision import GoalNode, GoalTree, NodeState
-from modules.mission import MissionSpec, Point
-from modules.routing import Route
+from umca.modules.decision import GoalNode, GoalTree, NodeState
+from umca.modules.mission import MissionSpec, Point
+from umca.modules.routing import Route
 
 
 def _fill(ax, polygon, **kw) -> None:

@@ -27,11 +27,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from agent.config import AgentConfig, apply_overrides, load_config
-    from agent.errors import ConfigError
-    from agent.mission_io import load_domain, load_mission
-    from modules.domain import DomainError
-    from modules.mission_schema import MissionError
+    from umca.agent.config import AgentConfig, apply_overrides, load_config
+    from umca.agent.errors import ConfigError
+    from umca.agent.mission_io import load_domain, load_mission
+    from umca.modules.domain import DomainError
+    from umca.modules.mission_schema import MissionError
 
     try:
         config = load_config(args.config) if args.config else AgentConfig()
@@ -49,8 +49,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _main(config, domain, mission) -> int:  # type: ignore[no-untyped-def]
-    from agent.app import Agent
-    from agent.errors import AgentError
+    from umca.agent.app import Agent
+    from umca.agent.errors import AgentError
 
     agent = Agent(config, domain, mission=mission)
     task = asyncio.current_task()

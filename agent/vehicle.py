@@ -6,7 +6,7 @@ a :class:`~agent.dialect.Dialect` (notes sections 1.8/1.9/7).
 Every upload is confirmed by identity, not by coincidence: the final MISSION_ACK's ``opaque_id``
 and MISSION_CURRENT's ``mission_id`` (MAVLink 2 extensions) name the plan the vehicle holds; where
 the autopilot sends no id, or its uploads are not atomic, the mission is read back and compared
-by what that autopilot keeps (:mod:`modules.mission_readback`). A ``seq`` match alone never
+by what that autopilot keeps (:mod:`umca.modules.mission_readback`). A ``seq`` match alone never
 confirms anything.
 
 Commands go to the discovered autopilot's system and component, never a fixed 1/1. Telemetry
@@ -35,13 +35,13 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamResult
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.autopilot import Autopilot
 
-from agent.dialect import DIALECTS, Dialect
-from agent.errors import CommandRefused, CommandRejected, LinkError, LinkTimeout
-from modules.command_refusal import classify_refusal
-from modules.fence_status import FenceStatus
-from modules.mavlink_commands import MAV_CMD, MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, RESULT_ACCEPTED
-from modules.mission_readback import readback_mismatch
-from modules.trajectory import MissionItem
+from umca.agent.dialect import DIALECTS, Dialect
+from umca.agent.errors import CommandRefused, CommandRejected, LinkError, LinkTimeout
+from umca.modules.command_refusal import classify_refusal
+from umca.modules.fence_status import FenceStatus
+from umca.modules.mavlink_commands import MAV_CMD, MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, RESULT_ACCEPTED
+from umca.modules.mission_readback import readback_mismatch
+from umca.modules.trajectory import MissionItem
 
 log = logging.getLogger("umca.vehicle")
 

@@ -2,7 +2,7 @@
 
 The real system: a broker (mosquitto, or the embedded amqtt broker if mosquitto is missing), the
 built-in simulated vehicle (`running_sim`, PX4 then ArduPilot flavour) and the agent as its own
-process (`python -m agent.cli run --config ... --mission ...`). Per flavour:
+process (`python -m umca.agent.cli run --config ... --mission ...`). Per flavour:
 
 1. wait until the agent's retained status says airborne (above 10 m, a plan published);
 2. steady state: ~20 s wall of flying with no events; the agent's CPU (utime + stime from
@@ -49,10 +49,10 @@ sys.path.insert(0, str(ROOT))
 import aiomqtt  # noqa: E402
 import shapely  # noqa: E402
 
-from modules.scenarios import zone_across  # noqa: E402
-from sitl_scripts.broker import embedded_broker, find_mosquitto, mosquitto_broker  # noqa: E402
-from sitl_scripts.sim.harness import running_sim  # noqa: E402
-from sitl_scripts.sim.trace import read_trace  # noqa: E402
+from umca.modules.scenarios import zone_across  # noqa: E402
+from umca.sitl_scripts.broker import embedded_broker, find_mosquitto, mosquitto_broker  # noqa: E402
+from umca.sitl_scripts.sim.harness import running_sim  # noqa: E402
+from umca.sitl_scripts.sim.trace import read_trace  # noqa: E402
 
 VID = "bench1"
 PREFIX = f"umca/{VID}"
@@ -366,7 +366,7 @@ async def run_flavour(
                 agent = await asyncio.create_subprocess_exec(
                     sys.executable,
                     "-m",
-                    "agent.cli",
+                    "umca.agent.cli",
                     "run",
                     "--config",
                     str(config),

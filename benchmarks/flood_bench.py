@@ -36,12 +36,12 @@ import aiomqtt  # noqa: E402
 from agent_bench import AGENT_CONFIG, MISSION, PREFIX, VID, machine_info  # noqa: E402
 from hostile import hostile_events  # noqa: E402
 
-from agent.errors import EventError  # noqa: E402
-from agent.events import parse_event  # noqa: E402
-from modules.geodesy import LocalFrame  # noqa: E402
-from modules.mission import GeoPoint  # noqa: E402
-from sitl_scripts.broker import mosquitto_broker  # noqa: E402
-from sitl_scripts.sim.harness import running_sim  # noqa: E402
+from umca.agent.errors import EventError  # noqa: E402
+from umca.agent.events import parse_event  # noqa: E402
+from umca.modules.geodesy import LocalFrame  # noqa: E402
+from umca.modules.mission import GeoPoint  # noqa: E402
+from umca.sitl_scripts.broker import mosquitto_broker  # noqa: E402
+from umca.sitl_scripts.sim.harness import running_sim  # noqa: E402
 
 FLOODER = """
 import asyncio, sys, aiomqtt
@@ -100,7 +100,7 @@ async def run(args: argparse.Namespace) -> int:
             listener = asyncio.create_task(listen())
             with (work / "agent.log").open("w") as log:
                 agent = await asyncio.create_subprocess_exec(
-                    sys.executable, "-m", "agent.cli", "run", "--config", str(config), "--mission", str(mission),
+                    sys.executable, "-m", "umca.agent.cli", "run", "--config", str(config), "--mission", str(mission),
                     cwd=str(ROOT), stdin=asyncio.subprocess.DEVNULL, stdout=log, stderr=asyncio.subprocess.STDOUT)
             try:
                 async with asyncio.timeout(90):

@@ -37,12 +37,12 @@ sys.path.insert(0, str(HERE))
 import yaml  # noqa: E402
 from bench_common import exact_order, nearest_neighbour_order, ortools_order, tour_length  # noqa: E402
 
-from agent.planner import StageTimes  # noqa: E402
-from modules.domain import parse_domain  # noqa: E402
-from modules.path_planning import QUAD_SEGS, slack_for  # noqa: E402
-from modules.planning import plan_mission  # noqa: E402
-from modules.routing import HOME  # noqa: E402
-from modules.scenarios import KINDS, random_mission  # noqa: E402
+from umca.agent.planner import StageTimes  # noqa: E402
+from umca.modules.domain import parse_domain  # noqa: E402
+from umca.modules.path_planning import QUAD_SEGS, slack_for  # noqa: E402
+from umca.modules.planning import plan_mission  # noqa: E402
+from umca.modules.routing import HOME  # noqa: E402
+from umca.modules.scenarios import KINDS, random_mission  # noqa: E402
 
 STAGES = ("world", "decision", "task_planning", "path_planning", "trajectory", "validation")
 SHORT = {"world": "world", "decision": "DMM", "task_planning": "TPM", "path_planning": "PPM",

@@ -2,7 +2,7 @@
 
 For seeded dynamic missions (`random_mission(KINDS["dynamic"], seed)`) the vehicle is put in
 mid-flight: the first stops of its initial plan are done and it is on the next leg. Then each
-event kind is applied to the world model with `modules.perception.apply_change` and the mission
+event kind is applied to the world model with `umca.modules.perception.apply_change` and the mission
 is replanned with the agent's in-flight policy (`plan_dropping_unreachable`):
 
 - incremental: with the cached FreeSpace of the initial plan (`space=plan.space`) when the
@@ -43,13 +43,13 @@ import shapely  # noqa: E402
 import yaml  # noqa: E402
 from planning_bench import load, machine_info  # noqa: E402
 
-from agent.planner import StageTimes  # noqa: E402
-from modules.domain import parse_domain  # noqa: E402
-from modules.mission import Target  # noqa: E402
-from modules.perception import AddTarget, AddZone, SetPriorities, World, apply_change  # noqa: E402
-from modules.planning import PlanningFailure, VehicleSituation, plan_dropping_unreachable, plan_mission  # noqa: E402
-from modules.routing import world_of  # noqa: E402
-from modules.scenarios import KINDS, random_mission, zone_across  # noqa: E402
+from umca.agent.planner import StageTimes  # noqa: E402
+from umca.modules.domain import parse_domain  # noqa: E402
+from umca.modules.mission import Target  # noqa: E402
+from umca.modules.perception import AddTarget, AddZone, SetPriorities, World, apply_change  # noqa: E402
+from umca.modules.planning import PlanningFailure, VehicleSituation, plan_dropping_unreachable, plan_mission  # noqa: E402
+from umca.modules.routing import world_of  # noqa: E402
+from umca.modules.scenarios import KINDS, random_mission, zone_across  # noqa: E402
 
 KINDS_ORDER = ("new target", "no-fly zone", "priority")
 DONE_STOPS = 2  # the vehicle has passed this many stops of its initial plan

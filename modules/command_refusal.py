@@ -23,7 +23,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from modules.mavlink_commands import (
+from umca.modules.mavlink_commands import (
     RESULT_FAILED,
     RESULT_NAMES,
     RESULT_TEMPORARILY_REJECTED,

@@ -16,8 +16,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from modules.domain import Domain, TaskDef
-from modules.mission import MissionSpec, Target
+from umca.modules.domain import Domain, TaskDef
+from umca.modules.mission import MissionSpec, Target
 
 MAX_DEPTH = 12
 

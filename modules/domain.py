@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from modules.mavlink_commands import MAV_CMD
+from umca.modules.mavlink_commands import MAV_CMD
 
 KNOWN_REQUIREMENTS = frozenset({
     "reachable", "home_reachable", "has_camera", "has_gripper", "has_drop_servo",

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from modules.situation import BATTERY_RESERVE
+from umca.modules.situation import BATTERY_RESERVE
 
 
 @dataclass(frozen=True, slots=True)

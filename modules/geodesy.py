@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymap3d
 
-from modules.mission import GeoPoint, Point
+from umca.modules.mission import GeoPoint, Point
 
 EARTH_RADIUS_M = 6_371_000.0  # only seeds the height estimate; the correction makes it exact
 

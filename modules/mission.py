@@ -2,7 +2,7 @@
 
 Local geometry is planar ENU metres about the mission origin (``x`` east, ``y`` north).
 Geodetic coordinates appear only in :class:`GeoPoint` (the origin) and are converted at the
-boundaries (:mod:`modules.geodesy`).
+boundaries (:mod:`umca.modules.geodesy`).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from modules.mavlink_commands import (
+from umca.modules.mavlink_commands import (
     COMMAND_NAMES,
     FRAME_GLOBAL,
     FRAME_GLOBAL_INT,

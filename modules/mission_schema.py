@@ -14,8 +14,8 @@ from typing import Any
 
 import shapely
 
-from modules.geodesy import LocalFrame
-from modules.limits import (
+from umca.modules.geodesy import LocalFrame
+from umca.modules.limits import (
     MAX_ID_CHARS,
     MAX_NAME_CHARS,
     MAX_POLYGON_VERTICES,
@@ -24,7 +24,7 @@ from modules.limits import (
     one_line,
     shown,
 )
-from modules.mission import (
+from umca.modules.mission import (
     Finish,
     GeoPoint,
     MissionSpec,

@@ -26,7 +26,7 @@ import shapely
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from modules.mission import Point, Polygon
+from umca.modules.mission import Point, Polygon
 
 QUAD_SEGS = 2  # arc segments per quarter circle of the inflated corners
 

@@ -12,8 +12,8 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
-from modules.mission import MissionSpec, NoFlyZone, Target
-from modules.mission_schema import MissionError, check_consistency
+from umca.modules.mission import MissionSpec, NoFlyZone, Target
+from umca.modules.mission_schema import MissionError, check_consistency
 
 
 class TargetState(enum.StrEnum):

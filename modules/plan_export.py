@@ -12,16 +12,16 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from modules.geodesy import LocalFrame
-from modules.mavlink_commands import (
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mavlink_commands import (
     AUTOPILOT_PX4,
     COMMAND_NAMES,
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
     TYPE_QUADROTOR,
 )
-from modules.planning import Plan
-from modules.trajectory import MissionItem
+from umca.modules.planning import Plan
+from umca.modules.trajectory import MissionItem
 
 # QGroundControl writes the float frames in .plan files (it converts to *_INT on upload).
 _QGC_FRAME = {FRAME_GLOBAL_RELATIVE_ALT_INT: 3, FRAME_GLOBAL_INT: 0}

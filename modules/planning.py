@@ -14,14 +14,14 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 
-from modules.decision import DecisionContext, GoalTree, build_goal_tree
-from modules.domain import Domain
-from modules.mission import Finish, MissionSpec, Point
-from modules.path_planning import FreeSpace
-from modules.routing import Reachability, Route, RoutingError, plan_route, reachability, world_of
-from modules.task_planning import TaskPlan, plan_tasks
-from modules.trajectory import FlightPlan, generate_items
-from modules.validation import validate_items
+from umca.modules.decision import DecisionContext, GoalTree, build_goal_tree
+from umca.modules.domain import Domain
+from umca.modules.mission import Finish, MissionSpec, Point
+from umca.modules.path_planning import FreeSpace
+from umca.modules.routing import Reachability, Route, RoutingError, plan_route, reachability, world_of
+from umca.modules.task_planning import TaskPlan, plan_tasks
+from umca.modules.trajectory import FlightPlan, generate_items
+from umca.modules.validation import validate_items
 
 StageTimer = Callable[[str], AbstractContextManager[object]]
 

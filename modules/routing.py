@@ -2,8 +2,8 @@
 
 Phase 1 (the paper: "sort task locations by distance") is done exactly: the visiting order that
 minimises the obstacle-aware route length under the task plan's precedence constraints
-(:mod:`modules.ordering`). Phase 2 (the paper's "corner optimisation") is the shortest path
-around the inflated keep-outs for each leg (:mod:`modules.path_planning`).
+(:mod:`umca.modules.ordering`). Phase 2 (the paper's "corner optimisation") is the shortest path
+around the inflated keep-outs for each leg (:mod:`umca.modules.path_planning`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from modules.mission import MissionSpec, NoFlyZone, Obstacle, Point
-from modules.ordering import order_stops
-from modules.path_planning import FreeSpace, Keepout, StopGraph, build_free_space, connect_stops, why_unreachable
+from umca.modules.mission import MissionSpec, NoFlyZone, Obstacle, Point
+from umca.modules.ordering import order_stops
+from umca.modules.path_planning import FreeSpace, Keepout, StopGraph, build_free_space, connect_stops, why_unreachable
 
 CORNER_ALLOWANCE_M = 0.5
 """Added to the safety margin for routing: a vehicle may turn up to this early at a corner."""

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 
-from modules.mission import Finish, GeoPoint, MissionSpec, NoFlyZone, Obstacle, Target, Waypoint
+from umca.modules.mission import Finish, GeoPoint, MissionSpec, NoFlyZone, Obstacle, Target, Waypoint
 
 DEFAULT_ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)  # PX4 SITL's default home
 TASKS = ("photo", "video", "inspect", "drop")

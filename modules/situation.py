@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import shapely
 
-from modules.mission import MissionSpec, Point
+from umca.modules.mission import MissionSpec, Point
 
 DEVIATION_LIMIT_M = 25.0
 BATTERY_RESERVE = 0.15  # fraction of the pack kept for contingencies

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from modules.mission import Point
+from umca.modules.mission import Point
 
 POSITION_STALE_S = 3.0
 BATTERY_STALE_S = 10.0

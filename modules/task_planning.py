@@ -15,10 +15,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from modules.decision import GoalNode, GoalTree
-from modules.domain import CommandTemplate, Domain
-from modules.mission import MissionSpec
-from modules.mission_schema import precedence
+from umca.modules.decision import GoalNode, GoalTree
+from umca.modules.domain import CommandTemplate, Domain
+from umca.modules.mission import MissionSpec
+from umca.modules.mission_schema import precedence
 
 
 class TaskPlanningError(ValueError):

@@ -14,9 +14,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from modules.mavlink_commands import NAV_LAND, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT
-from modules.situation import Finding, Situation
-from modules.trajectory import MissionItem
+from umca.modules.mavlink_commands import NAV_LAND, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT
+from umca.modules.situation import Finding, Situation
+from umca.modules.trajectory import MissionItem
 
 STALL_FACTOR = 3.0
 STALL_MARGIN_S = 30.0

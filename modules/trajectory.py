@@ -12,8 +12,8 @@ import enum
 import math
 from dataclasses import dataclass, replace
 
-from modules.geodesy import LocalFrame
-from modules.mavlink_commands import (
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mavlink_commands import (
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
     FRAME_MISSION,
@@ -23,9 +23,9 @@ from modules.mavlink_commands import (
     NAVIGATION,
     POSITIONAL,
 )
-from modules.mission import MissionSpec, Point
-from modules.routing import HOME, Route
-from modules.task_planning import Command, TaskPlan
+from umca.modules.mission import MissionSpec, Point
+from umca.modules.routing import HOME, Route
+from umca.modules.task_planning import Command, TaskPlan
 
 CLIMB_RATE_M_S = 2.5
 DESCENT_RATE_M_S = 1.5

@@ -16,7 +16,7 @@ import numpy as np
 import pymap3d
 import shapely
 
-from modules.mavlink_commands import (
+from umca.modules.mavlink_commands import (
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
     FRAME_MISSION,
@@ -25,8 +25,8 @@ from modules.mavlink_commands import (
     NAVIGATION,
     POSITIONAL,
 )
-from modules.mission import MissionSpec, Point
-from modules.trajectory import ItemRole, MissionItem
+from umca.modules.mission import MissionSpec, Point
+from umca.modules.trajectory import ItemRole, MissionItem
 
 GEO_ROUNDING_M = 0.02  # 1e-7 deg of latitude is 1.1 cm: positions may move this much on the wire
 

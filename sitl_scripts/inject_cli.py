@@ -21,8 +21,8 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from agent.errors import EventError
-from agent.events import EVENT_TYPES, PAYLOAD_VERSION, Topics, validate_event
+from umca.agent.errors import EventError
+from umca.agent.events import EVENT_TYPES, PAYLOAD_VERSION, Topics, validate_event
 
 # --type -> (argument dest, event field, how to read it) for the types that carry a body
 _BODIES: dict[str, tuple[str, str, str]] = {

@@ -117,6 +117,11 @@ def run(args: argparse.Namespace) -> int:
         from .external import launch
 
         return launch(args)
+    import importlib.util
+    if importlib.util.find_spec("pymavlink") is None:
+        print("umca sim: the simulated vehicle needs the demo extra: pip install 'umca[demo]' (missing: pymavlink)",
+              file=sys.stderr)
+        return 2
     try:
         config = _config(args)
     except ValueError as exc:  # WorldError is a ValueError

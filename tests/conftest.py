@@ -6,7 +6,7 @@ from collections.abc import AsyncIterator
 
 import pytest
 
-from sitl_scripts.broker import MosquittoBroker
+from umca.sitl_scripts.broker import MosquittoBroker
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ COMPLEX = REPO / "config" / "missions" / "complex.yaml"
 
 
 def umca(*args: str, cwd: Path | None = None, timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "agent.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "umca.agent.cli", *args], capture_output=True, text=True,
                           cwd=cwd or REPO, timeout=timeout)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import common as m
 
-from modules import mavlink_commands as mc
+from umca.modules import mavlink_commands as mc
 
 
 @pytest.mark.parametrize("name", sorted(mc.MAV_CMD))

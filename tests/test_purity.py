@@ -31,7 +31,7 @@ def impurities(source: str) -> list[str]:
         else:
             continue
         for name in names:
-            if name.split(".")[0] in FORBIDDEN:
+            if name.removeprefix("umca.").split(".")[0] in FORBIDDEN:
                 found.append(f"line {node.lineno}: imports {name}")
     return found
 
@@ -49,7 +49,7 @@ def test_module_is_pure(path: Path) -> None:
 
 @pytest.mark.parametrize("snippet", [
     "import time", "import os.path", "from datetime import datetime", "import random",
-    "from pymavlink import mavutil", "import asyncio", "from agent.cli import main",
+    "from pymavlink import mavutil", "import asyncio", "from agent.cli import main", "from umca.agent.cli import main",
     "from pathlib import Path", "import socket", "import aiomqtt", "import mavsdk",
     "x = open('f').read()", "def f(p):\n    return p.read_text()",
 ])

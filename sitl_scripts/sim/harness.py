@@ -20,7 +20,6 @@ from pathlib import Path
 
 from .trace import read_trace
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 def free_udp_port() -> int:
@@ -69,7 +68,7 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
                       startup_timeout: float = 10.0, loss_pct: float = 0.0,
                       latency_ms: float = 0.0, link_drops: Sequence[tuple[float, float]] = (),
                       ) -> AsyncIterator[SimHandle]:
-    """Run ``python -m sitl_scripts.sim_cli`` until the block exits, then SIGTERM it.
+    """Run ``python -m umca.sitl_scripts.sim_cli`` until the block exits, then SIGTERM it.
 
     Ports default to free ones (never 14540/14550) so tests can run in parallel. ``extra_args``
     are more ``umca sim`` options, e.g. ``("--wind", "5,270", "--ekf-delay", "0.5")``.
@@ -78,17 +77,17 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
     """
     api_port = api_port or free_udp_port()
     gcs_port = gcs_port or free_udp_port()
-    args = [sys.executable, "-m", "sitl_scripts.sim_cli", "--flavour", flavour,
+    args = [sys.executable, "-m", "umca.sitl_scripts.sim_cli", "--flavour", flavour,
             "--speedup", str(speedup), "--api-port", str(api_port), "--gcs-port", str(gcs_port),
             "--seed", str(seed), "--loss", str(loss_pct), "--latency", str(latency_ms),
             *(arg for at, seconds in link_drops for arg in ("--link-drop", f"{at}:{seconds}")),
             *extra_args]
-    trace_path = Path(trace) if trace is not None else None
+    # Absolute: the simulator runs in the caller's working directory, but say exactly where.
+    trace_path = Path(trace).resolve() if trace is not None else None
     if trace_path is not None:
         args += ["--trace", str(trace_path)]
     proc = await asyncio.create_subprocess_exec(
-        *args, cwd=str(REPO_ROOT), stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE)
+        *args, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     try:
         assert proc.stdout is not None
         line = await asyncio.wait_for(proc.stdout.readline(), startup_timeout)
@@ -114,7 +113,7 @@ async def running_external(autopilot: str, *, speedup: float = 5.0, instance: in
     """
     api_port = api_port or free_udp_port()
     gcs_port = gcs_port or free_udp_port()
-    args = [sys.executable, "-m", "sitl_scripts.sim_cli", "--external", autopilot,
+    args = [sys.executable, "-m", "umca.sitl_scripts.sim_cli", "--external", autopilot,
             "--speedup", f"{speedup:g}", "--api-port", str(api_port), "--gcs-port", str(gcs_port),
             "--instance", str(instance)]
     if home:
@@ -123,7 +122,7 @@ async def running_external(autopilot: str, *, speedup: float = 5.0, instance: in
         args += ["--workdir", str(workdir)]
     sink = open(log, "ab") if log is not None else open(os.devnull, "wb")  # noqa: SIM115
     proc = await asyncio.create_subprocess_exec(
-        *args, cwd=str(REPO_ROOT), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        *args, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     assert proc.stdout is not None and proc.stderr is not None
 
     async def drain(stream: asyncio.StreamReader) -> None:

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from agent.config import AgentConfig, apply_overrides, config_from_mapping, load_config
-from agent.errors import ConfigError
+from umca.agent.config import AgentConfig, apply_overrides, config_from_mapping, load_config
+from umca.agent.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -124,8 +124,8 @@ def test_overrides() -> None:
 def test_tls_context_from_config() -> None:
     import ssl
 
-    from agent.config import TlsConfig
-    from agent.mqtt import tls_context
+    from umca.agent.config import TlsConfig
+    from umca.agent.mqtt import tls_context
 
     assert tls_context(TlsConfig()) is None
     verified = tls_context(TlsConfig(enabled=True))

@@ -8,8 +8,8 @@ from typing import Any
 
 import pytest
 
-from agent.errors import EventError
-from agent.events import (
+from umca.agent.errors import EventError
+from umca.agent.events import (
     AddNoFlyZone,
     AddTarget,
     Pause,
@@ -28,8 +28,8 @@ from agent.events import (
     status_payload,
     validate_event,
 )
-from modules.geodesy import LocalFrame
-from modules.mission import GeoPoint
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mission import GeoPoint
 
 REPO = Path(__file__).resolve().parents[2]
 EXAMPLES = sorted((REPO / "config" / "events").glob("*.json"))

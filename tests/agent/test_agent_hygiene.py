@@ -6,10 +6,10 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
-from agent.app import SUPERVISION_PERIOD_S, SUPERVISION_ROUND_LIMIT_S, Agent
-from agent.config import AgentConfig, AgentSettings
-from agent.mission_io import load_domain, load_mission
-from modules.perception import World
+from umca.agent.app import SUPERVISION_PERIOD_S, SUPERVISION_ROUND_LIMIT_S, Agent
+from umca.agent.config import AgentConfig, AgentSettings
+from umca.agent.mission_io import load_domain, load_mission
+from umca.modules.perception import World
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -8,9 +8,9 @@ import json
 import aiomqtt
 import pytest
 
-from agent.config import MqttConfig
-from agent.mqtt import MqttLink
-from sitl_scripts.broker import embedded_broker
+from umca.agent.config import MqttConfig
+from umca.agent.mqtt import MqttLink
+from umca.sitl_scripts.broker import embedded_broker
 
 pytestmark = pytest.mark.timeout(30)
 

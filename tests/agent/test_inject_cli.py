@@ -12,9 +12,9 @@ from pathlib import Path
 import aiomqtt
 import pytest
 
-from agent.errors import EventError
-from agent.events import RemoveTarget, error_payload, parse_event, reply_payload
-from sitl_scripts.broker import free_port
+from umca.agent.errors import EventError
+from umca.agent.events import RemoveTarget, error_payload, parse_event, reply_payload
+from umca.sitl_scripts.broker import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(60)
@@ -58,7 +58,7 @@ async def responder(host: str, port: int) -> AsyncIterator[list[dict[str, object
 
 async def inject(port: int, *args: str) -> tuple[int, str, str]:
     process = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "agent", "inject", "--mqtt-host", "127.0.0.1",
+        sys.executable, "-m", "umca.agent", "inject", "--mqtt-host", "127.0.0.1",
         "--mqtt-port", str(port), "--vehicle-id", "uav1", *args, cwd=REPO,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     out, err = await process.communicate()

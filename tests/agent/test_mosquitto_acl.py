@@ -12,9 +12,9 @@ from pathlib import Path
 import aiomqtt
 import pytest
 
-from agent.config import MqttConfig
-from agent.mqtt import MqttLink
-from sitl_scripts.broker import MosquittoBroker
+from umca.agent.config import MqttConfig
+from umca.agent.mqtt import MqttLink
+from umca.sitl_scripts.broker import MosquittoBroker
 
 REPO = Path(__file__).resolve().parents[2]
 ACL = REPO / "systemd" / "mosquitto-umca.acl"

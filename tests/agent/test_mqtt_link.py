@@ -14,10 +14,10 @@ from pathlib import Path
 import aiomqtt
 import pytest
 
-from agent.config import MqttConfig
-from agent.events import reply_payload, status_payload
-from agent.mqtt import MqttLink
-from sitl_scripts.broker import MosquittoBroker, free_port
+from umca.agent.config import MqttConfig
+from umca.agent.events import reply_payload, status_payload
+from umca.agent.mqtt import MqttLink
+from umca.sitl_scripts.broker import MosquittoBroker, free_port
 
 REPO = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(60)
@@ -105,8 +105,8 @@ async def test_cancellation_propagates_and_still_says_offline(mqtt_broker: tuple
 
 KILLED_AGENT = textwrap.dedent("""
     import asyncio, sys
-    from agent.config import MqttConfig
-    from agent.mqtt import MqttLink
+    from umca.agent.config import MqttConfig
+    from umca.agent.mqtt import MqttLink
 
     async def main():
         config = MqttConfig(host="127.0.0.1", port=int(sys.argv[1]), client_id="umca-uav1",

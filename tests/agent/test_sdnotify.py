@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from agent.sdnotify import Notifier
+from umca.agent.sdnotify import Notifier
 
 
 def listener(address: str) -> socket.socket:

@@ -17,8 +17,8 @@ from collections.abc import AsyncIterator
 import pytest
 from mavsdk.plugins.telemetry import Battery
 
-from agent.errors import CommandRefused
-from agent.vehicle import (
+from umca.agent.errors import CommandRefused
+from umca.agent.vehicle import (
     REQUESTED_STREAMS,
     HeartbeatWatch,
     PositionSample,
@@ -29,8 +29,8 @@ from agent.vehicle import (
     battery_sample,
     total_matches,
 )
-from modules.trajectory import MissionItem
-from sitl_scripts.sim.harness import running_sim
+from umca.modules.trajectory import MissionItem
+from umca.sitl_scripts.sim.harness import running_sim
 
 # --- small parts ------------------------------------------------------------------------------
 

@@ -7,7 +7,7 @@
     trace = f.trace            # the vehicle's ground truth, complete once the block has exited
     f.statuses, f.plans, f.replies, f.errors   # everything the agent published
 
-The agent runs as ``python -m agent.cli run ...`` with its stdout/stderr in ``agent.log`` in the
+The agent runs as ``python -m umca.agent.cli run ...`` with its stdout/stderr in ``agent.log`` in the
 test's directory; ``f.log_tail()`` gives its end (the e2e conftest prints it when a test fails).
 The observer is a plain aiomqtt client on ``umca/uav1/#`` that reconnects by itself, so it
 survives a broker restart. Nothing here is mocked.
@@ -33,11 +33,11 @@ import aiomqtt
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 
-from modules.geodesy import LocalFrame
-from modules.mission import GeoPoint
-from sitl_scripts.broker import MosquittoBroker
-from sitl_scripts.sim.harness import REPO_ROOT, SimHandle, running_sim
-from sitl_scripts.sim.trace import read_trace
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mission import GeoPoint
+from umca.sitl_scripts.broker import MosquittoBroker
+from umca.sitl_scripts.sim.harness import SimHandle, running_sim
+from umca.sitl_scripts.sim.trace import read_trace
 
 VID = "uav1"
 PREFIX = f"umca/{VID}"
@@ -240,7 +240,7 @@ class Flight:
     # agent process ------------------------------------------------------------------------------
 
     async def start_agent(self, *, with_mission: bool = True) -> None:
-        args = [sys.executable, "-m", "agent.cli", "run", "--config", str(self.config_file),
+        args = [sys.executable, "-m", "umca.agent.cli", "run", "--config", str(self.config_file),
                 "--vehicle-url", self.sim.connection_url, "--vehicle-id", VID,
                 "--mqtt-host", self.broker.host, "--mqtt-port", str(self.broker.port),
                 "--state-dir", str(self.state_dir)]
@@ -250,7 +250,8 @@ class Flight:
             log.write(f"===== e2e: starting agent: {' '.join(args[1:])}\n")
             log.flush()
             self.agent = await asyncio.create_subprocess_exec(
-                *args, cwd=str(REPO_ROOT), stdin=asyncio.subprocess.DEVNULL, stdout=log,
+                # In the flight's own directory: the agent must not depend on the checkout.
+                *args, cwd=str(self.directory), stdin=asyncio.subprocess.DEVNULL, stdout=log,
                 stderr=asyncio.subprocess.STDOUT)
 
     async def stop_agent(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:

@@ -22,8 +22,8 @@ import uuid
 import pytest
 from hostile import hostile_events
 
-from agent.errors import EventError
-from agent.events import parse_event, peek_envelope
+from umca.agent.errors import EventError
+from umca.agent.events import parse_event, peek_envelope
 
 from .checks import HOME, assert_completed_at_home, assert_no_breach
 from .harness import FRAME, PREFIX, Flight, flight, of

@@ -12,8 +12,8 @@ from __future__ import annotations
 import pytest
 from shapely.geometry import LineString, Polygon, box
 
-from modules.mission_schema import parse_mission
-from modules.scenarios import zone_across
+from umca.modules.mission_schema import parse_mission
+from umca.modules.scenarios import zone_across
 
 from .checks import assert_completed_at_home
 from .harness import done, flight, track_points_inside

@@ -15,10 +15,10 @@ from hostile import NAMED_EVENT_CASES, event_examples, hostile_events
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.errors import EventError
-from agent.events import EVENT_TYPES, Event, parse_event, peek_envelope, validate_event
-from modules.geodesy import LocalFrame
-from modules.mission import GeoPoint
+from umca.agent.errors import EventError
+from umca.agent.events import EVENT_TYPES, Event, parse_event, peek_envelope, validate_event
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mission import GeoPoint
 
 FRAME = LocalFrame(GeoPoint(47.397742, 8.545594, 488.0))
 MAX = 65536

@@ -13,10 +13,10 @@ from hostile import hostile_mission_texts, hostile_missions, mission_examples
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.mission_io import load_mission
-from modules.geodesy import LocalFrame
-from modules.mission import GeoPoint, MissionSpec
-from modules.mission_schema import MissionError, parse_mission, zones_from_geojson
+from umca.agent.mission_io import load_mission
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mission import GeoPoint, MissionSpec
+from umca.modules.mission_schema import MissionError, parse_mission, zones_from_geojson
 
 FRAME = LocalFrame(GeoPoint(47.397742, 8.545594, 488.0))
 
@@ -99,7 +99,7 @@ def test_umca_plan_answers_hostile_files_with_one_line(tmp_path: Path) -> None:
         suffix, text = texts[name]
         path = tmp_path / f"{name}{suffix}"
         path.write_text(text, encoding="utf-8", errors="surrogatepass")
-        run = subprocess.run([sys.executable, "-m", "agent", "plan", str(path), "--out", str(tmp_path / "out"),
+        run = subprocess.run([sys.executable, "-m", "umca.agent", "plan", str(path), "--out", str(tmp_path / "out"),
                               "--no-images"], capture_output=True, text=True, timeout=60)
         assert run.returncode == 2, (name, run.stderr)
         assert "Traceback" not in run.stderr, (name, run.stderr[-2000:])

@@ -8,9 +8,9 @@ from typing import Any
 
 import yaml
 
-from modules.domain import Domain, parse_domain
-from modules.mission import MissionSpec
-from modules.mission_schema import parse_mission
+from umca.modules.domain import Domain, parse_domain
+from umca.modules.mission import MissionSpec
+from umca.modules.mission_schema import parse_mission
 
 CONFIG = Path(__file__).resolve().parents[2] / "config"
 ORIGIN = {"lat": 47.397742, "lon": 8.545594, "alt": 488.0}

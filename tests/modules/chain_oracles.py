@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from modules.mission import MissionSpec
+from umca.modules.mission import MissionSpec
 
 
 def brute_force(dist: np.ndarray, start: int, visits: Sequence[int], end: int | None,

@@ -3,7 +3,7 @@ from __future__ import annotations
 import pytest
 from chain_helpers import load_domain
 
-from modules.domain import Domain
+from umca.modules.domain import Domain
 
 
 @pytest.fixture(scope="session")

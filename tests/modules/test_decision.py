@@ -7,10 +7,10 @@ import json
 import pytest
 from chain_helpers import example, spec_of, square
 
-from modules.decision import MAX_DEPTH, DecisionContext, NodeState, build_goal_tree
-from modules.domain import parse_domain
-from modules.mission_schema import parse_mission
-from modules.planning import PlanningFailure, plan_mission
+from umca.modules.decision import MAX_DEPTH, DecisionContext, NodeState, build_goal_tree
+from umca.modules.domain import parse_domain
+from umca.modules.mission_schema import parse_mission
+from umca.modules.planning import PlanningFailure, plan_mission
 
 # A C-shaped zone around (0, 100) whose 4 m gap is closed by the 5 m safety margin.
 C_ZONE = [[-30, 70], [30, 70], [30, 130], [2, 130], [2, 120], [20, 120], [20, 80],

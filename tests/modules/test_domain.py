@@ -8,8 +8,8 @@ from typing import Any
 import pytest
 from chain_helpers import domain_data
 
-from modules.domain import DomainError, parse_domain
-from modules.mavlink_commands import MAV_CMD
+from umca.modules.domain import DomainError, parse_domain
+from umca.modules.mavlink_commands import MAV_CMD
 
 
 def test_the_domain_file_parses(domain) -> None:

@@ -7,9 +7,9 @@ import math
 import pytest
 import shapely
 
-from modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, Waypoint
-from modules.planning import VehicleSituation, plan_mission
-from modules.validation import leg_clearances
+from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, Waypoint
+from umca.modules.planning import VehicleSituation, plan_mission
+from umca.modules.validation import leg_clearances
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 ZONE = NoFlyZone("Z1", ((100.0, -50.0), (200.0, -50.0), (200.0, 50.0), (100.0, 50.0)))

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 from chain_helpers import ORIGIN
 
-from modules.feasibility import EnergyBudget, infeasibility
-from modules.mission_schema import MissionError, parse_mission
-from modules.state_estimation import LINK_STALE_S, SETTLE_S, Freshness
+from umca.modules.feasibility import EnergyBudget, infeasibility
+from umca.modules.mission_schema import MissionError, parse_mission
+from umca.modules.state_estimation import LINK_STALE_S, SETTLE_S, Freshness
 
 FULL = EnergyBudget(battery_fraction=1.0, drain_per_s=0.0, endurance_s=1500.0)
 

@@ -7,7 +7,7 @@ import math
 
 import pytest
 
-from modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, readback_mismatch
+from umca.modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, readback_mismatch
 
 
 @dataclasses.dataclass(frozen=True)

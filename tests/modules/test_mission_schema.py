@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 from chain_helpers import ORIGIN, example, mission_data, spec_of, square
 
-from modules.geodesy import LocalFrame
-from modules.mission import Finish, GeoPoint, TaskKind
-from modules.mission_schema import MissionError, mission_to_dict, parse_mission, precedence, zones_from_geojson
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mission import Finish, GeoPoint, TaskKind
+from umca.modules.mission_schema import MissionError, mission_to_dict, parse_mission, precedence, zones_from_geojson
 
 FRAME = LocalFrame(GeoPoint(ORIGIN["lat"], ORIGIN["lon"], ORIGIN["alt"]))
 W = [{"id": "W1", "at": [100, 0]}, {"id": "W2", "at": [100, 100]}]

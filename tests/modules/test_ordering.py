@@ -8,7 +8,7 @@ from chain_oracles import brute_force, tour_length
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from modules.ordering import OrderingInfeasible, order_stops
+from umca.modules.ordering import OrderingInfeasible, order_stops
 
 
 @st.composite

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from modules.path_planning import Keepout, build_free_space, connect_stops, why_unreachable
+from umca.modules.path_planning import Keepout, build_free_space, connect_stops, why_unreachable
 
 MARGIN = 5.0
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from modules.pilot_authority import HOLD, LAND, MISSION, RETURN, Authority, Control
+from umca.modules.pilot_authority import HOLD, LAND, MISSION, RETURN, Authority, Control
 
 FLYING = {"in_air": True, "taking_off": False, "finishing": False}
 

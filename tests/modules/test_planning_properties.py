@@ -18,9 +18,9 @@ from chain_oracles import brute_force, order_violations
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from modules.mission import Finish, NoFlyZone
-from modules.planning import PlanningFailure, VehicleSituation, plan_dropping_unreachable, plan_mission
-from modules.scenarios import KINDS, random_mission, zone_across
+from umca.modules.mission import Finish, NoFlyZone
+from umca.modules.planning import PlanningFailure, VehicleSituation, plan_dropping_unreachable, plan_mission
+from umca.modules.scenarios import KINDS, random_mission, zone_across
 
 DOMAIN = load_domain()
 TASK_COMMANDS = {"photo": {2000}, "video": {2500, 19, 2501}, "inspect": {195, 19, 197}, "drop": {211, 183}}

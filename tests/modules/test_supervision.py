@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from modules.mission import GeoPoint, MissionSpec, NoFlyZone, Obstacle, Target, Waypoint
-from modules.mission_schema import MissionError
-from modules.perception import (
+from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Obstacle, Target, Waypoint
+from umca.modules.mission_schema import MissionError
+from umca.modules.perception import (
     AddTarget,
     AddZone,
     RemoveTarget,
@@ -21,10 +21,10 @@ from modules.perception import (
     World,
     apply_change,
 )
-from modules.situation import Finding, assess
-from modules.state_estimation import StateEstimator
-from modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
-from modules.trajectory import ItemRole, MissionItem
+from umca.modules.situation import Finding, assess
+from umca.modules.state_estimation import StateEstimator
+from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
+from umca.modules.trajectory import ItemRole, MissionItem
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 

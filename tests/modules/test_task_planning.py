@@ -7,10 +7,10 @@ import math
 import pytest
 from chain_helpers import example, spec_of
 
-from modules.decision import DecisionContext, build_goal_tree
-from modules.mavlink_commands import MAV_CMD
-from modules.mission_schema import parse_mission, precedence
-from modules.task_planning import TaskPlanningError, plan_tasks
+from umca.modules.decision import DecisionContext, build_goal_tree
+from umca.modules.mavlink_commands import MAV_CMD
+from umca.modules.mission_schema import parse_mission, precedence
+from umca.modules.task_planning import TaskPlanningError, plan_tasks
 
 TARGETS = [
     {"id": "T1", "at": [0, 100], "task": "photo", "priority": 1},

@@ -10,10 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as m
 
-from modules.geodesy import LocalFrame
-from modules.mission import GeoPoint
-from modules.planning import VehicleSituation, plan_mission
-from modules.trajectory import CORNER_ACCEPTANCE_M
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mission import GeoPoint
+from umca.modules.planning import VehicleSituation, plan_mission
+from umca.modules.trajectory import CORNER_ACCEPTANCE_M
 
 TARGETS = [
     {"id": "T1", "at": [0, 100], "task": "photo"},

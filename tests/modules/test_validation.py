@@ -7,10 +7,10 @@ import math
 import pytest
 from chain_helpers import spec_of, square
 
-from modules.geodesy import LocalFrame
-from modules.mavlink_commands import FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, MAV_CMD
-from modules.trajectory import ItemRole, MissionItem, renumber
-from modules.validation import ValidationError, flown_legs, leg_clearances, validate_items
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mavlink_commands import FRAME_GLOBAL_RELATIVE_ALT_INT, FRAME_MISSION, MAV_CMD
+from umca.modules.trajectory import ItemRole, MissionItem, renumber
+from umca.modules.validation import ValidationError, flown_legs, leg_clearances, validate_items
 
 OBSTACLE = {"id": "O1", "polygon": square(50, 0, 10)}  # between home and W1 (100, 0)
 SPEC = spec_of(obstacles=[OBSTACLE], targets=[{"id": "T1", "at": [0, 100], "task": "photo"}])

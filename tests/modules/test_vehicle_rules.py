@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from modules.command_refusal import ARDUPILOT_PASSING, PX4_PASSING, classify_refusal
-from modules.fence_status import (
+from umca.modules.command_refusal import ARDUPILOT_PASSING, PX4_PASSING, classify_refusal
+from umca.modules.fence_status import (
     ardupilot_fence_enable,
     ardupilot_fence_status,
     px4_fence_enable,

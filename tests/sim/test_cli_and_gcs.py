@@ -13,13 +13,15 @@ from pathlib import Path
 
 import pytest
 
-from sitl_scripts.sim.harness import REPO_ROOT, free_udp_port, running_sim
+from umca.sitl_scripts.sim.harness import free_udp_port, running_sim
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 from .gcs_util import GCS
 from .test_pymavlink_protocol import route
 
 pytestmark = pytest.mark.timeout(60)
-SIM = [sys.executable, "-m", "sitl_scripts.sim_cli"]
+SIM = [sys.executable, "-m", "umca.sitl_scripts.sim_cli"]
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -53,7 +55,7 @@ def test_external_sitl_not_installed_is_a_clear_error():
 
 
 def test_umca_cli_dispatches_sim():
-    done = subprocess.run([sys.executable, "-m", "agent.cli", "sim", "--help"], cwd=REPO_ROOT,
+    done = subprocess.run([sys.executable, "-m", "umca.agent.cli", "sim", "--help"], cwd=REPO_ROOT,
                           capture_output=True, text=True, timeout=30)
     assert done.returncode == 0 and "--flavour" in done.stdout and "--world" in done.stdout
 

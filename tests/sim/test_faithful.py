@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from sitl_scripts.sim.harness import running_sim
+from umca.sitl_scripts.sim.harness import running_sim
 
 from .gcs_util import GCS
 from .test_pymavlink_protocol import fly, route, take_off_when_allowed

@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from sitl_scripts.sim.harness import running_sim
+from umca.sitl_scripts.sim.harness import running_sim
 
 from .mavsdk_util import HOME, connect, item, ten_item_mission
 

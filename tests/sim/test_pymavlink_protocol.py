@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from sitl_scripts.sim.harness import running_sim
+from umca.sitl_scripts.sim.harness import running_sim
 
 from .gcs_util import GCS, key
 

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sitl_scripts.sim import missions as M
-from sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
-from sitl_scripts.sim.flavour import (
+from umca.sitl_scripts.sim import missions as M
+from umca.sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
+from umca.sitl_scripts.sim.flavour import (
     ACCEPTED,
     FAILED,
     INT32,
@@ -22,11 +22,11 @@ from sitl_scripts.sim.flavour import (
     PX4Flavour,
     make_flavour,
 )
-from sitl_scripts.sim.faults import DOWN, UP, LinkFaults
-from sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
-from sitl_scripts.sim.trace import Trace, read_trace
-from sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Vehicle
-from sitl_scripts.sim.world import WorldError, load_world, parse_world
+from umca.sitl_scripts.sim.faults import DOWN, UP, LinkFaults
+from umca.sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
+from umca.sitl_scripts.sim.trace import Trace, read_trace
+from umca.sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Vehicle
+from umca.sitl_scripts.sim.world import WorldError, load_world, parse_world
 
 HOME = (47.397742, 8.545594, 488.0)
 

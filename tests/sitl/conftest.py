@@ -17,7 +17,7 @@ from collections.abc import AsyncIterator, Iterator
 
 import pytest
 
-from sitl_scripts.sim.harness import SimHandle, running_external
+from umca.sitl_scripts.sim.harness import SimHandle, running_external
 from e2e.conftest import flights, pytest_runtest_makereport  # noqa: F401  (logs on failure)
 from e2e.harness import FRAME, ORIGIN
 

@@ -21,7 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from modules.geodesy import LocalFrame  # noqa: E402
+from umca.modules.geodesy import LocalFrame  # noqa: E402
 
 # ArduCopter custom modes.
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND = 0, 3, 4, 5, 6, 9

@@ -27,8 +27,8 @@ import pytest
 from shapely.geometry import LineString, Point, Polygon
 
 from e2e.harness import AGENT_CONFIG, Flight, done, flight
-from modules.mission_schema import parse_mission
-from modules.scenarios import zone_across
+from umca.modules.mission_schema import parse_mission
+from umca.modules.scenarios import zone_across
 
 from .conftest import require
 from .ground_station import AUTO, LOITER, MODE_NAMES, GroundStation

@@ -14,8 +14,8 @@ import pytest
 from shapely.geometry import LineString, Point, Polygon
 
 from e2e.harness import flight
-from modules.mission_schema import parse_mission
-from modules.scenarios import zone_across
+from umca.modules.mission_schema import parse_mission
+from umca.modules.scenarios import zone_across
 
 from .conftest import require
 from .test_ardupilot_flight import CONFIG, MISSION, T, T4, assert_flown_home, timings
