@@ -40,12 +40,13 @@ ON_THE_GROUND = VehicleSituation()
 
 
 def timed_plan(spec: MissionSpec, domain: Domain, situation: VehicleSituation = ON_THE_GROUND, *,
-               space: FreeSpace | None = None, drop_unreachable: bool = False) -> tuple[Plan, StageTimes]:
+               space: FreeSpace | None = None, drop_unreachable: bool = False,
+               ordering: str = "optimal") -> tuple[Plan, StageTimes]:
     """Plan, and return the per-stage wall times in milliseconds (also when planning fails)."""
     times = StageTimes()
     planner = plan_dropping_unreachable if drop_unreachable else plan_mission
     try:
-        plan = planner(spec, domain, situation, space=space, stage=times.stage)
+        plan = planner(spec, domain, situation, space=space, stage=times.stage, ordering=ordering)
     except Exception as exc:
         exc.stage_times = times  # type: ignore[attr-defined]
         raise

@@ -20,6 +20,10 @@ import numpy as np
 
 EXACT_LIMIT = 13  # stops; 2^13 subsets x 13 ends is a few milliseconds
 
+ORDERINGS = ("optimal", "distance")
+"""``optimal``: the shortest order (exact or local search); ``distance``: the paper's PPM phase 1,
+always the nearest stop whose predecessors are done (a baseline for the evaluation)."""
+
 
 @dataclass(frozen=True, slots=True)
 class Ordering:
@@ -41,11 +45,14 @@ def route_length(dist: np.ndarray, start: int, order: Sequence[int], end: int | 
 
 def order_stops(dist: np.ndarray, start: int, visits: Sequence[int], end: int | None,
                 before: dict[int, set[int]] | None = None, *, exact_limit: int = EXACT_LIMIT,
-                seed: int = 0, perturbation_rounds: int | None = None) -> Ordering:
+                seed: int = 0, perturbation_rounds: int | None = None, method: str = "optimal") -> Ordering:
     """Order ``visits`` from ``start`` (to ``end`` if given) minimising total ``dist``.
 
-    ``before[v]`` holds the visits that must come before ``v``.
+    ``before[v]`` holds the visits that must come before ``v``. ``method="distance"`` sorts by
+    distance instead (nearest feasible stop first, no improvement): the paper's phase 1 alone.
     """
+    if method not in ORDERINGS:
+        raise ValueError(f"unknown ordering {method!r} (expected one of {', '.join(ORDERINGS)})")
     visits = list(visits)
     before = before or {}
     if not visits:
@@ -70,7 +77,13 @@ def order_stops(dist: np.ndarray, start: int, visits: Sequence[int], end: int | 
     reachable = np.isfinite(local[n, :n])
     if not reachable.all():
         raise OrderingInfeasible("unreachable stops: " + ", ".join(str(visits[k]) for k in np.flatnonzero(~reachable)))
-    if n <= exact_limit:
+    if method == "distance":
+        pred_sets: list[set[int]] = [set() for _ in range(n)]
+        for p, v in pred_pairs:
+            pred_sets[v].add(p)
+        order = [int(v) for v in _construct(local, pred_sets)]
+        exact = False
+    elif n <= exact_limit:
         order = _held_karp(local, pred)
         exact = True
     else:

@@ -65,8 +65,13 @@ class Plan:
 
 
 def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
-                 space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0) -> Plan:
-    """Plan ``spec`` from ``situation``; raise :class:`PlanningFailure` with the reason if impossible."""
+                 space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0,
+                 ordering: str = "optimal") -> Plan:
+    """Plan ``spec`` from ``situation``; raise :class:`PlanningFailure` with the reason if impossible.
+
+    ``ordering`` is PPM phase 1 (:data:`modules.ordering.ORDERINGS`): the evaluation flies the
+    paper's distance sorting as a baseline with the very same chain.
+    """
     start = situation.position if situation.position is not None else spec.home
     with stage("world"):
         space = space if space is not None else world_of(spec)
@@ -82,7 +87,8 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
         tasks = plan_tasks(tree, domain, spec, situation.done_stops)
     with stage("path_planning"):
         try:
-            route = plan_route(reach, tasks.stops, tasks.precedence, spec.finish is Finish.RETURN_HOME, seed=seed)
+            route = plan_route(reach, tasks.stops, tasks.precedence, spec.finish is Finish.RETURN_HOME, seed=seed,
+                               ordering=ordering)
         except (RoutingError, ValueError) as exc:
             raise PlanningFailure(str(exc), stage="path_planning", tree=tree) from exc
     with stage("trajectory"):
@@ -99,7 +105,8 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
 
 
 def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
-                              space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0) -> Plan:
+                              space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0,
+                              ordering: str = "optimal") -> Plan:
     """As :func:`plan_mission`, but leave out targets that no path reaches, and say which.
 
     This is the in-flight policy: a new no-fly zone that swallows a target must not ground the
@@ -107,7 +114,7 @@ def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: Vehi
     that fail for any other reason.
     """
     try:
-        return plan_mission(spec, domain, situation, space=space, stage=stage, seed=seed)
+        return plan_mission(spec, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering)
     except PlanningFailure as failure:
         droppable = {t.id: failure.unreachable[t.id] for t in spec.targets if t.id in failure.unreachable}
         if failure.stage != "decision" or not droppable or set(failure.unreachable) - set(droppable):
@@ -117,5 +124,5 @@ def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: Vehi
         reduced = replace(spec, targets=kept)
         if not reduced.waypoints and not [t for t in kept if t.id not in situation.done_stops]:
             raise
-        plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed)
+        plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering)
         return replace(plan, dropped=droppable)

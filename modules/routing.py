@@ -117,8 +117,9 @@ class RoutingError(ValueError):
 
 
 def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[str, frozenset[str]],
-               return_home: bool, *, seed: int = 0) -> Route:
-    """The optimal visiting order and its collision-free legs."""
+               return_home: bool, *, seed: int = 0, ordering: str = "optimal") -> Route:
+    """The optimal visiting order (or the ``ordering`` baseline, see :data:`modules.ordering.ORDERINGS`)
+    and its collision-free legs."""
     missing = [s for s in stops if s in reach.unreachable]
     if missing:
         raise RoutingError("; ".join(f"{s} unreachable: {reach.unreachable[s]}" for s in missing))
@@ -128,14 +129,14 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
     visits = [reach.index(s) for s in stops]
     before = {reach.index(s): {reach.index(p) for p in precedence.get(s, ())} for s in stops}
     end = reach.index(HOME) if return_home else None
-    ordering = order_stops(g.distance, 0, visits, end, before, seed=seed)
+    chosen = order_stops(g.distance, 0, visits, end, before, seed=seed, method=ordering)
     names = {reach.index(s): s for s in stops}
-    order = tuple(names[k] for k in ordering.order)
+    order = tuple(names[k] for k in chosen.order)
     legs: list[Leg] = []
     previous = 0
     along = 0.0
     distances: dict[str, float] = {}
-    for k in [*ordering.order, *([end] if end is not None else [])]:
+    for k in [*chosen.order, *([end] if end is not None else [])]:
         path = tuple(g.path(previous, k))
         if previous == 0 and reach.escape is not None:
             path = (reach.start, *path)
@@ -145,4 +146,4 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
         distances[name] = along
         legs.append(Leg(name, path, length))
         previous = k
-    return Route(reach.start, order, tuple(legs), along, ordering.exact, reach.escape, distances)
+    return Route(reach.start, order, tuple(legs), along, chosen.exact, reach.escape, distances)

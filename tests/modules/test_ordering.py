@@ -106,3 +106,16 @@ def test_empty_and_infeasible() -> None:
     cut[0, 2] = cut[2, 0] = cut[1, 2] = cut[2, 1] = np.inf
     with pytest.raises(OrderingInfeasible, match="unreachable stops: 2"):
         order_stops(cut, 0, [1, 2], None)
+
+
+def test_distance_sorting_is_nearest_feasible_first_and_never_better_than_optimal() -> None:
+    # start 0 at x=0; stops 1 (x=1), 2 (x=-1.5), 3 (x=3): nearest first goes 1, 2, 3 (1 + 2.5 + 4.5 = 8),
+    # the optimum 2, 1, 3 (1.5 + 2.5 + 2 = 6); stop 3 must come after stop 2 either way.
+    xs = np.array([0.0, 1.0, -1.5, 3.0])
+    dist = np.abs(xs[:, None] - xs[None, :])
+    nearest = order_stops(dist, 0, [1, 2, 3], None, {3: {2}}, method="distance")
+    best = order_stops(dist, 0, [1, 2, 3], None, {3: {2}})
+    assert nearest.order == (1, 2, 3) and nearest.length_m == pytest.approx(8.0) and not nearest.exact
+    assert best.order == (2, 1, 3) and best.length_m == pytest.approx(6.0)
+    with pytest.raises(ValueError, match="unknown ordering"):
+        order_stops(dist, 0, [1], None, method="random")
