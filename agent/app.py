@@ -571,6 +571,10 @@ class Agent:
         if self.returning_home and not isinstance(event, ev.AddNoFlyZone | ev.RemoveNoFlyZone):
             await self._record_while_returning(event)
             return
+        if not self.config.agent.replanning:
+            await self._reply(event.id, ev.ReplyResult.REJECTED,
+                              f"fixed plan: agent.replanning is false, {event.type} is not replanned")
+            return
         # The change is applied inside the plan lock, to the world as it is then.
         await self._replan(_change_of(event), reason=event.type, event_id=event.id, event_type=event.type,
                            received=received, geometry_changed=False)
@@ -691,6 +695,10 @@ class Agent:
     # -- replanning --------------------------------------------------------------------------------
 
     def _space_for(self, spec: MissionSpec, geometry_changed: bool) -> FreeSpace:
+        """The obstacle graph, reused while the keep-outs stay the same (``agent.replan_mode:
+        full`` rebuilds it for every plan: the full-regeneration baseline)."""
+        if self.config.agent.replan_mode == "full":
+            return world_of(spec)
         key = (spec.safety_margin_m, spec.cruise_altitude_m, tuple(spec.blocking_obstacles()), spec.no_fly_zones)
         if self._space_cache is not None and self._space_cache[0] == key:
             return self._space_cache[1]
@@ -734,7 +742,8 @@ class Agent:
             plan_spec = _home_only(world.spec) if self.returning_home else world.spec
             try:
                 space = self._space_for(world.spec, geometry_changed)
-                plan, times = timed_plan(plan_spec, self.domain, situation, space=space, drop_unreachable=True)
+                plan, times = timed_plan(plan_spec, self.domain, situation, space=space, drop_unreachable=True,
+                                         ordering=self.config.planning.ordering)
             except PlanningFailure as failure:
                 record.result = "failed"
                 self._record(record)
@@ -997,7 +1006,8 @@ class Agent:
         spec = _home_only(self.world.spec)
         try:
             situation = VehicleSituation(position=self._estimate().position, airborne=True)
-            plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(self.world.spec, False))
+            plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(self.world.spec, False),
+                                 ordering=self.config.planning.ordering)
             await self._upload(plan, in_flight=True, world_spec=self.world.spec)
         except (PlanningFailure, ValidationError, LinkError, CommandRejected) as exc:
             self.log.warning("return home: no planned route (%s); holding instead of a straight RTL", exc)
@@ -1115,7 +1125,9 @@ class Agent:
         self.log.warning("supervision: %s (%s)", decision.action, decision.reason)
         if stalled:
             self.supervisor = self.supervisor.after_stall(self._vehicle_now())
-        if decision.action is Action.REPLAN:
+        if decision.action is Action.REPLAN and not self.config.agent.replanning:
+            self.last_decision = f"continue: fixed plan ({decision.reason})"
+        elif decision.action is Action.REPLAN:
             await self._replan(None, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
                                received=now, geometry_changed=False)
         elif decision.action is Action.RETURN and not self.returning_home:
@@ -1217,7 +1229,8 @@ class Agent:
 def _replan_summary(record: ReplanRecord) -> dict[str, Any]:
     return {"reason": record.reason, "event_id": record.event_id, "result": record.result,
             "planned_ms": round(record.planned_ms, 2), "upload_ms": round(record.upload_ms, 1),
-            "accepted_ms": round(record.accepted_ms, 1)}
+            "accepted_ms": round(record.accepted_ms, 1),
+            "stage_ms": {k: round(v, 3) for k, v in (record.stage_ms or {}).items()}}
 
 
 def _home_only(spec: MissionSpec) -> MissionSpec:

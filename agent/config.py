@@ -29,6 +29,7 @@ __all__ = [
     "AgentConfig",
     "AgentSettings",
     "MqttConfig",
+    "PlanningConfig",
     "TlsConfig",
     "VehicleConfig",
     "apply_overrides",
@@ -39,6 +40,8 @@ __all__ = [
 VEHICLE_URL_SCHEMES = ("udpin", "udpout", "tcpin", "tcpout", "serial")
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
 NO_SAFE_PLAN_POLICIES = ("hold", "return_home")
+REPLAN_MODES = ("incremental", "full")
+ORDERINGS = ("optimal", "distance")  # = modules.ordering.ORDERINGS (kept import-free here)
 ENV_USERNAME = "UMCA_MQTT_USERNAME"
 ENV_PASSWORD = "UMCA_MQTT_PASSWORD"
 
@@ -110,6 +113,15 @@ class AgentSettings:
     upload_retries: int = 3
     max_queued_events: int = 64
     log_level: str = "INFO"
+    replanning: bool = True  # false: a fixed plan; goal and zone changes are rejected (a baseline)
+    replan_mode: str = "incremental"  # full: every replan rebuilds the world from scratch (a baseline)
+
+
+@dataclass(frozen=True, slots=True)
+class PlanningConfig:
+    """How the planning chain orders the stops (the ``planning:`` section)."""
+
+    ordering: str = "optimal"  # distance: the paper's distance sorting alone (a baseline)
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +131,7 @@ class AgentConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     mqtt: MqttConfig = field(default_factory=MqttConfig)
     agent: AgentSettings = field(default_factory=AgentSettings)
+    planning: PlanningConfig = field(default_factory=PlanningConfig)
 
 
 # --- value checks: each returns the clean value or raises ConfigError naming the key -------------
@@ -288,7 +301,8 @@ def _mqtt(data: Any, vehicle_id: str, env: Mapping[str, str], base: Path | None)
 
 def _agent(data: Any, base: Path | None) -> AgentSettings:
     d = _section(data, "agent", {"state_dir", "domain_file", "no_safe_plan", "status_interval_s",
-                                 "max_event_bytes", "upload_retries", "max_queued_events", "log_level"})
+                                 "max_event_bytes", "upload_retries", "max_queued_events", "log_level",
+                                 "replanning", "replan_mode"})
     default = AgentSettings()
     domain = (default.domain_file if d.get("domain_file") is None
               else _path(d["domain_file"], "agent.domain_file", must_exist=True, base=base))
@@ -309,7 +323,15 @@ def _agent(data: Any, base: Path | None) -> AgentSettings:
                                    "agent.max_queued_events", low=1, high=100_000),
         log_level=_choice(level.upper() if isinstance(level, str) else level, "agent.log_level",
                           LOG_LEVELS),
+        replanning=_boolean(d.get("replanning", default.replanning), "agent.replanning"),
+        replan_mode=_choice(d.get("replan_mode", default.replan_mode), "agent.replan_mode", REPLAN_MODES),
     )
+
+
+def _planning(data: Any) -> PlanningConfig:
+    d = _section(data, "planning", {"ordering"})
+    return PlanningConfig(ordering=_choice(d.get("ordering", PlanningConfig().ordering), "planning.ordering",
+                                           ORDERINGS))
 
 
 def config_from_mapping(data: Any, *, env: Mapping[str, str] | None = None,
@@ -319,12 +341,13 @@ def config_from_mapping(data: Any, *, env: Mapping[str, str] | None = None,
     ``env`` supplies the credential variables (default: ``os.environ``); relative paths are
     resolved against ``base_dir`` (the config file's directory).
     """
-    d = _section(data, "", {"vehicle", "mqtt", "agent"})
+    d = _section(data, "", {"vehicle", "mqtt", "agent", "planning"})
     vehicle = _vehicle(d.get("vehicle"))
     return AgentConfig(
         vehicle=vehicle,
         mqtt=_mqtt(d.get("mqtt"), vehicle.id, os.environ if env is None else env, base_dir),
         agent=_agent(d.get("agent"), base_dir),
+        planning=_planning(d.get("planning")),
     )
 
 
@@ -368,4 +391,4 @@ def apply_overrides(config: AgentConfig, *, vehicle_url: str | None = None,
         mqtt = dataclasses.replace(mqtt, port=_integer(mqtt_port, "--mqtt-port", low=1, high=65535))
     if state_dir is not None:
         agent = dataclasses.replace(agent, state_dir=Path(_string(str(state_dir), "--state-dir")))
-    return AgentConfig(vehicle=vehicle, mqtt=mqtt, agent=agent)
+    return AgentConfig(vehicle=vehicle, mqtt=mqtt, agent=agent, planning=config.planning)

@@ -56,3 +56,11 @@ agent:
   max_queued_events: 64      # events waiting to be planned; beyond it: reply "rejected" (busy).
                              # pause, resume and return_home have their own lane and are never refused
   log_level: INFO            # DEBUG, INFO, WARNING, ERROR, CRITICAL
+  # Baselines for the evaluation (umca experiment); keep the defaults on a vehicle.
+  replanning: true           # false: a fixed plan: add/remove target, zone and priority events are rejected
+                             # ("fixed plan"), supervision does not replan; pause, resume, return_home still work
+  replan_mode: incremental   # full: every replan rebuilds the obstacle graph from scratch (no reuse)
+
+planning:
+  ordering: optimal          # optimal (exact up to 13 stops) or distance: the paper's distance sorting alone
+                             # (nearest stop first), with the same shortest corner paths

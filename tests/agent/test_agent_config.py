@@ -132,3 +132,15 @@ def test_tls_context_from_config() -> None:
     assert verified is not None and verified.verify_mode == ssl.CERT_REQUIRED and verified.check_hostname
     insecure = tls_context(TlsConfig(enabled=True, insecure=True))
     assert insecure is not None and insecure.verify_mode == ssl.CERT_NONE
+
+
+def test_baseline_strategies_are_configuration_and_survive_overrides() -> None:
+    config = config_from_mapping({"agent": {"replanning": False, "replan_mode": "full"},
+                                  "planning": {"ordering": "distance"}}, env={})
+    assert (config.agent.replanning, config.agent.replan_mode, config.planning.ordering) == (False, "full", "distance")
+    overridden = apply_overrides(config, vehicle_url="udpin://0.0.0.0:14600", mqtt_port=1999)
+    assert overridden.planning.ordering == "distance" and overridden.agent.replanning is False
+    with pytest.raises(ConfigError, match=r"planning.ordering"):
+        config_from_mapping({"planning": {"ordering": "random"}}, env={})
+    with pytest.raises(ConfigError, match=r"agent.replan_mode"):
+        config_from_mapping({"agent": {"replan_mode": "sometimes"}}, env={})
