@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("agent.demo_cli", "fly a demo: embedded broker, simulated vehicle, agent, events"),
     "sim": ("sitl_scripts.sim_cli", "run the built-in simulated vehicle (MAVLink over UDP)"),
     "inject": ("sitl_scripts.inject_cli", "publish one operator event over MQTT"),
+    "experiment": ("experiments.cli", "fly the paper's evaluation campaign through the agent; results and report"),
 }
 
 

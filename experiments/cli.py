@@ -1,0 +1,129 @@
+"""``umca experiment``: fly the paper's evaluation campaign through the real agent and report it.
+
+    umca experiment --campaign paper --out out/paper            # Table 1: 50 missions x 4 strategies
+    umca experiment --campaign large --runs 1000 --jobs 2 --out out/large --strategies ours
+
+Re-running with the same ``--out`` keeps the finished runs and flies only the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+from pathlib import Path
+
+CAMPAIGN_RUNS = {"paper": 50, "large": 1000}
+CAMPAIGN_STRATEGIES = {"paper": "ours,fixed,regenerate,distance", "large": "ours"}
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--campaign",
+        choices=tuple(CAMPAIGN_RUNS),
+        default="paper",
+        help="paper: Table 1 (basic 20, complex 20, dynamic 10); large: the same proportions, 1000 missions by default",
+    )
+    parser.add_argument("--runs", type=int, help="missions to draw (default: 50 for paper, 1000 for large)")
+    parser.add_argument(
+        "--seed", type=int, default=1, help="campaign seed: the same seed, the same missions and events"
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="flights in parallel (default 1)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="results directory (resumed if it exists)")
+    parser.add_argument(
+        "--flavour", choices=("px4", "ardupilot", "both"), default="px4", help="simulated autopilot (default px4)"
+    )
+    parser.add_argument("--speedup", type=float, default=20.0, help="simulation speed-up (default 20)")
+    parser.add_argument(
+        "--strategies",
+        help="comma-separated, of ours, fixed, regenerate, distance (default: all four for paper, ours for large)",
+    )
+    parser.add_argument(
+        "--check-speedup",
+        type=float,
+        metavar="X",
+        help="also fly the first 50 missions with 'ours' at this second speed-up and compare",
+    )
+    parser.add_argument(
+        "--missions", metavar="ID,ID", help="fly only these missions of the campaign (e.g. dynamic-0003)"
+    )
+    parser.add_argument("--report-only", action="store_true", help="rebuild results.json and the report from runs/")
+
+
+def run(args: argparse.Namespace) -> int:
+    from experiments.flight import STRATEGIES
+
+    strategies = [s.strip() for s in (args.strategies or CAMPAIGN_STRATEGIES[args.campaign]).split(",") if s.strip()]
+    unknown = [s for s in strategies if s not in STRATEGIES]
+    if unknown:
+        print(
+            f"umca experiment: --strategies: unknown {', '.join(unknown)} (expected {', '.join(STRATEGIES)})",
+            file=sys.stderr,
+        )
+        return 2
+    runs = args.runs if args.runs is not None else CAMPAIGN_RUNS[args.campaign]
+    if (
+        runs < 1
+        or args.jobs < 1
+        or not 0 < args.speedup <= 100
+        or (args.check_speedup is not None and not 0 < args.check_speedup <= 100)
+    ):
+        print("umca experiment: --runs and --jobs must be >= 1, speed-ups in (0, 100]", file=sys.stderr)
+        return 2
+    return asyncio.run(_experiment(args, runs, strategies))
+
+
+async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]) -> int:
+    from agent.mission_io import load_domain
+    from experiments.campaign import build_campaign
+    from experiments.flight import Disturbances
+    from experiments.report import write_outputs
+    from experiments.runner import RunPlan, finished, run_all, write_inputs
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
+    cases = build_campaign(runs, args.seed, load_domain())
+    if args.missions:
+        wanted = {m.strip() for m in args.missions.split(",") if m.strip()}
+        missing = wanted - {c.id for c in cases}
+        if missing:
+            print(f"umca experiment: --missions: not in this campaign: {', '.join(sorted(missing))}", file=sys.stderr)
+            return 2
+        cases = [c for c in cases if c.id in wanted]
+    write_inputs(out, cases)
+    flavours = ["px4", "ardupilot"] if args.flavour == "both" else [args.flavour]
+    plan = [RunPlan(c, s, f, args.speedup) for c in cases for s in strategies for f in flavours]
+    if args.check_speedup is not None:
+        tag = f"x{args.check_speedup:g}"
+        plan += [RunPlan(c, "ours", flavours[0], args.check_speedup, tag) for c in cases[:50]]
+    disturbances = Disturbances()
+    if args.report_only:
+        records = [r for p in plan if (r := finished(out, p)) is not None]
+    else:
+        records = await run_all(out, plan, args.jobs, disturbances)
+    meta = {
+        "campaign": args.campaign,
+        "seed": args.seed,
+        "runs_requested": runs,
+        "strategies": strategies,
+        "flavours": flavours,
+        "speedup": args.speedup,
+        "check_speedup": args.check_speedup,
+        "jobs": args.jobs,
+        "disturbances": disturbances.__dict__
+        if hasattr(disturbances, "__dict__")
+        else {k: getattr(disturbances, k) for k in disturbances.__slots__},
+        "wall_s_this_invocation": round(time.monotonic() - started, 1),
+    }
+    write_outputs(out, meta, records)
+    ours = [r for r in records if r["strategy"] == "ours" and not r["tag"] and r["feasible"]]
+    done = sum(r["completed"] for r in ours)
+    print(
+        f"umca experiment: {len(records)} runs in {out}; ours completed {done}/{len(ours)} feasible missions; "
+        f"report {out / 'report.md'}"
+    )
+    print(json.dumps({"wall_s": meta["wall_s_this_invocation"]}))
+    return 0

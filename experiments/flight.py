@@ -1,0 +1,323 @@
+"""One flown run: mosquitto, the simulated vehicle, the real agent process, the operator's events.
+
+What the run records here is only what an operator and a ground station see: the agent's MQTT
+replies and statuses (for planning times and latencies, which only the agent can measure) and
+the vehicle's clock from the ground-station link (so events go out at their simulated time after
+take-off, whatever the speed-up). The verdict comes later, from the simulator's trace alone
+(:mod:`experiments.judge`).
+
+Limited compute: the agent process is pinned to one core (``os.sched_setaffinity``) and runs at
+``nice`` 10, below the simulator and the other flights' agents; with ``--jobs 2`` the two agents
+get different cores. No cgroup CPU quota: this machine's cgroup tree is not writable by us.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from sitl_scripts.broker import MosquittoBroker
+from sitl_scripts.sim.harness import running_sim
+
+VID = "exp1"
+AGENT_NICE = 10
+STRATEGIES: dict[str, dict[str, Any]] = {
+    "ours": {},
+    "fixed": {"agent": {"replanning": False}},
+    "regenerate": {"agent": {"replan_mode": "full"}},
+    "distance": {"planning": {"ordering": "distance"}},
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Disturbances:
+    """The paper's simulator conditions: wind with gusts, GPS noise (and, per flight, a seed)."""
+
+    wind_m_s: float = 3.0
+    wind_from_deg: float = 270.0
+    gusts_m_s: float = 1.0
+    gps_noise_m: float = 0.5
+
+    def sim_args(self) -> tuple[str, ...]:
+        return (
+            "--wind",
+            f"{self.wind_m_s:g},{self.wind_from_deg:g}",
+            "--gusts",
+            f"{self.gusts_m_s:g}",
+            "--gps-noise",
+            f"{self.gps_noise_m:g}",
+        )
+
+
+@dataclass
+class FlightLog:
+    """What was sent and what the agent said, in the operator's view."""
+
+    takeoff_t: float | None = None  # vehicle seconds since boot
+    sent: list[dict[str, Any]] = field(default_factory=list)  # {id, type, t_s, vehicle_t, wall}
+    replies: dict[str, dict[str, Any]] = field(default_factory=dict)
+    replans: list[dict[str, Any]] = field(default_factory=list)  # distinct status.progress.last_replan
+    plans: list[dict[str, Any]] = field(default_factory=list)  # status.plan summaries, each new generation
+    energy_wh: float | None = None
+    timed_out: str = ""
+    agent_exit: int | None = None
+    wall_s: float = 0.0
+
+
+class VehicleClock(asyncio.DatagramProtocol):
+    """The ground-station link: the vehicle's own time, altitude, armed state and energy."""
+
+    def __init__(self) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
+        self.t: float = 0.0
+        self.rel_alt_m: float = 0.0
+        self.armed = False
+        self.energy_hj: int | None = None
+        self.peer: tuple[str, int] | None = None
+        self.transport: asyncio.DatagramTransport | None = None
+        self.changed = asyncio.Event()
+        self._asked = False
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        self.peer = addr
+        try:
+            messages = self.mav.parse_buffer(data) or []
+        except mavlink.MAVError:
+            return
+        for msg in messages:
+            kind = msg.get_type()
+            if kind == "GLOBAL_POSITION_INT":
+                self.t = msg.time_boot_ms / 1e3
+                self.rel_alt_m = msg.relative_alt / 1e3
+            elif kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
+                self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                if not self._asked:
+                    self._ask_streams()
+            elif kind == "BATTERY_STATUS" and msg.energy_consumed >= 0:
+                self.energy_hj = msg.energy_consumed
+        self.changed.set()
+
+    def _ask_streams(self) -> None:
+        """ArduPilot sends nothing but heartbeats until asked, per link; PX4 ignores the repeat."""
+        if self.transport is None or self.peer is None:
+            return
+        self._asked = True
+        for message_id, hz in (
+            (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10),
+            (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1),
+        ):
+            msg = self.mav.command_long_encode(
+                1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, message_id, 1e6 / hz, 0, 0, 0, 0, 0
+            )
+            self.transport.sendto(msg.pack(self.mav), self.peer)
+
+    async def wait(self, predicate: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                return False
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(0.5):
+                    await self.changed.wait()
+        return True
+
+
+def agent_config(strategy: str, url: str, host: str, port: int, state_dir: Path) -> dict[str, Any]:
+    """The agent's configuration for one strategy: the shared settings plus the strategy's knobs."""
+    config: dict[str, Any] = {
+        "vehicle": {"url": url, "id": VID, "connect_timeout_s": 60},
+        "mqtt": {"host": host, "port": port, "keepalive_s": 10},
+        "agent": {"state_dir": str(state_dir), "status_interval_s": 0.25, "no_safe_plan": "return_home"},
+        "planning": {},
+    }
+    for section, values in STRATEGIES[strategy].items():
+        config[section].update(values)
+    return config
+
+
+def _limit_compute(core: int | None) -> Callable[[], None] | None:
+    if core is None:
+        return None
+
+    def limit() -> None:  # runs in the child before exec: MAVSDK's threads inherit it
+        os.sched_setaffinity(0, {core})
+        os.nice(AGENT_NICE)
+
+    return limit
+
+
+async def fly(
+    *,
+    directory: Path,
+    mission_file: Path,
+    trace_file: Path,
+    events: list[dict[str, Any]],
+    strategy: str,
+    flavour: str,
+    speedup: float,
+    seed: int,
+    disturbances: Disturbances,
+    core: int | None,
+    flight_budget_s: float,
+) -> FlightLog:
+    """Fly one run; ``events`` are ``{"t_s": .., "payload": {...}}``; the trace lands in ``trace_file``."""
+    log = FlightLog()
+    started = time.monotonic()
+    directory.mkdir(parents=True, exist_ok=True)
+    trace_file.unlink(missing_ok=True)
+    async with (
+        MosquittoBroker() as broker,
+        running_sim(
+            flavour=flavour, speedup=speedup, trace=trace_file, seed=seed, extra_args=disturbances.sim_args()
+        ) as sim,
+    ):
+        loop = asyncio.get_running_loop()
+        clock = VehicleClock()
+        transport, _ = await loop.create_datagram_endpoint(lambda: clock, local_addr=("127.0.0.1", sim.gcs_port))
+        config_file = directory / "agent.json"
+        config_file.write_text(
+            json.dumps(agent_config(strategy, sim.connection_url, broker.host, broker.port, directory / "state"))
+        )
+        agent_log = (directory / "agent.log").open("wb")
+        try:
+            agent = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-m",
+                "agent.cli",
+                "run",
+                "--config",
+                str(config_file),
+                "--mission",
+                str(mission_file),
+                stdin=asyncio.subprocess.DEVNULL,
+                stdout=agent_log,
+                stderr=asyncio.subprocess.STDOUT,
+                preexec_fn=_limit_compute(core),
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+            try:
+                await _operate(broker, clock, agent, events, log, speedup, flight_budget_s)
+            finally:
+                log.agent_exit = await _stop(agent)
+        finally:
+            agent_log.close()
+            transport.close()
+    log.energy_wh = None if clock.energy_hj is None else clock.energy_hj / 36.0
+    log.wall_s = time.monotonic() - started
+    return log
+
+
+async def _operate(
+    broker: MosquittoBroker,
+    clock: VehicleClock,
+    agent: asyncio.subprocess.Process,
+    events: list[dict[str, Any]],
+    log: FlightLog,
+    speedup: float,
+    budget_s: float,
+) -> None:
+    import aiomqtt
+
+    async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-{os.getpid()}-{id(log)}") as client:
+        await client.subscribe(f"umca/{VID}/#", qos=1)
+        watcher = asyncio.create_task(_watch(client, log))
+        try:
+            await _script(client, clock, agent, events, log, speedup, budget_s)
+        finally:
+            watcher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await watcher
+
+
+async def _script(
+    client: Any,
+    clock: VehicleClock,
+    agent: asyncio.subprocess.Process,
+    events: list[dict[str, Any]],
+    log: FlightLog,
+    speedup: float,
+    budget_s: float,
+) -> None:
+    """Wait for take-off, send each event at its vehicle time, wait for the landing (disarmed)."""
+    wall = lambda sim_s: sim_s / speedup + 30.0  # noqa: E731  (wall allowance for a span of vehicle time)
+    # Armed and above 1 m: before its estimate is ready the vehicle's relative altitude means nothing.
+    if not await clock.wait(lambda: (clock.armed and clock.rel_alt_m > 1.0) or agent.returncode is not None, wall(180)):
+        log.timed_out = "no take-off within 180 s of vehicle time"
+        return
+    if agent.returncode is not None:
+        log.timed_out = f"the agent exited with code {agent.returncode} before take-off"
+        return
+    log.takeoff_t = clock.t
+    for event in events:
+        due = log.takeoff_t + float(event["t_s"])
+        await clock.wait(lambda due=due: clock.t >= due or not clock.armed, wall(event["t_s"]))
+        payload = event["payload"]
+        await client.publish(f"umca/{VID}/events", json.dumps(payload), qos=1)
+        log.sent.append(
+            {
+                "id": payload["id"],
+                "type": payload["type"],
+                "t_s": event["t_s"],
+                "vehicle_t": clock.t,
+                "wall": time.monotonic(),
+            }
+        )
+    landed = await clock.wait(
+        lambda: (not clock.armed and clock.rel_alt_m < 1.0) or agent.returncode is not None, wall(budget_s)
+    )
+    if not landed:
+        log.timed_out = f"still flying {budget_s:.0f} s of vehicle time after take-off"
+    elif agent.returncode is not None:
+        log.timed_out = f"the agent exited with code {agent.returncode} in flight"
+    await asyncio.sleep(0.5)  # the last replies and statuses
+
+
+async def _watch(client: Any, log: FlightLog) -> None:
+    seen: set[str] = set()
+    generations: set[Any] = set()
+    async for message in client.messages:
+        try:
+            data = json.loads(message.payload)
+        except ValueError:
+            continue
+        topic = str(message.topic)
+        if topic.endswith("/events/reply"):
+            log.replies[data.get("id")] = {**data, "_wall": time.monotonic()}
+        elif topic.endswith("/status") and data.get("state") == "online":
+            last = (data.get("progress") or {}).get("last_replan")
+            if last:
+                key = json.dumps(last, sort_keys=True)
+                if key not in seen:
+                    seen.add(key)
+                    log.replans.append(last)
+            plan = data.get("plan")
+            if plan and plan.get("generation") not in generations:
+                generations.add(plan.get("generation"))
+                log.plans.append(plan)
+
+
+async def _stop(proc: asyncio.subprocess.Process, timeout_s: float = 15.0) -> int:
+    if proc.returncode is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            async with asyncio.timeout(timeout_s):
+                await proc.wait()
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+    return int(proc.returncode or 0)

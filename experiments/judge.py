@@ -1,0 +1,196 @@
+"""The verdict on one run, from the simulator's ground-truth trace only (never the agent's word).
+
+- completed: the trace has ``mission_complete``, the vehicle landed within 5 m of home and
+  disarmed, every waypoint was flown past (a track sample within 5 m) and every target serviced;
+- serviced: a target's task action (photo, video start, drop, ROI on it) within 5 m of it;
+- zone incursions: track samples inside any no-fly zone known at that time (in the mission, or
+  sent before the sample), the zone grown by its safety margin less 1 m;
+- flown length: the horizontal length of the airborne track.
+
+Obstacle proximity (track samples within the margin less 1 m of a blocking obstacle, and the
+closest approach) is reported beside the verdict, not in it: the issue's criterion is the zones.
+
+Every failure is named: which target, which waypoint, which zone, and when.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import shapely
+
+from modules.geodesy import LocalFrame
+from modules.mission import MissionSpec
+
+SERVICE_RADIUS_M = 5.0
+HOME_RADIUS_M = 5.0
+WAYPOINT_RADIUS_M = 5.0
+MARGIN_SLACK_M = 1.0
+SERVICE_EVENTS = {"photo": "photo", "video": "video", "drop": "drop", "inspect": "roi"}
+
+
+@dataclass(frozen=True, slots=True)
+class KnownZone:
+    id: str
+    polygon: tuple[tuple[float, float], ...]
+    since_t: float  # vehicle seconds since boot (-inf: in the mission from the start)
+
+
+@dataclass
+class Verdict:
+    completed: bool
+    failure: str | None
+    serviced: dict[str, float]  # target id -> first service time
+    missed: list[str]
+    incursions: dict[str, int]  # zone id -> track samples inside (grown by margin - 1 m)
+    obstacle_incursions: dict[str, int]  # reported beside, not a failure: the issue's criterion is the zones
+    closest_obstacle_m: float | None
+    flown_m: float
+    commands: int | None
+    landed_home: bool
+    notes: list[str] = field(default_factory=list)
+
+
+def judge(
+    trace: list[dict[str, Any]],
+    spec: MissionSpec,
+    zones: list[KnownZone],
+    added_targets: list[dict[str, Any]],
+    flavour: str,
+) -> Verdict:
+    """Judge a flight of ``spec`` plus the targets and zones the operator sent."""
+    frame = LocalFrame(spec.origin)
+    track = [e for e in trace if e["ev"] == "track"]
+    xy = np.array([frame.to_local(e["lat"], e["lon"]) for e in track]) if track else np.zeros((0, 2))
+    times = np.array([e["t"] for e in track])
+    airborne = np.array([e.get("alt", 0.0) > 1.0 for e in track], dtype=bool)
+    targets = [(t.id, t.at, t.task) for t in spec.targets]
+    targets += [(t["id"], tuple(t["at"]), t["task"]) for t in added_targets]
+    serviced = _serviced(trace, frame, targets)
+    missed = [tid for tid, _, _ in targets if tid not in serviced]
+    grow = spec.safety_margin_m - MARGIN_SLACK_M
+    incursions = _inside(xy[airborne], times[airborne], [(z.id, z.polygon, z.since_t) for z in zones], grow)
+    blocking = [(o.id, o.polygon, -math.inf) for o in spec.blocking_obstacles()]
+    obstacle_incursions = _inside(xy[airborne], times[airborne], blocking, grow)
+    closest = _closest(xy[airborne], [o.polygon for o in spec.blocking_obstacles()])
+    flown = float(np.hypot(*np.diff(xy[airborne], axis=0).T).sum()) if airborne.sum() > 1 else 0.0
+    landed = [e for e in trace if e["ev"] == "landed"]
+    landed_home = (
+        bool(landed) and math.dist(frame.to_local(landed[-1]["lat"], landed[-1]["lon"]), spec.home) <= HOME_RADIUS_M
+    )
+    disarmed = bool(track) and not track[-1].get("armed", True)
+    complete = any(e["ev"] == "mission_complete" for e in trace)
+    unvisited = [
+        w.id for w in spec.waypoints if not len(xy) or float(np.hypot(*(xy - w.at).T).min()) > WAYPOINT_RADIUS_M
+    ]
+    reasons = []
+    if not complete:
+        reasons.append("no mission_complete in the trace")
+    if not landed_home:
+        reasons.append("did not land at home" if landed else "never landed")
+    elif not disarmed:
+        reasons.append("not disarmed at the end")
+    if unvisited:
+        reasons.append("waypoints not flown: " + ", ".join(unvisited))
+    if missed:
+        reasons.append("targets not serviced: " + ", ".join(missed))
+    for zid, n in incursions.items():
+        reasons.append(f"zone {zid} entered ({n} track samples inside its margin less 1 m)")
+    return Verdict(
+        not reasons,
+        "; ".join(reasons) or None,
+        serviced,
+        missed,
+        incursions,
+        obstacle_incursions,
+        closest,
+        flown,
+        _commands(trace, flavour),
+        landed_home,
+    )
+
+
+def _serviced(
+    trace: list[dict[str, Any]], frame: LocalFrame, targets: list[tuple[str, tuple[float, float], str]]
+) -> dict[str, float]:
+    """First time each target's own task action happened within 5 m of it (ROI: the vehicle within 5 m
+    of the target when the ROI was set on the target)."""
+    out: dict[str, float] = {}
+    here: tuple[float, float] | None = None
+    for e in trace:
+        if "lat" in e:
+            here = frame.to_local(e["lat"], e["lon"])
+        kind = e["ev"]
+        if kind not in SERVICE_EVENTS.values() or (kind == "video" and e.get("state") != "start"):
+            continue
+        for tid, at, task in targets:
+            if tid in out or SERVICE_EVENTS[task] != kind:
+                continue
+            if kind == "roi":
+                roi = e.get("roi")
+                if not roi or here is None or math.dist(frame.to_local(roi[0], roi[1]), at) > 1.0:
+                    continue
+                where = here
+            else:
+                where = frame.to_local(e["lat"], e["lon"])
+            if math.dist(where, at) <= SERVICE_RADIUS_M:
+                out[tid] = float(e["t"])
+    return out
+
+
+def _inside(xy: np.ndarray, t: np.ndarray, shapes: list[tuple[str, Any, float]], grow_m: float) -> dict[str, int]:
+    out: dict[str, int] = {}
+    if not len(xy):
+        return out
+    points = shapely.points(xy)
+    for sid, polygon, since in shapes:
+        area = shapely.Polygon(polygon).buffer(grow_m)
+        hits = int((shapely.contains(area, points) & (t >= since)).sum())
+        if hits:
+            out[sid] = hits
+    return out
+
+
+def _closest(xy: np.ndarray, polygons: list[Any]) -> float | None:
+    if not len(xy) or not polygons:
+        return None
+    points = shapely.points(xy)
+    return float(min(shapely.distance(shapely.Polygon(p), points).min() for p in polygons))
+
+
+def _commands(trace: list[dict[str, Any]], flavour: str) -> int | None:
+    """Mission items of the first mission the vehicle accepted (ArduPilot's home placeholder not counted)."""
+    for e in trace:
+        if e["ev"] == "upload" and e.get("mission_type") == 0 and e.get("accepted"):
+            return int(e["count"]) - (1 if flavour == "ardupilot" else 0)
+    return None
+
+
+def event_success(event: dict[str, Any], sent_t: float | None, verdict: Verdict, solvable: bool) -> tuple[bool, str]:
+    """Was the event carried out, judged from the trace: a new target serviced; a zone never entered
+    and the mission completed; a raised target serviced before every other target still ahead."""
+    kind = event["type"]
+    if sent_t is None:
+        return False, "never sent (the flight ended first)"
+    if kind == "add_target":
+        tid = event["target"]["id"]
+        return (tid in verdict.serviced, "" if tid in verdict.serviced else f"new target {tid} not serviced")
+    if kind == "add_no_fly_zone":
+        zid = event["zone"]["id"]
+        if zid in verdict.incursions:
+            return False, f"zone {zid} entered"
+        if not solvable:
+            return False, f"unsolvable: zone {zid} covers a waypoint; no safe plan (zone kept clear)"
+        return (verdict.completed, "" if verdict.completed else f"mission not completed after zone {zid}")
+    if kind == "set_priority":
+        ((tid, _),) = event["priorities"].items()
+        if tid not in verdict.serviced:
+            return False, f"raised target {tid} not serviced"
+        later = {o: t for o, t in verdict.serviced.items() if o != tid and t > sent_t}
+        first = verdict.serviced[tid]
+        beaten = sorted(o for o, t in later.items() if t < first)
+        return (not beaten, "" if not beaten else f"{', '.join(beaten)} serviced before raised target {tid}")
+    return False, f"unknown event type {kind}"

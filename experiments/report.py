@@ -1,0 +1,388 @@
+"""``results.json``, ``report.md`` and Figures 7-9, from the run records only.
+
+Every number of the report is a function of ``results.json`` (:func:`summarise`), so a test can
+recompute it; the records themselves come from the traces (:mod:`experiments.judge`). Rates carry
+95 % Wilson intervals, times 95 % bootstrap intervals of the median (seeded, 2000 resamples).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PAPER = {
+    "completion": 0.94,
+    "planning_s": 1.8,
+    "decision_s": (0.4, 0.9),
+    "task_planning_s": (0.3, 0.6),
+    "path_planning_s": (0.2, 0.3),
+    "replan": {"add_target": 1.00, "add_no_fly_zone": 11 / 12, "set_priority": 0.96},
+    "replan_s": 0.6,
+    "fixed_dynamic": 0.0,
+    "path_basic": 1.04,
+    "path_complex": 1.12,
+    "commands_basic": (8, 15),
+    "commands_complex": (15, 25),
+    "tree_depth": (2, 4),
+    "tree_nodes": (4, 12),
+}
+EVENT_KINDS = ("add_target", "add_no_fly_zone", "set_priority")
+STRATEGY_ORDER = ("ours", "fixed", "regenerate", "distance")
+MODULES = ("world", "decision", "task_planning", "path_planning", "trajectory", "validation")
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate k/n (sound at 0 and n, unlike the normal one)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / d
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def bootstrap_median(values: Iterable[float], seed: int = 0, resamples: int = 2000) -> tuple[float, float, float]:
+    """Median and its 95 % percentile-bootstrap interval."""
+    x = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
+    if not len(x):
+        return (math.nan, math.nan, math.nan)
+    rng = np.random.default_rng(seed)
+    medians = np.median(x[rng.integers(0, len(x), (resamples, len(x)))], axis=1)
+    return (float(np.median(x)), float(np.percentile(medians, 2.5)), float(np.percentile(medians, 97.5)))
+
+
+def _rate(records: list[dict[str, Any]], ok: Any) -> dict[str, Any]:
+    n = len(records)
+    k = sum(1 for r in records if ok(r))
+    lo, hi = wilson(k, n)
+    return {"k": k, "n": n, "rate": k / n if n else math.nan, "lo": lo, "hi": hi}
+
+
+def _median(values: Iterable[float]) -> dict[str, float]:
+    m, lo, hi = bootstrap_median(list(values))
+    return {"median": m, "lo": lo, "hi": hi}
+
+
+def summarise(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Every figure of the report, from the run records (the campaign runs; speed-up checks apart)."""
+    main = [r for r in records if not r.get("tag")]
+    strategies = [s for s in STRATEGY_ORDER if any(r["strategy"] == s for r in main)]
+    out: dict[str, Any] = {"strategies": strategies, "by_strategy": {}}
+    for s in strategies:
+        rs = [r for r in main if r["strategy"] == s]
+        feasible = [r for r in rs if r["feasible"]]
+        events = [e for r in rs for e in r["replans"]]
+        entry: dict[str, Any] = {
+            "runs": len(rs),
+            "completion_feasible": _rate(feasible, lambda r: r["completed"]),
+            "completion_all": _rate(rs, lambda r: r["completed"]),
+            "by_category": {
+                c: _rate([r for r in feasible if r["category"] == c], lambda r: r["completed"])
+                for c in ("basic", "complex", "dynamic")
+            },
+            "runs_with_incursions": _rate(rs, lambda r: bool(r["zone_incursions"])),
+            "incursion_samples": sum(sum(r["zone_incursions"].values()) for r in rs),
+            "obstacle_incursion_runs": sum(1 for r in rs if r.get("obstacle_incursions")),
+            "targets_serviced": _targets(rs),
+            "planning_total_ms": _median(r["planning_ms"].get("total") for r in rs if r["planning_ms"]),
+            "planning_module_ms": {
+                m: _median(r["planning_ms"].get(m) for r in rs if r["planning_ms"]) for m in MODULES
+            },
+            "replan": {k: _rate([e for e in events if e["type"] == k], lambda e: e["success"]) for k in EVENT_KINDS},
+            "replan_solvable": {
+                k: _rate([e for e in events if e["type"] == k and e["solvable"]], lambda e: e["success"])
+                for k in EVENT_KINDS
+            },
+            "replan_ms": {
+                k: _median(e["ms"] for e in events if e["type"] == k and e["ms"] is not None) for k in EVENT_KINDS
+            },
+            "replan_ms_all": _median(e["ms"] for e in events if e["ms"] is not None),
+            "latency_ms": _median(x for r in rs for x in r["latency_ms"]),
+            "path_ratio": {
+                c: _median(
+                    r["planned_m"] / r["optimum_m"]
+                    for r in rs
+                    if r["category"] == c and r["optimum_m"] and r["planned_m"]
+                )
+                for c in ("basic", "complex")
+            },
+            "flown_ratio": {
+                c: _median(
+                    r["flown_m"] / r["optimum_m"]
+                    for r in rs
+                    if r["category"] == c and r["optimum_m"] and r["completed"]
+                )
+                for c in ("basic", "complex")
+            },
+            "commands": {c: _spread(r["commands"] for r in rs if r["category"] == c) for c in ("basic", "complex")},
+            "tree": {
+                c: {
+                    "depth": _spread(r["tree"]["depth"] for r in rs if r["category"] == c),
+                    "nodes": _spread(r["tree"]["nodes"] for r in rs if r["category"] == c),
+                }
+                for c in ("basic", "complex", "dynamic")
+            },
+            "energy_wh": _median(r["energy_wh"] for r in rs if r["energy_wh"] is not None),
+            "failures": [{"id": r["id"], "failure": r["failure"]} for r in rs if not r["completed"]],
+        }
+        out["by_strategy"][s] = entry
+    out["distance_vs_optimum"] = {
+        c: _median(
+            r["distance_sorting_m"] / r["optimum_m"]
+            for r in main
+            if r["strategy"] == strategies[0] and r["category"] == c and r["optimum_m"] and r["distance_sorting_m"]
+        )
+        for c in ("basic", "complex")
+    }
+    out["speedup_check"] = _speedup_check(records)
+    return out
+
+
+def _targets(rs: list[dict[str, Any]]) -> dict[str, int]:
+    serviced = sum(len(r["targets_serviced"]) for r in rs)
+    return {"serviced": serviced, "of": serviced + sum(len(r["targets_missed"]) for r in rs)}
+
+
+def _spread(values: Iterable[Any]) -> dict[str, float]:
+    x = [v for v in values if v is not None]
+    if not x:
+        return {"min": math.nan, "median": math.nan, "max": math.nan}
+    return {"min": float(min(x)), "median": float(np.median(x)), "max": float(max(x))}
+
+
+def _speedup_check(records: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The same missions, strategy ours, at the campaign's speed-up and at the check's: pairwise."""
+    checks = [r for r in records if r.get("tag")]
+    if not checks:
+        return None
+    base = {
+        (r["id"].split("-ours-")[0], r["flavour"]): r for r in records if not r.get("tag") and r["strategy"] == "ours"
+    }
+    pairs = [(base[key], r) for r in checks if (key := (r["id"].split("-ours-")[0], r["flavour"])) in base]
+    if not pairs:
+        return None
+    a = [p[0] for p in pairs]
+    b = [p[1] for p in pairs]
+    rel = [abs(y["flown_m"] - x["flown_m"]) / x["flown_m"] for x, y in pairs if x["flown_m"] and y["flown_m"]]
+    return {
+        "speedups": [a[0]["speedup"], b[0]["speedup"]],
+        "missions": len(pairs),
+        "completed": [_rate(a, lambda r: r["completed"]), _rate(b, lambda r: r["completed"])],
+        "same_verdict": sum(x["completed"] == y["completed"] for x, y in pairs),
+        "same_targets": sum(x["targets_serviced"] == y["targets_serviced"] for x, y in pairs),
+        "incursion_runs": [sum(bool(r["zone_incursions"]) for r in a), sum(bool(r["zone_incursions"]) for r in b)],
+        "flown_rel_diff": _median(rel),
+        "flown_rel_diff_max": max(rel) if rel else math.nan,
+        "replan_success": [
+            _rate([e for r in a for e in r["replans"]], lambda e: e["success"]),
+            _rate([e for r in b for e in r["replans"]], lambda e: e["success"]),
+        ],
+    }
+
+
+# --- outputs ----------------------------------------------------------------------------------------
+
+
+def write_outputs(out: Path, meta: dict[str, Any], records: list[dict[str, Any]]) -> dict[str, Any]:
+    results = {"version": 1, "campaign": meta["campaign"], "seed": meta["seed"], "meta": meta, "runs": records}
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    summary = summarise(records)
+    (out / "report.md").write_text(render_markdown(meta, records, summary))
+    from experiments.figures import draw_figures
+
+    draw_figures(out, records, summary, PAPER)
+    return summary
+
+
+def _pct(r: dict[str, Any]) -> str:
+    if not r["n"]:
+        return "—"
+    return f"{100 * r['rate']:.1f}% ({r['k']}/{r['n']}; 95% CI {100 * r['lo']:.1f}-{100 * r['hi']:.1f})"
+
+
+def _ms(m: dict[str, float], digits: int = 2) -> str:
+    if not math.isfinite(m["median"]):
+        return "—"
+    return f"{m['median']:.{digits}f} ms [{m['lo']:.{digits}f}, {m['hi']:.{digits}f}]"
+
+
+def _ratio(m: dict[str, float]) -> str:
+    return (
+        "—"
+        if not math.isfinite(m["median"])
+        else f"{100 * m['median']:.1f}% [{100 * m['lo']:.1f}, {100 * m['hi']:.1f}]"
+    )
+
+
+def _span(s: dict[str, float]) -> str:
+    return "—" if not math.isfinite(s["median"]) else f"{s['min']:.0f}-{s['max']:.0f} (median {s['median']:.0f})"
+
+
+def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict[str, Any]) -> str:
+    strategies = s["strategies"]
+    by = s["by_strategy"]
+    head = "| | " + " | ".join(strategies) + " | paper |"
+    rule = "|---" * (len(strategies) + 2) + "|"
+    lines = [
+        f"# UMCA evaluation: campaign `{meta['campaign']}`, seed {meta['seed']}",
+        "",
+        f"{len([r for r in records if not r.get('tag')])} flown runs ({meta['runs_requested']} missions x "
+        f"{', '.join(strategies)} x {', '.join(meta['flavours'])}) at speed-up {meta['speedup']:g}; wall time of "
+        f"this invocation {meta['wall_s_this_invocation'] / 60:.1f} min with {meta['jobs']} job(s). Disturbances: "
+        f"wind {meta['disturbances']['wind_m_s']} m/s from {meta['disturbances']['wind_from_deg']}°, gusts "
+        f"{meta['disturbances']['gusts_m_s']} m/s, GPS noise {meta['disturbances']['gps_noise_m']} m; the agent "
+        "pinned to one core at nice 10. Every verdict is from the simulator's trace; planning times and "
+        "latencies are the agent's own clock and the operator's. Intervals: 95 % Wilson (rates), 95 % bootstrap "
+        "of the median (times, ratios).",
+        "",
+        "## Table A — mission completion (paper: 94 %, 47/50)",
+        "",
+        head,
+        rule,
+    ]
+    lines.append(
+        "| completed, feasible missions | "
+        + " | ".join(_pct(by[x]["completion_feasible"]) for x in strategies)
+        + " | 94% (47/50) |"
+    )
+    lines.append(
+        "| completed, all missions | " + " | ".join(_pct(by[x]["completion_all"]) for x in strategies) + " | — |"
+    )
+    for c in ("basic", "complex", "dynamic"):
+        lines.append(f"| — {c} | " + " | ".join(_pct(by[x]["by_category"][c]) for x in strategies) + " | — |")
+    lines.append(
+        "| runs with a zone incursion | "
+        + " | ".join(_pct(by[x]["runs_with_incursions"]) for x in strategies)
+        + " | not measured |"
+    )
+    lines.append(
+        "| targets serviced | "
+        + " | ".join(f"{by[x]['targets_serviced']['serviced']}/{by[x]['targets_serviced']['of']}" for x in strategies)
+        + " | — |"
+    )
+    lines.append(
+        "| energy per mission (Wh, median) | "
+        + " | ".join(
+            "—" if not math.isfinite(by[x]["energy_wh"]["median"]) else f"{by[x]['energy_wh']['median']:.1f}"
+            for x in strategies
+        )
+        + " | — |"
+    )
+    lines += [
+        "",
+        "## Table B — planning time of the initial plan, per module (paper: 1.8 s in all)",
+        "",
+        head,
+        rule,
+        "| whole chain | " + " | ".join(_ms(by[x]["planning_total_ms"]) for x in strategies) + " | 1800 ms |",
+    ]
+    paper_mod = {"decision": "400-900 ms", "task_planning": "300-600 ms", "path_planning": "200-300 ms"}
+    for m in MODULES:
+        lines.append(
+            f"| {m} | "
+            + " | ".join(_ms(by[x]["planning_module_ms"][m]) for x in strategies)
+            + f" | {paper_mod.get(m, '—')} |"
+        )
+    o = strategies[0]
+    lines += [
+        "",
+        f"## Table C — goal trees and MAVLink commands ({o})",
+        "",
+        "| category | tree depth | tree nodes | mission items | paper |",
+        "|---|---|---|---|---|",
+    ]
+    paper_tree = {
+        "basic": "2-3 levels, 4-7 nodes, 8-15 commands",
+        "complex": "3-4 levels, 8-12 nodes, 15-25 commands",
+        "dynamic": "—",
+    }
+    for c in ("basic", "complex", "dynamic"):
+        t = by[o]["tree"][c]
+        cmd = by[o]["commands"].get(c)
+        lines.append(
+            f"| {c} | {_span(t['depth'])} | {_span(t['nodes'])} | {_span(cmd) if cmd else '—'} | {paper_tree[c]} |"
+        )
+    lines += ["", "## Table D — in-flight replanning, judged from the trace (paper: 100 / 92 / 96 %)", "", head, rule]
+    paper_ev = {"add_target": "100% (10/10)", "add_no_fly_zone": "92% (11/12)", "set_priority": "96% (of 10)"}
+    for k in EVENT_KINDS:
+        lines.append(
+            f"| {k}: success | " + " | ".join(_pct(by[x]["replan"][k]) for x in strategies) + f" | {paper_ev[k]} |"
+        )
+    lines.append(
+        "| add_no_fly_zone, solvable only | "
+        + " | ".join(_pct(by[x]["replan_solvable"]["add_no_fly_zone"]) for x in strategies)
+        + " | — |"
+    )
+    for k in EVENT_KINDS:
+        lines.append(
+            f"| {k}: replanning compute | "
+            + " | ".join(_ms(by[x]["replan_ms"][k]) for x in strategies)
+            + " | 500-800 ms |"
+        )
+    lines.append(
+        "| event → mission accepted (operator's clock) | "
+        + " | ".join(_ms(by[x]["latency_ms"], 0) for x in strategies)
+        + " | — |"
+    )
+    if "regenerate" in by and "ours" in by:
+        a, b = by["ours"]["replan_ms_all"]["median"], by["regenerate"]["replan_ms_all"]["median"]
+        if math.isfinite(a) and math.isfinite(b) and b > 0:
+            lines += [
+                "",
+                f"Incremental vs full regeneration (median replanning compute, all events): {a:.2f} ms vs "
+                f"{b:.2f} ms, {100 * (1 - a / b):.0f}% less (paper: 0.6 s vs 1.8 s, 67% less).",
+            ]
+    lines += [
+        "",
+        "## Table E — path length against the exact optimum (paper: 104 % without, 112 % with obstacles)",
+        "",
+        "| | " + " | ".join(f"{x} planned" for x in strategies) + " | ours flown | paper |",
+        "|---" * (len(strategies) + 3) + "|",
+    ]
+    for c, paper in (("basic", "104%"), ("complex", "112%")):
+        lines.append(
+            f"| {c} | "
+            + " | ".join(_ratio(by[x]["path_ratio"][c]) for x in strategies)
+            + f" | {_ratio(by[o]['flown_ratio'][c])} | {paper} |"
+        )
+    lines += [
+        "",
+        "Planned = the agent's initial route (its plan report) / the exact optimum of the same mission "
+        "(Held-Karp over every order the constraints admit, on the obstacle-aware distances); flown = the "
+        "airborne track's length in the trace / that optimum (completed runs; includes climb-out, "
+        "wind and GPS-noise corrections). Distance sorting alone on the same missions, computed: "
+        + ", ".join(f"{c} {_ratio(s['distance_vs_optimum'][c])}" for c in ("basic", "complex"))
+        + ".",
+    ]
+    check = s.get("speedup_check")
+    if check:
+        x0, x1 = check["speedups"]
+        lines += [
+            "",
+            f"## Do results depend on the speed-up? The same {check['missions']} missions (ours) at "
+            f"{x0:g}x and {x1:g}x",
+            "",
+            f"| | {x0:g}x | {x1:g}x |",
+            "|---|---|---|",
+            f"| completed | {_pct(check['completed'][0])} | {_pct(check['completed'][1])} |",
+            f"| runs with a zone incursion | {check['incursion_runs'][0]} | {check['incursion_runs'][1]} |",
+            f"| replanning success | {_pct(check['replan_success'][0])} | {_pct(check['replan_success'][1])} |",
+            "",
+            f"Same verdict in {check['same_verdict']}/{check['missions']} missions, the same targets "
+            f"serviced in {check['same_targets']}/{check['missions']}; flown length differs by "
+            f"{_ratio(check['flown_rel_diff'])} (median, max {100 * check['flown_rel_diff_max']:.2f}%).",
+        ]
+    lines += ["", "## Every run not completed, named", ""]
+    for x in strategies:
+        fails = by[x]["failures"]
+        lines.append(f"**{x}** ({len(fails)}):" if fails else f"**{x}**: none.")
+        lines += [f"- `{f['id']}`: {f['failure']}" for f in fails]
+        lines.append("")
+    lines += ["![Figure 7](fig7.png)", "", "![Figure 8](fig8.png)", "", "![Figure 9](fig9.png)", ""]
+    return "\n".join(lines)
