@@ -21,8 +21,8 @@ def _bars(
     xs = [k + offset for k in range(len(labels))]
     vals = [100 * r["rate"] if r["n"] else 0.0 for r in rates]
     err = [
-        [100 * (r["rate"] - r["lo"]) if r["n"] else 0 for r in rates],
-        [100 * (r["hi"] - r["rate"]) if r["n"] else 0 for r in rates],
+        [max(0.0, 100 * (r["rate"] - r["lo"])) if r["n"] else 0 for r in rates],
+        [max(0.0, 100 * (r["hi"] - r["rate"])) if r["n"] else 0 for r in rates],
     ]
     ax.bar(xs, vals, width, yerr=err, capsize=3, color=colour, label=name)
 
