@@ -7,6 +7,7 @@ and checks every run record and the report's completion and replanning rates aga
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import subprocess
@@ -24,14 +25,32 @@ from sitl_scripts.broker import find_mosquitto
 
 pytestmark = [pytest.mark.e2e, pytest.mark.skipif(find_mosquitto() is None, reason="needs mosquitto")]
 
-ARGS = ["--campaign", "paper", "--runs", "5", "--missions", "basic-0000,dynamic-0000", "--strategies", "ours,fixed",
-        "--jobs", "2", "--speedup", "30", "--flavour", "px4"]
+ARGS = [
+    "--campaign",
+    "paper",
+    "--runs",
+    "5",
+    "--missions",
+    "basic-0000,dynamic-0000",
+    "--strategies",
+    "ours,fixed",
+    "--jobs",
+    "2",
+    "--speedup",
+    "30",
+    "--flavour",
+    "px4",
+]
 KIND = {"photo": "photo", "video": "video", "drop": "drop", "inspect": "roi"}
 
 
 def _experiment(out: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "agent.cli", "experiment", *ARGS, "--out", str(out)],
-                          capture_output=True, text=True, timeout=240)
+    return subprocess.run(
+        [sys.executable, "-m", "agent.cli", "experiment", *ARGS, "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
 
 
 def _recheck(out: Path, run: dict) -> None:
@@ -50,16 +69,21 @@ def _recheck(out: Path, run: dict) -> None:
             actions.append(("roi", here, frame.to_local(e["roi"][0], e["roi"][1])))
         elif e["ev"] in ("photo", "drop") or (e["ev"] == "video" and e.get("state") == "start"):
             actions.append((e["ev"], here, here))
-    serviced = sorted(t["id"] for t in targets
-                      if any(k == KIND[t["task"]] and math.dist(p, t["at"]) <= 5.0 and math.dist(q, t["at"]) <= 5.0
-                             for k, p, q in actions))
+    serviced = sorted(
+        t["id"]
+        for t in targets
+        if any(
+            k == KIND[t["task"]] and math.dist(p, t["at"]) <= 5.0 and math.dist(q, t["at"]) <= 5.0
+            for k, p, q in actions
+        )
+    )
     assert serviced == run["targets_serviced"], run["id"]
     landed = [e for e in trace if e["ev"] == "landed"]
     at_home = bool(landed) and math.dist(frame.to_local(landed[-1]["lat"], landed[-1]["lon"]), mission["home"]) <= 5
     complete = any(e["ev"] == "mission_complete" for e in trace)
     track = [e for e in trace if e["ev"] == "track" and e["alt"] > 1.0]
     xy = [frame.to_local(e["lat"], e["lon"]) for e in track]
-    flown = sum(math.dist(a, b) for a, b in zip(xy, xy[1:], strict=False))
+    flown = sum(math.dist(a, b) for a, b in itertools.pairwise(xy))
     assert flown == pytest.approx(run["flown_m"], abs=0.05)
     zones = {}
     sent = {r["event"]: r["sent_t_s"] for r in run["replans"]}
@@ -68,7 +92,9 @@ def _recheck(out: Path, run: dict) -> None:
         if e["payload"]["type"] == "add_no_fly_zone" and sent.get(e["payload"]["id"]) is not None:
             zone = shapely.Polygon(e["payload"]["zone"]["polygon"]).buffer(mission["safety_margin"] - 1.0)
             since = takeoff + sent[e["payload"]["id"]]
-            hits = sum(1 for ev, p in zip(track, xy, strict=True) if ev["t"] >= since - 0.5 and zone.contains(shapely.Point(p)))
+            hits = sum(
+                1 for ev, p in zip(track, xy, strict=True) if ev["t"] >= since - 0.5 and zone.contains(shapely.Point(p))
+            )
             if hits:
                 zones[e["payload"]["zone"]["id"]] = hits
     assert set(zones) == set(run["zone_incursions"]), run["id"]
@@ -86,11 +112,31 @@ def test_tiny_campaign_end_to_end_and_recomputed(tmp_path: Path) -> None:
     results = json.loads((out / "results.json").read_text())
     assert results["version"] == 1 and results["campaign"] == "paper" and results["seed"] == 1
     runs = results["runs"]
-    assert {r["id"] for r in runs} == {f"{m}-{s}-px4" for m in ("basic-0000", "dynamic-0000") for s in ("ours", "fixed")}
+    assert {r["id"] for r in runs} == {
+        f"{m}-{s}-px4" for m in ("basic-0000", "dynamic-0000") for s in ("ours", "fixed")
+    }
     for run in runs:
-        for key in ("id", "category", "strategy", "flavour", "seed", "mission_file", "events_file", "trace_file",
-                    "completed", "failure", "planning_ms", "tree", "commands", "replans", "flown_m", "optimum_m",
-                    "targets_serviced", "zone_incursions", "latency_ms"):
+        for key in (
+            "id",
+            "category",
+            "strategy",
+            "flavour",
+            "seed",
+            "mission_file",
+            "events_file",
+            "trace_file",
+            "completed",
+            "failure",
+            "planning_ms",
+            "tree",
+            "commands",
+            "replans",
+            "flown_m",
+            "optimum_m",
+            "targets_serviced",
+            "zone_incursions",
+            "latency_ms",
+        ):
             assert key in run, key
         _recheck(out, run)
     by_id = {r["id"]: r for r in runs}
