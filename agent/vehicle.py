@@ -59,6 +59,7 @@ REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this 
 # after an idle arming (notes 7.2) and refuses take-off for ~3 s after arming (7.11), so a slow retry
 # (and a simulator at speed-up) can chase the disarm forever.
 RETRY_PERIOD_S = 0.2
+TAKEN_OFF_M = 1.5  # above this (relative altitude, armed) the vehicle has taken off
 STATUSTEXT_SETTLE_S = 0.15  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
 IDENTITY_WAIT_S = 2.0  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
 ACK_GRACE_S = 0.1  # our copy of the final MISSION_ACK may follow MAVSDK's report of the upload
@@ -161,11 +162,19 @@ class StreamWatch:
         self._boot_s: float | None = None
         self._rebooted = False
 
-    def position(self, boot_s: float, now: float) -> None:
-        if self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S:
+    def position(self, boot_s: float, now: float) -> bool:
+        """Record a position's boot time; True if it shows a reboot (the boot time went back)."""
+        rebooted = self._boot_s is not None and boot_s < self._boot_s - REBOOT_BACKSTEP_S
+        if rebooted:
             self._rebooted = True
         self._boot_s = boot_s
         self._position_t = now
+        return rebooted
+
+    @property
+    def boot_s(self) -> float | None:
+        """The vehicle's boot time in the latest position (None: none yet)."""
+        return self._boot_s
 
     def heartbeat(self, now: float) -> None:
         self._heartbeat_t = now
@@ -240,6 +249,7 @@ class VehicleLink:
         self.confirmation: UploadConfirmation | None = None
         self.mission_current: MissionCurrentSample | None = None
         self._next_mission_current = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
+        self.rel_alt_m = 0.0  # the latest GLOBAL_POSITION_INT: a take-off whose ACK was lost still climbs
         self.autopilot_mode = ""  # HEARTBEAT.custom_mode in the autopilot's own words (LOITER, AUTO.MISSION)
         self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
         self._text_count = 0
@@ -323,10 +333,12 @@ class VehicleLink:
     # -- arming and take-off -------------------------------------------------------------------
 
     async def _attempt(self, command: int, *params: float) -> int | None:
-        """One command; None when no acknowledgement came (a lost ACK is retried like a refusal)."""
+        """One command; None when no acknowledgement came (a lost ACK, or the link busy or failing
+        for a moment, is retried like a passing refusal until the deadline)."""
         try:
             return await self.command_long(command, *params)
-        except LinkTimeout:
+        except LinkError as exc:
+            self.log.info("vehicle: command %d not acknowledged (%s); retrying", command, exc)
             return None
 
     async def _until_accepted(self, what: str, attempt: Callable[[], Awaitable[int | None]], deadline: float) -> None:
@@ -369,6 +381,8 @@ class VehicleLink:
     async def _guided_takeoff_once(self, altitude_m: float) -> int | None:
         """Re-arm if the vehicle disarmed meanwhile (ArduPilot disarms ~10 s after an idle arming),
         select the take-off mode and take off: the first refusal is the result."""
+        if self.armed and self.rel_alt_m > TAKEN_OFF_M:
+            return RESULT_ACCEPTED  # it climbs: an earlier take-off was accepted, its ACK lost
         if self.armed is False:
             result = await self._arm_once()
             if result != RESULT_ACCEPTED:
@@ -397,7 +411,15 @@ class VehicleLink:
             await self._wait_altitude(altitude_m * 0.9, timeout_s=120.0, until=lambda: not start_mission())
             if not start_mission():
                 return
-        await self._call("start_mission", self.mission.start_mission())
+        await self._until_accepted("mission start", self._start_mission_once, deadline + 60.0)
+
+    async def _start_mission_once(self) -> int | None:
+        try:
+            await self._call("start_mission", self.mission.start_mission())
+        except (LinkError, CommandRejected) as exc:  # a lossy link: MAVSDK gave up on its retries this time
+            self.log.info("vehicle: mission start not confirmed (%s); retrying", exc)
+            return None
+        return RESULT_ACCEPTED
 
     async def _wait_altitude(self, altitude_m: float, timeout_s: float,
                              until: Callable[[], bool] = lambda: False) -> None:
@@ -487,8 +509,15 @@ class VehicleLink:
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
         await self.upload_fence(fence)
         opaque_id = await self._upload_mission(wire)
+        # An autopilot whose uploads are not atomic (ArduPilot) flies on into the new plan as soon
+        # as the transfer ends (at the running item's index + 1): set the resume item at once. Set
+        # after the read-back, which can take seconds on a lossy link, it would send the vehicle
+        # back over stops it has flown meanwhile (the mission rewound and serviced twice).
+        early = in_flight and resume is not None and not self.dialect.atomic_upload
+        if early:
+            await self.set_current(resume)
         confirmation = await self._confirm(wire, opaque_id, wait=not in_flight)
-        if in_flight and resume is not None:
+        if in_flight and resume is not None and not early:
             await self._continue_at(resume, confirmation.mission_id, wait_current)
             if confirmation.by == "opaque_id" and self._reports_mission_id():
                 confirmation = UploadConfirmation("mission_id", confirmation.mission_id)
@@ -498,9 +527,8 @@ class VehicleLink:
     async def _continue_at(self, resume: int, mission_id: int | None,
                            wait_current: Callable[[int, int | None], Awaitable[None]] | None) -> None:
         target_seq = resume + self.dialect.offset
-        if not self.dialect.atomic_upload or wait_current is None:
-            await self.set_current(resume)
         if wait_current is None:
+            await self.set_current(resume)
             return
         try:
             async with asyncio.timeout(5.0):
@@ -581,7 +609,7 @@ class VehicleLink:
         elif self._fence_uploaded is not False:
             await self._clear_fence()
         self._fence_uploaded = bool(fence_wire)
-        self.fence_zones = len({item.tag for item in fence})
+        self.fence_zones = len({item.subject for item in fence})
 
     async def _clear_fence(self) -> None:
         """MAVSDK will not upload an empty list: clear the fence plan with MISSION_CLEAR_ALL.
@@ -655,7 +683,10 @@ class VehicleLink:
             return None
         sample = _global_position(message)
         if sample is not None:
-            self._streams.position(sample.time_s, time.monotonic())
+            self.rel_alt_m = sample.rel_alt_m
+            before = self._streams.boot_s
+            if self._streams.position(sample.time_s, time.monotonic()):
+                self.log.warning("vehicle: the autopilot rebooted (boot time %.1f s, was %.1f s)", sample.time_s, before)
         return sample
 
     def _armed(self, armed: object) -> StatusSample:
@@ -748,6 +779,8 @@ def _accepted_opaque_id(message, system_id: int) -> int | None:  # type: ignore[
 def _global_position(message) -> PositionSample | None:  # type: ignore[no-untyped-def]
     try:
         f = json.loads(message.fields_json)
+        if f["lat"] == 0 and f["lon"] == 0:
+            return None  # ArduPilot streams 0, 0 until its EKF has an origin: no position yet
         return PositionSample(f["time_boot_ms"] / 1e3, f["lat"] / 1e7, f["lon"] / 1e7, f["relative_alt"] / 1e3,
                               f["vx"] / 100.0, f["vy"] / 100.0, f["vz"] / 100.0)
     except (ValueError, TypeError, KeyError):
