@@ -77,8 +77,8 @@ def _fig8(path: Path, records: list[dict[str, Any]], s: dict[str, Any]) -> None:
             if r["strategy"] == ours and r["category"] == c and r["tree"]["nodes"] and not r.get("tag")
         ]
         if pts:
-            a.scatter([p[0] for p in pts], [p[1] for p in pts], marker=m, alpha=0.6, label=c)
-    a.axhspan(2, 4, color="0.9", label="paper: 2-4 levels, 4-12 nodes")
+            a.scatter([p[0] for p in pts], [p[1] for p in pts], marker=m, alpha=0.6, label=c, zorder=3)
+    a.axhspan(2, 4, color="0.9", label="paper: 2-4 levels, 4-12 nodes", zorder=0)
     a.set_xlabel("goal-tree nodes")
     a.set_ylabel("goal-tree depth (levels)")
     a.set_title(f"(a) tree depth vs size ({ours})")
@@ -95,7 +95,9 @@ def _fig8(path: Path, records: list[dict[str, Any]], s: dict[str, Any]) -> None:
             label=st,
         )
     b.set_xticks([j + 0.4 - width / 2 for j in range(len(MODULES))], MODULES, rotation=20, fontsize=8)
-    b.set_ylabel("median ms (paper: decision 400-900, task 300-600, path 200-300)")
+    b.set_ylabel("median ms")
+    b.text(0.02, 0.98, "paper: decision 400-900 ms, task 300-600 ms, path 200-300 ms", transform=b.transAxes,
+           va="top", fontsize=8)
     b.set_title("(b) computation time by module")
     b.legend(fontsize=7)
     fig.tight_layout()
