@@ -51,7 +51,16 @@ from umca.modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND,
 from umca.modules.mission import Finish, MissionSpec, Point
 from umca.modules.mission_schema import MissionError, mission_to_dict, parse_mission
 from umca.modules.path_planning import FreeSpace
-from umca.modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World, apply_change
+from umca.modules.perception import (
+    AddTarget,
+    AddZone,
+    Change,
+    RemoveTarget,
+    RemoveZone,
+    SetPriorities,
+    World,
+    apply_change,
+)
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from umca.modules.plan_export import plan_report
 from umca.modules.planning import Plan, PlanningFailure, VehicleSituation
@@ -154,7 +163,6 @@ class Agent:
         self.confirmed_generation = -1
         self.estimator = StateEstimator()
         self.clock = VehicleClock()
-        self._last_sample_wall = -math.inf
         self.freshness = Freshness()  # may supervision judge from the telemetry it has?
         self.authority = Authority()  # who has the vehicle: the agent or a pilot
         self._taking_off = False
@@ -217,7 +225,8 @@ class Agent:
     def _estimate(self) -> VehicleState:
         """USEM's estimate now, in the vehicle's time; stale when no telemetry came for 3 s of ours."""
         state = self.estimator.estimate(self._vehicle_now())
-        stale = self._now() - self._last_sample_wall > TELEMETRY_STALE_S
+        last = self.freshness.last_t
+        stale = last is None or self._now() - last > TELEMETRY_STALE_S
         return dataclasses.replace(state, link_stale=stale, position_stale=state.position is None or stale)
 
     @property
@@ -327,7 +336,6 @@ class Agent:
                 and self.vehicle.autopilot_mode:
             self.authority = dataclasses.replace(self.authority, mode_name=self.vehicle.autopilot_mode)
         if not isinstance(sample, LinkSample | StatusTextSample):  # telemetry, not news about the link
-            self._last_sample_wall = now
             self.freshness = self.freshness.observe(now, position=isinstance(sample, PositionSample),
                                                     progress=isinstance(sample, MissionCurrentSample))
         if isinstance(sample, PositionSample):
