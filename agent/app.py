@@ -1,14 +1,20 @@
-"""The onboard agent: one asyncio TaskGroup owns every long-lived loop.
+"""The onboard agent's shell: wiring between the vehicle, the broker, the disk and mission control.
 
-    vehicle   MAVSDK link (reconnected with backoff) -> telemetry samples -> USEM, progress
-    mqtt      broker link (reconnects itself) -> inbound events queue; replies, status, plan out
-    events    one event at a time: EPM change -> replan -> independent check -> upload -> reply
-    supervise 2 Hz: SAM findings + TSM progress -> continue / replan / hold / return home
-    status    1 Hz retained status, systemd watchdog
+Every flight decision is :func:`umca.modules.mission_control.step`'s. The shell turns MAVSDK
+telemetry, MQTT messages and timers into its inputs, and carries out the commands it returns
+through three small ports (:mod:`umca.agent.ports`): the vehicle, the broker, the state store.
+One asyncio TaskGroup owns every long-lived loop:
+
+    vehicle   MAVSDK link (reconnected with backoff) -> samples -> USEM, Status / Progress inputs
+    mqtt      broker link -> intake: the safety lane (pause, resume, return home) or the ordinary one
+    events    ordinary events one at a time, each under the plan lock: plan -> check -> upload -> reply
+    safety    safety events at once: cancel the replan in progress, command the vehicle, reply
+    supervise 2 Hz Supervise input (SAM + TSM decide: continue / replan / hold / return home)
+    status    1 Hz retained status, systemd watchdog (fed only while supervision is alive)
+    persist   state writes (fsync) off the event loop, latest wins
 
 Planning and uploading are serialised by one lock, so an event and a supervision replan never
-interleave. A failure inside a loop is logged and retried in that loop; it never takes the
-flight supervision down. The previous mission keeps flying until a new one is confirmed.
+interleave. The previous mission keeps flying until a new one is confirmed.
 """
 
 from __future__ import annotations
@@ -18,21 +24,23 @@ import collections
 import contextlib
 import dataclasses
 import hashlib
-import itertools
 import json
 import logging
 import math
 import time
+from collections.abc import Sequence
+from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import Any
 
 from umca.agent import events as ev
 from umca.agent.config import AgentConfig
-from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError, SafetyViolation
+from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError
 from umca.agent.mqtt import MqttLink
 from umca.agent.planner import timed_plan
+from umca.agent.ports import Broker, BrokerFactory, StateStore, Vehicle, VehicleFactory
 from umca.agent.sdnotify import Notifier
-from umca.agent.state_store import StateStore
+from umca.agent.state_store import StateStore as DiskStore
 from umca.agent.vehicle import (
     BatterySample,
     LinkSample,
@@ -44,45 +52,27 @@ from umca.agent.vehicle import (
     VehicleLink,
     total_matches,
 )
+from umca.modules import mission_control as mc
 from umca.modules.domain import Domain
-from umca.modules.feasibility import EnergyBudget, infeasibility
 from umca.modules.geodesy import LocalFrame
-from umca.modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
-from umca.modules.mission import Finish, MissionSpec, Point
-from umca.modules.mission_schema import MissionError, mission_to_dict, parse_mission
+from umca.modules.mission import MissionSpec
+from umca.modules.mission_schema import mission_to_dict
 from umca.modules.path_planning import FreeSpace
-from umca.modules.perception import (
-    AddTarget,
-    AddZone,
-    Change,
-    RemoveTarget,
-    RemoveZone,
-    SetPriorities,
-    World,
-    apply_change,
-)
+from umca.modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from umca.modules.plan_export import plan_report
-from umca.modules.planning import Plan, PlanningFailure, VehicleSituation
+from umca.modules.planning import Plan, PlanningFailure
 from umca.modules.routing import world_of
-from umca.modules.situation import Finding, assess
 from umca.modules.state_estimation import Freshness, StateEstimator, VehicleState
-from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
-from umca.modules.trajectory import renumber
-from umca.modules.validation import ValidationError, validate_items
 
 log = logging.getLogger("umca.agent")
 
 SUPERVISION_PERIOD_S = 0.5
 TELEMETRY_STALE_S = 3.0
-REPLAN_COOLDOWN_S = 3.0
 SUPERVISION_ROUND_LIMIT_S = 120.0  # a round busy longer (a replan stuck) no longer counts as alive
 REMEMBERED_REPLIES = 256
-SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
 MISSION_COMPLETE = 5
-FINISH_COMMANDS = frozenset({NAV_RETURN_TO_LAUNCH, NAV_LAND})
-LAUNCHING_REASONS = frozenset({"start_mission", "resume", "restart"})  # replans that may take off
-
+UPLOAD_BACKOFF_S = 0.5
 
 @dataclass
 class ReplanRecord:
@@ -141,42 +131,44 @@ class VehicleClock:
         return self._last[0] + (wall_t - self._last[1]) * self.rate
 
 
+
+
 class Agent:
-    """The onboard mission agent. ``await Agent(config, domain).run()`` until cancelled."""
+    """The onboard mission agent. ``await Agent(config, domain).run()`` until cancelled.
+
+    ``vehicle``, ``broker`` and ``store`` replace the real MAVSDK link, MQTT link and state
+    directory (the tests' scripted fakes); by default they are built from ``config``.
+    """
 
     def __init__(self, config: AgentConfig, domain: Domain, *, mission: MissionSpec | None = None,
-                 logger: logging.Logger | None = None) -> None:
+                 logger: logging.Logger | None = None, vehicle: VehicleFactory | None = None,
+                 broker: BrokerFactory | None = None, store: StateStore | None = None) -> None:
         self.config = config
         self.domain = domain
         self.log = logger or log
-        self.store = StateStore(config.agent.state_dir)
+        self.store: StateStore = store if store is not None else DiskStore(config.agent.state_dir)
+        self._vehicle_factory = vehicle or self._real_vehicle
+        self._broker_factory = broker or self._real_broker
         self.notifier = Notifier()
         self.initial_mission = mission
-        self._source_digest: str | None = None
-        self.world: World | None = None
-        self.phase = "idle"
-        self.plan: Plan | None = None
-        self.items: tuple = ()
+        self.control = mc.MissionState(settings=mc.Settings(
+            replanning=config.agent.replanning, no_safe_plan=config.agent.no_safe_plan,
+            max_range_m=config.vehicle.max_range_m, endurance_s=config.vehicle.endurance_s))
         self.replans: collections.deque[ReplanRecord] = collections.deque(maxlen=100)  # the latest
         self.replan_count = 0
-        self.generation = 0
-        self.confirmed_generation = -1
-        self.estimator = StateEstimator()
+        self.estimator = StateEstimator()  # USEM
         self.clock = VehicleClock()
         self.freshness = Freshness()  # may supervision judge from the telemetry it has?
-        self.authority = Authority()  # who has the vehicle: the agent or a pilot
-        self._taking_off = False
-        self.supervisor = TaskSupervisor()
-        self.vehicle: VehicleLink | None = None
+        self.vehicle: Vehicle | None = None
         self.vehicle_connected = False
-        self.mqtt: MqttLink | None = None
+        self.mqtt: Broker | None = None
         self.mission_current: MissionCurrentSample | None = None
         self.mission_current_count = 0
-        self._confirmed_count = 0
         self.last_position: PositionSample | None = None
         self.status_text: list[str] = []
         self._space_cache: tuple[tuple, FreeSpace] | None = None
         self._plan_lock = asyncio.Lock()
+        self._lock_owner: asyncio.Task[Any] | None = None
         self._current_changed = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
         self._vehicle_ready = asyncio.Event()
         self._inbox: asyncio.Queue[Inbound] = asyncio.Queue(config.agent.max_queued_events)
@@ -189,16 +181,51 @@ class Agent:
         self._preemptible: asyncio.Task[None] | None = None  # the ordinary event in progress
         self._preempted_by = ""
         self._received_at: dict[str, float] = {}  # event id -> monotonic receipt, until its reply
+        self._records: dict[int, ReplanRecord] = {}  # id(PlanJob) -> its timings, until recorded
         self._busy_refusals = 0
         self._busy_logged_t = -math.inf
-        self._last_replan_t = -math.inf
-        self._withheld_fence: set[str] = set()
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
         self._tasks: asyncio.TaskGroup | None = None
         self._take_off_task: asyncio.Task[None] | None = None
-        self.paused = False
-        self.returning_home = False
-        self.last_decision = ""
+
+    # -- what mission control knows, by the names the status and the tests use ---------------------
+
+    @property
+    def world(self) -> World | None:
+        return self.control.world
+
+    @property
+    def plan(self) -> Plan | None:
+        return self.control.plan
+
+    @property
+    def items(self) -> tuple:
+        return self.control.items
+
+    @property
+    def phase(self) -> str:
+        return str(self.control.flight)
+
+    @property
+    def paused(self) -> bool:
+        return self.control.paused
+
+    @property
+    def returning_home(self) -> bool:
+        return self.control.returning
+
+    @property
+    def authority(self) -> Authority:
+        return self.control.authority
+
+    @property
+    def generation(self) -> int:
+        return self.control.generation
+
+    @property
+    def frame(self) -> LocalFrame | None:
+        world = self.control.world
+        return LocalFrame(world.spec.origin) if world is not None else None
 
     # -- lifecycle ---------------------------------------------------------------------------------
 
@@ -216,6 +243,14 @@ class Agent:
             tg.create_task(self._autostart(), name="autostart")
             tg.create_task(self._persist_loop(), name="persist")
 
+    def _real_vehicle(self) -> AbstractAsyncContextManager[Vehicle]:
+        vc = self.config.vehicle
+        return VehicleLink(vc.url, connect_timeout_s=vc.connect_timeout_s, heartbeat_timeout_s=vc.heartbeat_timeout_s,
+                           arm_deadline_s=vc.arm_deadline_s, enable_fence=vc.enable_fence, logger=self.log)
+
+    def _real_broker(self) -> AbstractAsyncContextManager[Broker]:
+        return MqttLink(self.config.mqtt, self.config.vehicle.id, logger=logging.getLogger("umca.mqtt"))
+
     def _now(self) -> float:
         return asyncio.get_running_loop().time()
 
@@ -229,58 +264,98 @@ class Agent:
         stale = last is None or self._now() - last > TELEMETRY_STALE_S
         return dataclasses.replace(state, link_stale=stale, position_stale=state.position is None or stale)
 
-    @property
-    def frame(self) -> LocalFrame | None:
-        return LocalFrame(self.world.spec.origin) if self.world is not None else None
+    # -- mission control: inputs in, commands out --------------------------------------------------
+
+    def _step(self, event: mc.Input) -> list[mc.Command]:
+        self.control, commands = mc.step(self.control, event, self._now())
+        return commands
+
+    async def _feed(self, event: mc.Input) -> None:
+        for command in self._step(event):
+            await self._carry_out(command)
+
+    def _feed_now(self, event: mc.Input) -> None:
+        """From a telemetry callback: quick commands here, the rest in a task of the group."""
+        later = [c for c in self._step(event) if not self._carry_out_now(c)]
+        if later and self._tasks is not None:
+            self._tasks.create_task(self._carry_out_all(later), name=f"after {type(event).__name__}")
+
+    async def _carry_out_all(self, commands: Sequence[mc.Command]) -> None:
+        try:
+            for command in commands:
+                await self._carry_out(command)
+        except AgentError as exc:
+            self.log.warning("%s", exc)
+
+    def _carry_out_now(self, command: mc.Command) -> bool:
+        if isinstance(command, mc.Log):
+            getattr(self.log, command.level)("%s", command.message)
+        elif isinstance(command, mc.Persist):
+            self._persist()
+        else:
+            return False
+        return True
+
+    async def _carry_out(self, command: mc.Command) -> None:
+        if self._carry_out_now(command):
+            return
+        if isinstance(command, mc.Reply):
+            await self._reply(command.event_id, ev.ReplyResult(command.result), command.reason,
+                              dict(command.dropped) if command.dropped else None)
+        elif isinstance(command, mc.MakePlan):
+            await self._make_plan(command.job)
+        elif isinstance(command, mc.Upload):
+            await self._upload(command)
+        elif isinstance(command, mc.SelectMode):
+            await self._select_mode(command)
+        elif isinstance(command, mc.TakeOff):
+            self._launch(command.altitude_m)
+        elif isinstance(command, mc.SetSpeed):
+            await self._set_speed(command.m_s)
+        elif isinstance(command, mc.CancelReplan):
+            await self._preempt(command.by)
+        elif isinstance(command, mc.UnderLock):
+            async with self._locked():
+                # Its estimate as it is now that the lock is ours, not when it was asked for.
+                await self._feed(dataclasses.replace(command.input, vehicle=self._estimate()))
+        elif isinstance(command, mc.UploadFence):
+            await self._restore_fence(command.fence)
+        elif isinstance(command, mc.PublishPlan):
+            await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
+        elif isinstance(command, mc.Record):
+            self._record(command)
+        else:
+            raise TypeError(f"unknown command {command!r}")
+
+    @contextlib.asynccontextmanager
+    async def _locked(self):  # type: ignore[no-untyped-def]
+        """The plan lock, re-entered freely by the task that holds it."""
+        me = asyncio.current_task()
+        if self._lock_owner is me:
+            yield
+            return
+        async with self._plan_lock:
+            self._lock_owner = me
+            try:
+                yield
+            finally:
+                self._lock_owner = None
 
     # -- persistence -------------------------------------------------------------------------------
 
     def _restore(self) -> None:
-        """Pick up the saved mission after a restart.
-
-        ``--mission`` on the command line (as in a systemd unit) names the mission to fly once: if
-        the saved state came from the same file content, the state wins (resume it, or do nothing if
-        it was finished); a different file is a new mission.
-        """
-        state = self.store.load()
-        self._source_digest = _digest(self.initial_mission) if self.initial_mission is not None else None
-        if state is None:
-            return
-        same_source = self._source_digest is not None and state.get("source") == self._source_digest
-        if self.initial_mission is not None and not same_source:
-            return  # a different mission was asked for: it replaces the saved one
-        if state["phase"] in ("idle", "finished"):
-            if same_source:
-                self.log.info("state: mission %r was already flown; send start_mission to fly it again",
-                              state["mission"].get("name"))
-                self.initial_mission = None
-            return
-        try:
-            spec = parse_mission(state["mission"])
-        except (MissionError, KeyError) as exc:
-            self.log.error("state: saved mission unusable (%s); ignored", exc)
-            return
-        known = set(spec.stop_ids())
-        done = frozenset(s for s in state.get("done", []) if s in known)
-        self.world = World(spec, done, dict(state.get("dropped", {})))
-        self.phase = state["phase"]
-        self.returning_home = bool(state.get("returning_home", False))
-        self.paused = bool(state.get("paused", False))
-        if self.paused:
-            self.authority = Authority(commanded=HOLD)  # the hold it finds is the operator's pause, ours
-        self._source_digest = state.get("source")
-        self.initial_mission = None
-        self.log.info("state: resuming mission %r (%s), %d stops done", spec.name, self.phase, len(done))
+        """Pick up the saved mission after a restart (mission control decides what it means)."""
+        source = _digest(self.initial_mission) if self.initial_mission is not None else None
+        for command in self._step(mc.Restore(self.store.load(), self.initial_mission, source)):
+            self._carry_out_now(command)
 
     def _persist(self) -> None:
         """Queue the state for the store; ``_persist_loop`` writes it (fsync) off the event loop, so a
         telemetry callback never blocks on the disk. Writes coalesce: the latest state wins."""
-        if self.world is None:
+        state = self.control
+        if state.world is None:
             return
-        self._unsaved = {"phase": self.phase, "mission": mission_to_dict(self.world.spec),
-                         "done": sorted(self.world.done), "dropped": dict(self.world.dropped),
-                         "generation": self.generation, "source": self._source_digest,
-                         "returning_home": self.returning_home, "paused": self.paused, "saved_t": time.time()}
+        self._unsaved = {**mc.persisted(state, mission_to_dict(state.world.spec)), "saved_t": time.time()}
         self._unsaved_event.set()
 
     async def _persist_loop(self) -> None:
@@ -307,12 +382,10 @@ class Agent:
         backoff = 1.0
         while True:
             try:
-                vc = self.config.vehicle
-                async with VehicleLink(vc.url, connect_timeout_s=vc.connect_timeout_s,
-                                       heartbeat_timeout_s=vc.heartbeat_timeout_s, arm_deadline_s=vc.arm_deadline_s,
-                                       enable_fence=vc.enable_fence, logger=self.log) as vehicle:
+                async with self._vehicle_factory() as vehicle:
                     self.vehicle = vehicle
                     self.vehicle_connected = True
+                    self._step(mc.LinkUp(atomic_upload=vehicle.dialect.atomic_upload))
                     backoff = 1.0
                     self._vehicle_ready.set()
                     await vehicle.stream(self._on_sample)
@@ -326,18 +399,19 @@ class Agent:
                 self.vehicle_connected = False
                 self._vehicle_ready.clear()
                 self.vehicle = None
+                self._step(mc.LinkDown())
             await asyncio.sleep(backoff)
             backoff = min(backoff * 2, 30.0)
 
     def _on_sample(self, sample: Sample) -> None:
+        """A telemetry sample: into USEM, then into mission control as a Status or Progress input."""
         now = self._now()
-        e = self.estimator
-        if self.vehicle is not None and self.vehicle.autopilot_mode != self.authority.mode_name \
-                and self.vehicle.autopilot_mode:
-            self.authority = dataclasses.replace(self.authority, mode_name=self.vehicle.autopilot_mode)
+        if self.vehicle is not None and self.vehicle.autopilot_mode:
+            self._feed_now(mc.ModeName(self.vehicle.autopilot_mode))
         if not isinstance(sample, LinkSample | StatusTextSample):  # telemetry, not news about the link
             self.freshness = self.freshness.observe(now, position=isinstance(sample, PositionSample),
                                                     progress=isinstance(sample, MissionCurrentSample))
+        e = self.estimator
         if isinstance(sample, PositionSample):
             self.clock.observe(sample.time_s, now)
             self.last_position = sample
@@ -345,32 +419,26 @@ class Agent:
             if frame is not None and math.isfinite(sample.lat_deg):
                 xy = frame.to_local(sample.lat_deg, sample.lon_deg)
                 t = sample.time_s
-                e = e.with_position(t, xy, sample.rel_alt_m).with_velocity(t, sample.east_m_s, sample.north_m_s,
-                                                                           -sample.down_m_s)
-            self.estimator = e
+                self.estimator = e.with_position(t, xy, sample.rel_alt_m).with_velocity(
+                    t, sample.east_m_s, sample.north_m_s, -sample.down_m_s)
             return
-        now = self.clock.now(now)
+        vnow = self.clock.now(now)
         if isinstance(sample, BatterySample):
             if math.isfinite(sample.fraction):
-                e = e.with_battery(now, sample.fraction)
+                self.estimator = e.with_battery(vnow, sample.fraction)
         elif isinstance(sample, StatusSample):
             was_in_air = e.in_air
-            e = e.with_status(now, armed=sample.armed, in_air=sample.in_air, mode=sample.mode)
-            if sample.mode is not None or sample.in_air is not None:
-                self._observe_control(now, e)
-            if sample.in_air and self.phase == "planned":
-                self.phase = "airborne"
-                self._persist()
-            elif was_in_air and not sample.in_air and not sample.armed and self.returning_home \
-                    and self.phase == "airborne":
-                self.phase = "finished"  # home: the return is done even if its last upload raced the landing
-                self.log.info("returned home and landed")
-                self._persist()
+            self.estimator = e = e.with_status(vnow, armed=sample.armed, in_air=sample.in_air, mode=sample.mode)
+            self._feed_now(mc.Status(armed=e.armed, in_air=e.in_air, mode=e.mode,
+                                     mode_name=self.vehicle.autopilot_mode if self.vehicle else "",
+                                     was_in_air=was_in_air,
+                                     mode_reported=sample.mode is not None or sample.in_air is not None))
         elif isinstance(sample, MissionCurrentSample):
             self.mission_current = sample
             self.mission_current_count += 1
-            e = e.with_status(now, mission_seq=sample.seq)
-            self._track_progress(sample)
+            self.estimator = e.with_status(vnow, mission_seq=sample.seq)
+            offset = self.vehicle.dialect.offset if self.vehicle else 0
+            self._feed_now(mc.Progress(sample.seq - offset, sample.state == MISSION_COMPLETE, self._vehicle_now()))
             self._notify_current()
         elif isinstance(sample, LinkSample):
             self.vehicle_connected = sample.connected
@@ -378,47 +446,11 @@ class Agent:
                 self.log.warning("vehicle: heartbeat lost")
         elif isinstance(sample, StatusTextSample):
             self.status_text = ([*self.status_text, sample.text])[-10:]
-        self.estimator = e
-
-    def _observe_control(self, now: float, e: StateEstimator) -> None:
-        before = self.authority
-        self.authority = before.observe(now, e.mode, in_air=e.in_air, taking_off=self._taking_off,
-                                        finishing=self._finishing(),
-                                        mode_name=self.vehicle.autopilot_mode if self.vehicle else "")
-        if self.paused and before.commanded == HOLD and self.authority.commanded == MISSION:
-            self.paused = False  # someone put the vehicle back into the mission: the pause is over
-            self.log.warning("pause ended: the vehicle was put back into the mission by someone else")
-        if self.authority.control is not before.control:
-            # MAVSDK's mode name: the autopilot's own (from HEARTBEAT) may still be the one before.
-            if self.authority.pilot_has_control:
-                self.log.warning("pilot has control (mode %s): the agent stops commanding modes (it keeps planning)",
-                                 e.mode)
-            else:
-                self.log.info("control back with the agent (mode %s)", e.mode)
 
     def _notify_current(self) -> None:
         """Wake every waiter of ``_wait_current`` (synchronously: no task outside the TaskGroup)."""
         self._current_changed.set()
         self._current_changed = asyncio.Event()
-
-    def _track_progress(self, sample: MissionCurrentSample) -> None:
-        if self.world is None or not self.items or self.confirmed_generation != self.generation:
-            return
-        offset = self.vehicle.dialect.offset if self.vehicle else 0
-        index = sample.seq - offset
-        finished = sample.state == MISSION_COMPLETE
-        done = done_stops(self.items, index, finished)
-        world = self.world.with_done(done)
-        if world is not self.world:
-            newly = sorted(world.done - self.world.done)
-            self.world = world
-            self.log.info("progress: done %s", ", ".join(newly))
-            self._persist()
-        if finished and self.phase != "finished":
-            self.phase = "finished"
-            self.log.info("mission %r finished", self.world.spec.name)
-            self._persist()
-        self.supervisor = self.supervisor.observe(self._vehicle_now(), index)
 
     async def _wait_current(self, seq: int, mission_id: int | None, total: int, after_count: int) -> None:
         """Until MISSION_CURRENT (newer than ``after_count``) reports the new mission at ``seq`` or later.
@@ -437,10 +469,161 @@ class Agent:
         while not ok():
             await self._current_changed.wait()
 
+    async def _wait_vehicle_state(self) -> None:
+        while True:
+            await self._vehicle_ready.wait()
+            state = self._estimate()
+            if self.vehicle is not None and self.vehicle.home is not None and state.position is not None \
+                    and not state.position_stale:
+                return
+            await asyncio.sleep(0.2)
+
+    # -- carrying out commands ---------------------------------------------------------------------
+
+    def _space_for(self, spec: MissionSpec) -> FreeSpace:
+        """The obstacle graph, reused while the keep-outs stay the same (``agent.replan_mode:
+        full`` rebuilds it for every plan: the full-regeneration baseline)."""
+        if self.config.agent.replan_mode == "full":
+            return world_of(spec)
+        key = (spec.safety_margin_m, spec.cruise_altitude_m, tuple(spec.blocking_obstacles()), spec.no_fly_zones)
+        if self._space_cache is not None and self._space_cache[0] == key:
+            return self._space_cache[1]
+        space = world_of(spec)
+        self._space_cache = (key, space)
+        return space
+
+    async def _make_plan(self, job: mc.PlanJob) -> None:
+        """The planning chain (pure) for ``job``, timed stage by stage; its outcome goes back in."""
+        record = ReplanRecord(job.reason, job.event_id, job.event_type, job.received)
+        t0 = self._now()
+        try:
+            plan, times = timed_plan(job.spec, self.domain, job.situation, space=self._space_for(job.world.spec),
+                                     drop_unreachable=not job.home, ordering=self.config.planning.ordering)
+        except PlanningFailure as failure:
+            self._records[id(job)] = record
+            await self._feed(mc.Planned(job, None, failure.reason))
+            return
+        record.planned_ms = (self._now() - t0) * 1e3
+        record.stage_ms = times.as_dict()
+        self._records[id(job)] = record
+        await self._feed(mc.Planned(job, plan))
+
+    async def _upload(self, command: mc.Upload) -> None:
+        """Upload and confirm, retrying; the previous mission stays until this one is confirmed.
+        A cancellation (a safety event) is fed back as such, then goes on up."""
+        vehicle = self.vehicle
+        if command.restore:
+            if vehicle is not None:
+                with contextlib.suppress(LinkError, CommandRejected):
+                    await vehicle.upload(command.items, command.fence, resume=command.resume, in_flight=True)
+                    self.log.warning("upload failed; previous mission restored at item %s", command.resume)
+            return
+        job = command.job
+        assert job is not None
+        if vehicle is None:
+            await self._feed(mc.Uploaded(job, command.plan, 0, error="no vehicle connected"))
+            return
+        attempts = max(1, self.config.agent.upload_retries)
+        total = len(command.items) + vehicle.dialect.offset
+        t1 = self._now()
+        attempt, last_error = 0, ""
+        try:
+            for attempt in range(1, attempts + 1):
+                try:
+                    # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
+                    # sent after the new mission was in may confirm it.
+                    await vehicle.upload(command.items, command.fence, resume=command.resume,
+                                         in_flight=command.in_flight,
+                                         wait_current=lambda seq, mission_id: self._wait_current(
+                                             seq, mission_id, total, self.mission_current_count))
+                except (LinkError, CommandRejected) as exc:
+                    last_error = str(exc)
+                    self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
+                    if attempt < attempts:
+                        await asyncio.sleep(UPLOAD_BACKOFF_S * attempt)
+                    continue
+                record = self._records.get(id(job))
+                if record is not None:
+                    record.upload_ms = (self._now() - t1) * 1e3
+                await self._feed(mc.Uploaded(job, command.plan, attempt))
+                return
+        except asyncio.CancelledError:
+            by = self._preempted_by or "a safety event"
+            await self._feed(mc.Uploaded(job, command.plan, attempt, cancelled_by=by))
+            raise
+        await self._feed(mc.Uploaded(job, command.plan, attempts, error=last_error))
+
+    async def _select_mode(self, command: mc.SelectMode) -> None:
+        """Mission control chose the mode (only ever while the agent has control)."""
+        error: str | None = None
+        vehicle = self.vehicle
+        try:
+            if vehicle is None:
+                raise LinkError("no vehicle connected")
+            await {HOLD: vehicle.hold, MISSION: vehicle.resume, RETURN: vehicle.return_home}[command.mode]()
+        except AgentError as exc:
+            error = str(exc)
+        if command.event_id is not None or command.then is not None:
+            await self._feed(mc.ModeSet(command.mode, command.event_id, error, command.then))
+        elif error is not None:
+            self.log.warning("%s not selected: %s", command.mode, error)
+
+    async def _set_speed(self, speed_m_s: float) -> None:
+        if self.vehicle is None:
+            return
+        try:
+            await self.vehicle.set_speed(speed_m_s)
+        except (LinkError, CommandRejected) as exc:
+            # Not fatal: ArduPilot refuses it outside AUTO/GUIDED, and the mission keeps its own.
+            self.log.warning("upload: speed command refused (%s); the mission keeps its own", exc)
+
+    def _launch(self, altitude_m: float) -> None:
+        """Take off in the background: a climb (ArduPilot: GUIDED, then AUTO) may take a while,
+        and a pause or return home sent meanwhile must be handled at once, not after it."""
+        if self._take_off_task is not None and not self._take_off_task.done():
+            return  # already climbing: it starts whatever mission is uploaded by then
+        assert self._tasks is not None
+        self._take_off_task = self._tasks.create_task(self._take_off(altitude_m), name="take-off")
+
+    async def _take_off(self, altitude_m: float) -> None:
+        vehicle = self.vehicle
+        error: str | None = "no vehicle connected"
+        if vehicle is not None:
+            try:
+                # Paused during the climb (or a pilot took over): stay at altitude; resume starts the mission.
+                await vehicle.take_off_and_start(altitude_m, start_mission=lambda: self.control.may_start_mission())
+                error = None
+            except AgentError as exc:
+                error = str(exc)
+        await self._feed(mc.TakeOffEnded(error))
+
+    async def _restore_fence(self, fence: Sequence[Any]) -> None:
+        """The vehicle has left the zones it was caught in: now the geofence may guard them too."""
+        error: str | None = "no vehicle connected"
+        if self.vehicle is not None:
+            try:
+                await self.vehicle.upload_fence(fence)
+                error = None
+            except AgentError as exc:
+                error = str(exc)
+        await self._feed(mc.FenceRestored(error))
+
+    def _record(self, command: mc.Record) -> None:
+        job = command.job
+        record = self._records.pop(id(job), None) or ReplanRecord(job.reason, job.event_id, job.event_type,
+                                                                   job.received)
+        record.result = command.result
+        if command.result.startswith("replanned"):
+            record.accepted_ms = (self._now() - job.received) * 1e3
+            self.log.info("plan %d (%s): planned in %.1f ms, uploaded in %.0f ms", self.control.generation,
+                          job.reason, record.planned_ms, record.upload_ms)
+        self.replans.append(record)
+        self.replan_count += 1
+
     # -- MQTT --------------------------------------------------------------------------------------
 
     async def _mqtt_loop(self) -> None:
-        async with MqttLink(self.config.mqtt, self.config.vehicle.id, logger=logging.getLogger("umca.mqtt")) as link:
+        async with self._broker_factory() as link:
             self.mqtt = link
             try:
                 async for payload in link.messages():
@@ -539,7 +722,7 @@ class Agent:
                 task = self._tasks.create_task(self._process_guarded(item), name=f"event {item.event_id}")
                 self._preemptible = task
                 await asyncio.wait({task})
-                if task.cancelled():
+                if task.cancelled() and item.event_id not in self._replies:
                     await self._reply(item.event_id, ev.ReplyResult.FAILED,
                                       f"superseded by {self._preempted_by}: the replan was cancelled, nothing changed")
             finally:
@@ -556,10 +739,10 @@ class Agent:
                                   "internal error in the agent (logged on the vehicle); nothing changed")
 
     async def _preempt(self, by: str) -> None:
-        """A safety event first: cancel the ordinary event being planned or uploaded (the previous
+        """A safety input first: cancel the ordinary event being planned or uploaded (the previous
         mission stays in force; the safety command then sets what the vehicle flies)."""
         task = self._preemptible
-        if task is None or task.done():
+        if task is None or task.done() or task is asyncio.current_task():
             return
         self._preempted_by = by
         self.log.warning("%s: cancelling the replan in progress (%s)", by, task.get_name())
@@ -586,115 +769,21 @@ class Agent:
             await self._reply(event.id, ev.ReplyResult.FAILED, "internal error: no outcome recorded")
 
     async def _handle(self, event: ev.Event, received: float) -> None:
-        if isinstance(event, ev.StartMission):
-            await self._start_mission(event.mission, event_id=event.id, received=received)
-            return
-        if isinstance(event, ev.Pause | ev.Resume | ev.ReturnHome):
-            await self._command(event)
-            return
-        if self.world is None:
-            await self._reply(event.id, ev.ReplyResult.REJECTED, "no mission loaded (send start_mission first)")
-            return
-        if self.phase == "finished" and not self._estimate().in_air:
-            # Changing a flown mission must not launch the vehicle again by surprise.
-            await self._reply(event.id, ev.ReplyResult.REJECTED,
-                              f"mission {self.world.spec.name!r} is finished; send start_mission for a new flight")
-            return
-        if self.phase == "airborne" and not self._estimate().in_air:
-            # Landed mid-mission (returned home, a pilot landed it): a change must not take off again.
-            await self._reply(event.id, ev.ReplyResult.REJECTED,
-                              "the vehicle has landed; send resume to fly the rest of the mission, "
-                              "or start_mission for a new one")
-            return
-        if self.returning_home and not isinstance(event, ev.AddNoFlyZone | ev.RemoveNoFlyZone):
-            await self._record_while_returning(event)
-            return
-        if not self.config.agent.replanning:
-            await self._reply(event.id, ev.ReplyResult.REJECTED,
-                              f"fixed plan: agent.replanning is false, {event.type} is not replanned")
-            return
-        # The change is applied inside the plan lock, to the world as it is then.
-        await self._replan(_change_of(event), reason=event.type, event_id=event.id, event_type=event.type,
-                           received=received, geometry_changed=False)
-
-    async def _record_while_returning(self, event: ev.Event) -> None:
-        """Returning home, a change of goals does not alter the way home: it is kept in the world
-        (a later resume flies it) without a replan or an upload."""
-        async with self._plan_lock:
-            if self.world is None:
-                return
-            try:
-                world, _ = apply_change(self.world, _change_of(event))
-            except MissionError as exc:
-                await self._reply(event.id, ev.ReplyResult.REJECTED, str(exc))
-                return
-            waiting = {t: world.dropped.get(t, "returning home: send resume to fly it")
-                       for t in world.pending_targets()}
-            self.world = world.with_dropped(waiting)
-            self._persist()
-        await self._reply(event.id, ev.ReplyResult.ACCEPTED,
-                          "returning home: recorded, not flown; send resume to fly it")
-
-    async def _command(self, event: ev.Event) -> None:
-        if isinstance(event, ev.Pause | ev.ReturnHome):
-            await self._preempt(event.type)
-        vehicle = self.vehicle
-        if vehicle is None:
-            await self._reply(event.id, ev.ReplyResult.FAILED, "no vehicle connected")
-            return
+        """An operator event as mission control's input: safety ones at once, the rest under the lock."""
         if isinstance(event, ev.Pause):
-            if self.authority.pilot_has_control:
-                await self._reply(event.id, ev.ReplyResult.REJECTED,
-                                  f"{self.authority.describe()}: the agent does not command modes; "
-                                  f"send resume to take control back")
-                return
-            was_paused, self.paused = self.paused, True  # first: an upload finishing meanwhile must not resume
-            try:
-                await self._select_mode(HOLD)
-            except AgentError:
-                self.paused = was_paused
-                raise
-            self._persist()
+            await self._feed(mc.Pause(event.id))
         elif isinstance(event, ev.Resume):
-            self.paused = False
-            if self.authority.pilot_has_control:
-                self.log.warning("resume: the operator takes control back from the pilot (%s)",
-                                 self.authority.shown_mode)
-            self.authority = self.authority.take_back(self._now())
-            self._persist()
-            if self.returning_home and self.world is not None:
-                # Resume after a return home: back to the remaining goals.
-                self.returning_home = False
-                self.world = self.world.with_dropped({})
-                await self._replan(None, reason="resume", event_id=event.id, event_type=event.type,
-                                   received=self._now(), geometry_changed=False)
-                return
-            if self.world is not None and self.phase == "airborne" and not self.estimator.in_air:
-                await self._replan(None, reason="resume", event_id=event.id, event_type=event.type,
-                                   received=self._now(), geometry_changed=False)
-                return
-            await self._select_mode(MISSION)
+            await self._feed(mc.Resume(event.id, self._estimate()))
+        elif isinstance(event, ev.ReturnHome):
+            await self._feed(mc.ReturnHome(event.id, self._estimate()))
         else:
-            if not self._estimate().in_air:
-                await self._reply(event.id, ev.ReplyResult.REJECTED, "the vehicle is on the ground")
-                return
-            async with self._plan_lock:
-                outcome = await self._return_home("operator request")
-            if self.authority.pilot_has_control:
-                outcome = f"{self.authority.describe()}: the way home is uploaded, not started"
-            await self._reply(event.id, ev.ReplyResult.ACCEPTED, outcome)
-            return
-        await self._reply(event.id, ev.ReplyResult.ACCEPTED)
-
-    async def _start_mission(self, spec: MissionSpec, *, event_id: str | None, received: float) -> None:
-        world = World(spec)
-        self.returning_home = False
-        if event_id is not None:
-            self._source_digest = None  # no longer the command line's mission
-        if self.world is not None and self.world.spec.origin != spec.origin:
-            self._space_cache = None
-        await self._replan(world, reason="start_mission", event_id=event_id, event_type="start_mission",
-                           received=received, geometry_changed=True, new_mission=True)
+            async with self._locked():
+                if isinstance(event, ev.StartMission):
+                    await self._feed(mc.StartMission(event.id, event.mission, received, self._estimate()))
+                else:
+                    zone = isinstance(event, ev.AddNoFlyZone | ev.RemoveNoFlyZone)
+                    await self._feed(mc.ChangeGoals(event.id, event.type, _change_of(event), received,
+                                                    self._estimate(), zone_change=zone))
 
     async def _autostart(self) -> None:
         """Fly the configured or persisted mission as soon as the vehicle is ready.
@@ -703,414 +792,17 @@ class Agent:
         agent up, answering events; it must not end the task group and the agent with it.
         """
         try:
-            await self._autostart_once()
+            if self.control.pending_start is None and self.control.world is None:
+                return
+            await self._wait_vehicle_state()
+            async with self._locked():
+                await self._feed(mc.Ready(self._estimate()))
         except AgentError as exc:
             self.log.error("start-up mission not started: %s (the agent stays up; send start_mission or resume)", exc)
         except Exception:
             self.log.exception("start-up mission: internal error (the agent stays up)")
 
-    async def _autostart_once(self) -> None:
-        if self.initial_mission is None and self.world is None:
-            return
-        await self._wait_vehicle_state()
-        if self.initial_mission is not None:
-            await self._start_mission(self.initial_mission, event_id=None, received=self._now())
-        elif self.world is not None:
-            state = self._estimate()
-            if self.phase == "airborne" and not state.in_air:
-                self.log.warning("resume: the mission was airborne but the vehicle is on the ground; "
-                                 "waiting for a resume or start_mission event (no automatic second take-off)")
-                return
-            await self._replan(None, reason="restart", event_id=None, event_type=None,
-                               received=self._now(), geometry_changed=True)
-
-    async def _wait_vehicle_state(self) -> None:
-        while True:
-            await self._vehicle_ready.wait()
-            state = self._estimate()
-            if self.vehicle is not None and self.vehicle.home is not None and state.position is not None \
-                    and not state.position_stale:
-                return
-            await asyncio.sleep(0.2)
-
-    # -- replanning --------------------------------------------------------------------------------
-
-    def _space_for(self, spec: MissionSpec, geometry_changed: bool) -> FreeSpace:
-        """The obstacle graph, reused while the keep-outs stay the same (``agent.replan_mode:
-        full`` rebuilds it for every plan: the full-regeneration baseline)."""
-        if self.config.agent.replan_mode == "full":
-            return world_of(spec)
-        key = (spec.safety_margin_m, spec.cruise_altitude_m, tuple(spec.blocking_obstacles()), spec.no_fly_zones)
-        if self._space_cache is not None and self._space_cache[0] == key:
-            return self._space_cache[1]
-        space = world_of(spec)
-        self._space_cache = (key, space)
-        return space
-
-    async def _replan(self, target: World | Change | None, *, reason: str, event_id: str | None,
-                      event_type: str | None, received: float, geometry_changed: bool,
-                      new_mission: bool = False) -> None:
-        """Plan and fly: ``target`` is a new world, a change to the current one, or None (the
-        current world). Changes are applied here, under the plan lock, so that a replan queued
-        behind another never plans against a world that has moved on (a zone added meanwhile)."""
-        record = ReplanRecord(reason, event_id, event_type, received)
-        async with self._plan_lock:
-            if self.vehicle is None:
-                raise LinkError("no vehicle connected: cannot upload a plan")
-            if isinstance(target, World):
-                world = World(target.spec) if new_mission else target
-            elif self.world is None:
-                return
-            elif target is None:
-                world = self.world
-            else:
-                try:
-                    world, geometry = apply_change(self.world, target)
-                except MissionError as exc:
-                    if event_id is not None:
-                        await self._reply(event_id, ev.ReplyResult.REJECTED, str(exc))
-                    return
-                geometry_changed = geometry_changed or geometry
-            state = self._estimate()
-            # Stops the old plan has passed while we waited for the lock are done.
-            if not new_mission and self.world is not None:
-                world = dataclasses.replace(world, done=world.done | self.world.done)
-            airborne = state.in_air
-            situation = VehicleSituation(position=state.position if airborne else None, airborne=airborne,
-                                         done_stops=world.done)
-            t0 = self._now()
-            # Returning home, every replan (a new zone, supervision, a restart) replans the way home.
-            plan_spec = _home_only(world.spec) if self.returning_home else world.spec
-            try:
-                space = self._space_for(world.spec, geometry_changed)
-                plan, times = timed_plan(plan_spec, self.domain, situation, space=space, drop_unreachable=True,
-                                         ordering=self.config.planning.ordering)
-            except PlanningFailure as failure:
-                record.result = "failed"
-                self._record(record)
-                await self._no_safe_plan(world, failure.reason, event_id, new_mission=new_mission)
-                return
-            record.planned_ms = (self._now() - t0) * 1e3
-            record.stage_ms = times.as_dict()
-            beyond = None if self.returning_home else self._beyond_reach(plan, world.spec)
-            if beyond is not None:
-                record.result = "beyond reach"
-                self._record(record)
-                if event_id is None and airborne:
-                    # Supervision's own replan: fly it; SAM sends the vehicle home when the pack demands.
-                    self.log.warning("plan %s: %s (flown: supervision returns home when needed)", reason, beyond)
-                elif event_id is None:
-                    raise SafetyViolation(f"{reason}: {beyond}")
-                elif event_type == ev.AddNoFlyZone.type:
-                    await self._no_safe_plan(world, beyond, event_id)  # the zone is real all the same
-                    return
-                else:
-                    await self._reply(event_id, ev.ReplyResult.REJECTED, f"{beyond}; nothing changed")
-                    return
-            t1 = self._now()
-            try:
-                await self._upload(plan, in_flight=airborne, world_spec=world.spec)
-            except ValidationError as exc:
-                # The independent check caught what the planner missed: never upload it.
-                record.result = "rejected by pre-upload check"
-                self._record(record)
-                await self._no_safe_plan(world, f"pre-upload check: {exc}", event_id, new_mission=new_mission)
-                return
-            record.upload_ms = (self._now() - t1) * 1e3
-            dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
-            if self.returning_home:
-                # The way home is flown; every target waits (the reply must not claim them kept).
-                dropped = {t: world.dropped.get(t, "returning home: send resume to fly it")
-                           for t in world.pending_targets()}
-            self.world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
-            self.plan = plan
-            if not airborne and (new_mission or reason in LAUNCHING_REASONS or self.phase in ("idle", "planned")):
-                self.phase = "planned"
-                self._persist()
-                self._launch(world.spec.cruise_altitude_m)
-            elif not airborne:
-                # Landed after flying: only start_mission or resume may take off again.
-                self.log.warning("plan %s: the vehicle has landed; uploaded, not launched", reason)
-                self._persist()
-            else:
-                self.phase = "airborne"
-                self._persist()
-            record.accepted_ms = (self._now() - received) * 1e3
-            record.result = "replanned_with_drops" if dropped else "replanned"
-            self._record(record)
-            self._last_replan_t = self._now()
-            self.log.info("plan %d (%s): %d stops %s, %.0f m; planned in %.1f ms, uploaded in %.0f ms",
-                          self.generation, reason, len(plan.route.order), " ".join(plan.route.order),
-                          plan.route.length_m, record.planned_ms, record.upload_ms)
-        # The plan first: whoever receives the reply finds the retained plan already current.
-        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
-        if event_id is not None and airborne and self.authority.pilot_has_control:
-            # Uploaded, so a pilot who hands back finds it current; not started: not our mode to choose.
-            left_out = f"; left out: {', '.join(sorted(dropped))}" if dropped else ""
-            await self._reply(event_id, ev.ReplyResult.ACCEPTED,
-                              f"{self.authority.describe()}: plan uploaded, not started{left_out}")
-        elif event_id is not None:
-            result = ev.ReplyResult.REPLANNED_WITH_DROPS if dropped else ev.ReplyResult.REPLANNED
-            await self._reply(event_id, result, dropped=dropped)
-
-    def _beyond_reach(self, plan: Plan, spec: MissionSpec) -> str | None:
-        """Why the vehicle cannot fly ``plan`` (range cap, battery above the reserve), or None."""
-        state = self._estimate()
-        caps = [c for c in (self.config.vehicle.max_range_m, spec.vehicle.max_range_m) if c is not None]
-        budget = EnergyBudget(battery_fraction=state.battery_fraction, drain_per_s=state.battery_drain_per_s,
-                              endurance_s=self.config.vehicle.endurance_s or spec.vehicle.endurance_s,
-                              max_range_m=min(caps) if caps else None)
-        return infeasibility(plan.flight.distance_m, plan.flight.flight_time_s, budget)
-
-    def _launch(self, altitude_m: float) -> None:
-        """Take off in the background: a climb (ArduPilot: GUIDED, then AUTO) may take a while,
-        and a pause or return home sent meanwhile must be handled at once, not after it."""
-        if self._take_off_task is not None and not self._take_off_task.done():
-            return  # already climbing: it starts whatever mission is uploaded by then
-        assert self._tasks is not None
-        self._take_off_task = self._tasks.create_task(self._take_off(altitude_m), name="take-off")
-
-    async def _take_off(self, altitude_m: float) -> None:
-        vehicle = self.vehicle
-        if vehicle is None:
-            return
-        self.authority = self.authority.commanding(MISSION)
-        self._taking_off = True
-        try:
-            # Paused during the climb (or a pilot took over): stay at altitude; resume starts the mission.
-            await vehicle.take_off_and_start(
-                altitude_m, start_mission=lambda: not self.paused and not self.authority.pilot_has_control)
-        except AgentError as exc:
-            self.last_decision = f"take-off failed: {exc}"
-            self.log.error("take-off failed: %s (the mission stays uploaded; send resume or start_mission)", exc)
-        finally:
-            self._taking_off = False
-
-    async def _select_mode(self, mode: str) -> bool:
-        """Select ``mode`` (hold, mission, return to launch) — only while the agent has control: a
-        mode somebody else chose is never overridden. Returns whether the command was sent."""
-        vehicle = self.vehicle
-        if vehicle is None:
-            raise LinkError("no vehicle connected")
-        if self.authority.pilot_has_control:
-            self.log.info("not selecting %s: %s", mode, self.authority.describe())
-            return False
-        self.authority = self.authority.commanding(mode)
-        command = {HOLD: vehicle.hold, MISSION: vehicle.resume, RETURN: vehicle.return_home}[mode]
-        await command()
-        return True
-
-    def _finishing(self) -> bool:
-        """The vehicle flies the mission's own end (its return or landing item), or has finished."""
-        index = self.supervisor.current_index
-        if self.phase == "finished":
-            return True
-        return index is not None and 0 <= index < len(self.items) and self.items[index].command in FINISH_COMMANDS
-
-    def _record(self, record: ReplanRecord) -> None:
-        self.replans.append(record)
-        self.replan_count += 1
-
-    def _check_before_upload(self, spec: MissionSpec, plan: Plan) -> None:
-        """Independent of the planner: every leg from where the vehicle is, against the world."""
-        start = plan.route.start
-        pending = [t.id for t in plan.spec.targets if t.id not in plan.situation.done_stops]
-        escaping = plan.reach.escape.inside if plan.reach.escape else ()
-        validate_items(spec if not plan.dropped else plan.spec, plan.flight.items, start=start,
-                       on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
-        if plan.dropped:
-            # Also against the full world: dropped targets change no keep-outs.
-            validate_items(dataclasses.replace(spec, targets=plan.spec.targets), plan.flight.items, start=start,
-                           on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
-
-    async def _upload(self, plan: Plan, *, in_flight: bool, world_spec: MissionSpec) -> None:
-        """Check, upload and confirm, retrying; the previous mission stays until this one is confirmed.
-
-        The independent check runs here, right before the transfer, against ``world_spec`` (the
-        world as it is now), so no path to the vehicle can skip it. Raises ValidationError.
-        """
-        assert self.vehicle is not None
-        self._check_before_upload(world_spec, plan)
-        vehicle = self.vehicle
-        items = plan.flight.items
-        attempts = max(1, self.config.agent.upload_retries)
-        total = len(items) + vehicle.dialect.offset
-        # Resume at the first navigation item: a DO_ item made current is executed and left at
-        # once, so MISSION_CURRENT would never confirm it (and MAVSDK's set_current never returns).
-        resume = next((k for k, item in enumerate(items) if item.is_navigation), 0)
-        last_error: Exception | None = None
-        # A zone the vehicle is inside stays out of the geofence until it has left: the autopilot's
-        # breach action (hold) would otherwise pin it inside, fighting the way out.
-        escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
-        fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
-        for attempt in range(1, attempts + 1):
-            self.generation += 1
-            try:
-                # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
-                # sent after the new mission was in may confirm it.
-                await vehicle.upload(items, fence, resume=resume if in_flight else None, in_flight=in_flight,
-                                     wait_current=lambda seq, mission_id: self._wait_current(
-                                         seq, mission_id, total, self.mission_current_count))
-                if in_flight and not self.authority.pilot_has_control:
-                    # The skipped DO_CHANGE_SPEED, as a command. Not fatal: ArduPilot refuses it
-                    # outside AUTO/GUIDED, and the mission is uploaded either way.
-                    try:
-                        await vehicle.set_speed(plan.spec.cruise_speed_m_s)
-                    except (LinkError, CommandRejected) as exc:
-                        self.log.warning("upload: speed command refused (%s); the mission keeps its own", exc)
-                    if not self.paused and self.authority.commanded == HOLD:
-                        # The agent held for want of a safe plan: a new safe plan is flown. A hold
-                        # the agent did not select is the pilot's or a failsafe's: never overridden.
-                        await self._select_mode(MISSION)
-            except (LinkError, CommandRejected) as exc:
-                last_error = exc
-                self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
-                await asyncio.sleep(0.5 * attempt)
-                continue
-            self.items = items
-            self.confirmed_generation = self.generation
-            self._confirmed_count = self.mission_current_count
-            self.supervisor = TaskSupervisor(stalls=self.supervisor.stalls)
-            self._withheld_fence = escaping & {i.subject for i in plan.flight.fence}
-            return
-        # Nothing new was confirmed: progress keeps following the previous mission's items.
-        self.generation = self.confirmed_generation
-        if self.items and not vehicle.dialect.atomic_upload and self.plan is not None:
-            await self._restore_previous(world_spec)
-        raise LinkError(f"upload failed after {attempts} attempts: {last_error}")
-
-    async def _restore_previous(self, world_spec: MissionSpec) -> None:
-        """ArduPilot may now hold a torn mission: put the previous one back, if it is still safe,
-        and continue it where the vehicle was (checked from the vehicle's position onwards)."""
-        assert self.vehicle is not None and self.plan is not None
-        items = self.items
-        resume = self.supervisor.current_index or 0
-        resume = next((k for k in range(resume, len(items)) if items[k].is_navigation), resume)
-        state = self._estimate()
-        ahead = renumber(items[resume:])
-        try:
-            if state.position is None or not ahead:
-                raise ValidationError(["the vehicle's position is unknown"])
-            validate_items(world_spec, ahead, start=state.position, on_ground=False, pending_targets=[],
-                           escaping=self.plan.reach.escape.inside if self.plan.reach.escape else ())
-        except ValidationError as exc:
-            self.log.error("upload failed and the previous mission is no longer safe (%s): holding", exc)
-            with contextlib.suppress(LinkError, CommandRejected):
-                await self._select_mode(HOLD)
-            return
-        fence = tuple(i for i in self.plan.flight.fence if i.subject not in self._withheld_fence)
-        with contextlib.suppress(LinkError, CommandRejected):
-            await self.vehicle.upload(items, fence, resume=resume, in_flight=True)
-            self.log.warning("upload failed; previous mission restored at item %d", resume)
-
-    async def _no_safe_plan(self, world: World, reason: str, event_id: str | None, *,
-                            new_mission: bool = False) -> None:
-        """No safe plan: keep the old one only if it is still safe; otherwise hold or go home."""
-        self.log.error("no safe plan: %s", reason)
-        if new_mission:
-            # A new mission that cannot be flown changes nothing: the current one stays in force.
-            if event_id is not None:
-                await self._reply(event_id, ev.ReplyResult.FAILED, reason)
-            return
-        # A change takes effect even so (a zone is real even if we cannot route around it), so
-        # that supervision and any way home see it.
-        self.world = world
-        current_unsafe = self.plan is not None and self._current_plan_blocked(world.spec)
-        action = ""
-        if current_unsafe and self.vehicle is not None and self.estimator.in_air:
-            if self.config.agent.no_safe_plan == "return_home":
-                action = await self._return_home(reason)
-            elif await self._select_mode(HOLD):
-                action = "holding position"
-            else:
-                action = f"{self.authority.describe()}: not commanding a hold"
-        if event_id is not None:
-            suffix = f"; {action}" if action else ("; the current mission is still safe and continues"
-                                                   if self.plan is not None else "")
-            await self._reply(event_id, ev.ReplyResult.FAILED, reason + suffix)
-        self._persist()
-
-    def _current_plan_blocked(self, spec: MissionSpec) -> bool:
-        situation = self._assess(spec)
-        return situation is not None and (situation.has(Finding.LEG_BLOCKED) or situation.has(Finding.INSIDE_ZONE))
-
-    async def _return_home(self, reason: str) -> str:
-        """Home by a planned, zone-free route when one exists; hold otherwise (never a blind RTL
-        through a known zone). The caller holds the plan lock. Returns what was done."""
-        assert self.vehicle is not None
-        if self.world is None:
-            await self._select_mode(RETURN)  # no mission, no known zones: the autopilot's RTL
-            return "returning to launch"
-        self.returning_home = True
-        self.world = self.world.with_dropped({t: f"returned home: {reason}" for t in self.world.pending_targets()})
-        self._persist()
-        spec = _home_only(self.world.spec)
-        try:
-            situation = VehicleSituation(position=self._estimate().position, airborne=True)
-            plan, _ = timed_plan(spec, self.domain, situation, space=self._space_for(self.world.spec, False),
-                                 ordering=self.config.planning.ordering)
-            await self._upload(plan, in_flight=True, world_spec=self.world.spec)
-        except (PlanningFailure, ValidationError, LinkError, CommandRejected) as exc:
-            self.log.warning("return home: no planned route (%s); holding instead of a straight RTL", exc)
-            await self._select_mode(HOLD)
-            return "holding position: no zone-free way home"
-        self.plan = plan
-        await self._publish(ev.PLAN, ev.plan_payload(self._plan_summary(detail=True), t=time.time()), retain=True)
-        return "returning home by a zone-free route"
-
     # -- supervision -------------------------------------------------------------------------------
-
-    def _assess(self, spec: MissionSpec):  # type: ignore[no-untyped-def]
-        if not self.items:
-            return None
-        state = self._estimate()
-        offset = self.vehicle.dialect.offset if self.vehicle else 0
-        index = (self.mission_current.seq - offset) if self.mission_current else 0
-        index = max(0, min(index, len(self.items) - 1))
-        path = self._nav_path(index)
-        remaining = 0.0
-        if state.position is not None and path:
-            pts = [state.position, *path]
-            remaining = sum(math.dist(a, b) for a, b in itertools.pairwise(pts))
-        leg_from = self._nav_before(index)
-        escaping = self.plan.reach.escape.inside if self.plan and self.plan.reach.escape else ()
-        known = {k.id for k in self.plan.space.keepouts} if self.plan else set()
-        # The autopilot's current item is only ours once the upload is confirmed and reported anew.
-        fresh = self.confirmed_generation == self.generation and self.mission_current_count > self._confirmed_count
-        return assess(spec, position=state.position if state.in_air else None, remaining_path=path,
-                      remaining_m=remaining,
-                      battery_fraction=None if state.battery_stale else state.battery_fraction,
-                      drain_per_s=state.battery_drain_per_s, telemetry_stale=state.link_stale,
-                      leg_from=leg_from if fresh else None, escaping=escaping, planned_around=known)
-
-    def _nav_points(self) -> list[tuple[int, Point]]:
-        if self.plan is None:
-            return []
-        frame = LocalFrame(self.plan.spec.origin)
-        nav = [(k, i) for k, i in enumerate(self.items) if i.command in LEG_ENDS and i.frame in GLOBAL_INT_FRAMES]
-        if not nav:
-            return []
-        geo = [(i.x / 1e7, i.y / 1e7) for _, i in nav]
-        local = frame.to_local_many(geo)
-        return [(k, (float(x), float(y))) for (k, _), (x, y) in zip(nav, local, strict=True)]
-
-    def _leg_length(self, index: int) -> float:
-        """Length of the leg that ends at item ``index`` (0 for commands that do not move)."""
-        points = self._nav_points()
-        if points and points[0][0] == index and self.plan is not None:
-            # The first leg starts where the plan does (home, or the vehicle in flight), not at 0 m.
-            return math.dist(self.plan.route.start, points[0][1])
-        for (_, p0), (k1, p1) in itertools.pairwise(points):
-            if k1 == index:
-                return math.dist(p0, p1)
-        return 0.0
-
-    def _nav_path(self, index: int) -> list[Point]:
-        return [p for k, p in self._nav_points() if k >= index]
-
-    def _nav_before(self, index: int) -> Point | None:
-        before = [p for k, p in self._nav_points() if k < index]
-        return before[-1] if before else None
 
     async def _supervision_loop(self) -> None:
         while True:
@@ -1131,77 +823,13 @@ class Agent:
         return since < 3 * SUPERVISION_PERIOD_S + 1.0 or (self._supervising and since < SUPERVISION_ROUND_LIMIT_S)
 
     async def _supervise(self) -> None:
-        if self.world is None or self.plan is None or self.phase != "airborne" or self._plan_lock.locked():
-            return
-        now = self._now()
-        state = self._estimate()
-        if not state.in_air:
-            return
-        stale = self.freshness.not_judgeable(now)
-        if stale is not None:
-            self.last_decision = f"continue: {stale}"
-            return
-        if self.authority.pilot_has_control:
-            self.last_decision = f"continue: {self.authority.describe()}; planning, not commanding"
-            return
-        if state.mode not in SUPERVISED_MODES:
-            # The pilot or a failsafe (RTL, land, manual) has the vehicle: watch, do not replan.
-            self.last_decision = f"continue: the autopilot flies {state.mode}; not replanning"
-            return
-        situation = self._assess(self.world.spec)
-        if situation is None:
-            return
-        if self._withheld_fence and not situation.has(Finding.INSIDE_ZONE) \
-                and self._clear_of(self._withheld_fence, state):
-            await self._restore_fence()
-        index = self.supervisor.current_index
-        expected = 60.0
-        if index is not None and 0 <= index < len(self.items):
-            leg = self._leg_length(index)
-            if self.items[index].command == NAV_RETURN_TO_LAUNCH and state.position is not None:
-                leg = math.dist(state.position, self.world.spec.home)
-            expected = expected_item_time_s(self.items, index, leg, self.world.spec.cruise_speed_m_s,
-                                            self.world.spec.cruise_altitude_m)
-        # Holding on the operator's pause is not a stall.
-        stalled = not self.paused and self.supervisor.stalled(self._vehicle_now(), expected)
-        finished = self.phase == "finished"
-        decision = decide(situation, stalled=stalled, stalls_so_far=self.supervisor.stalls, finished=finished)
-        self.last_decision = f"{decision.action}: {decision.reason}" if decision.reason else str(decision.action)
-        if decision.action is Action.CONTINUE:
-            return
-        if now - self._last_replan_t < REPLAN_COOLDOWN_S:
-            return
-        self._last_replan_t = now
-        self.log.warning("supervision: %s (%s)", decision.action, decision.reason)
-        if stalled:
-            self.supervisor = self.supervisor.after_stall(self._vehicle_now())
-        if decision.action is Action.REPLAN and not self.config.agent.replanning:
-            self.last_decision = f"continue: fixed plan ({decision.reason})"
-        elif decision.action is Action.REPLAN:
-            await self._replan(None, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
-                               received=now, geometry_changed=False)
-        elif decision.action is Action.RETURN and not self.returning_home:
-            async with self._plan_lock:
-                await self._return_home(decision.reason)
-        elif decision.action is Action.HOLD and self.vehicle is not None:
-            await self._select_mode(HOLD)
-
-    def _clear_of(self, zone_ids: set[str], state: VehicleState) -> bool:
-        if state.position is None or self.world is None:
-            return False
-        import shapely
-        p = shapely.Point(state.position)
-        return all(shapely.Polygon(z.polygon).distance(p) > self.world.spec.safety_margin_m
-                   for z in self.world.spec.no_fly_zones if z.id in zone_ids)
-
-    async def _restore_fence(self) -> None:
-        """The vehicle has left the zones it was caught in: now the geofence may guard them too."""
-        async with self._plan_lock:
-            if self.plan is None or self.vehicle is None:
-                return
-            await self.vehicle.upload_fence(self.plan.flight.fence)
-            self.log.info("fence: %s added back now that the vehicle is clear", ", ".join(sorted(self._withheld_fence)))
-            self._withheld_fence = set()
+        state = self.control
+        if state.world is None or state.plan is None or state.flight is not mc.Flight.AIRBORNE \
+                or self._plan_lock.locked():
+            return  # a replan in progress: the next round looks at its outcome
+        async with self._locked():
+            await self._feed(mc.Supervise(self._estimate(), self.freshness.not_judgeable(self._now()),
+                                          self._vehicle_now()))
 
     # -- status ------------------------------------------------------------------------------------
 
@@ -1257,7 +885,8 @@ class Agent:
                         "pending_targets": [t for t in self.world.pending_targets() if t not in self.world.dropped],
                         "dropped": dict(self.world.dropped), "replans": self.replan_count,
                         "last_replan": _replan_summary(self.replans[-1]) if self.replans else None,
-                        "supervision": self.last_decision}
+                        "supervision": self.control.last_decision,
+                        "state": str(self.control.phase)}
         link = {"vehicle": {"connected": self.vehicle_connected, **self._vehicle_status()},
                 "mqtt": self.mqtt.state.as_dict() if self.mqtt else None}
         plan = self._plan_summary() or None
@@ -1282,16 +911,12 @@ class Agent:
             await asyncio.sleep(period)
 
 
+
 def _replan_summary(record: ReplanRecord) -> dict[str, Any]:
     return {"reason": record.reason, "event_id": record.event_id, "result": record.result,
             "planned_ms": round(record.planned_ms, 2), "upload_ms": round(record.upload_ms, 1),
             "accepted_ms": round(record.accepted_ms, 1),
             "stage_ms": {k: round(v, 3) for k, v in (record.stage_ms or {}).items()}}
-
-
-def _home_only(spec: MissionSpec) -> MissionSpec:
-    """The mission reduced to its way home: same world, no stops left."""
-    return dataclasses.replace(spec, waypoints=(), targets=(), finish=Finish.RETURN_HOME)
 
 
 def _digest(spec: MissionSpec) -> str:

@@ -4,11 +4,13 @@ MISSION_CURRENT wakes waiters without stray tasks."""
 from __future__ import annotations
 
 import asyncio
+from dataclasses import replace
 from pathlib import Path
 
 from umca.agent.app import SUPERVISION_PERIOD_S, SUPERVISION_ROUND_LIMIT_S, Agent
 from umca.agent.config import AgentConfig, AgentSettings
 from umca.agent.mission_io import load_domain, load_mission
+from umca.modules.mission_control import Flight
 from umca.modules.perception import World
 
 REPO = Path(__file__).resolve().parents[2]
@@ -35,11 +37,11 @@ async def test_the_watchdog_is_fed_only_while_supervision_runs(tmp_path: Path) -
 async def test_state_is_written_by_the_persist_task_latest_wins(tmp_path: Path) -> None:
     a = agent(tmp_path)
     assert a.initial_mission is not None
-    a.world = World(a.initial_mission)
+    a.control = replace(a.control, world=World(a.initial_mission))
     task = asyncio.get_running_loop().create_task(a._persist_loop())
-    a.phase = "planned"
+    a.control = replace(a.control, flight=Flight.PLANNED)
     a._persist()
-    a.phase = "airborne"
+    a.control = replace(a.control, flight=Flight.AIRBORNE)
     a._persist()  # coalesced with the one before
     assert a.store.load() is None  # nothing written inside the caller: the disk is the task's job
     for _ in range(100):
@@ -47,7 +49,7 @@ async def test_state_is_written_by_the_persist_task_latest_wins(tmp_path: Path) 
         if (saved := a.store.load()) is not None and saved["phase"] == "airborne":
             break
     assert a.store.load()["phase"] == "airborne"
-    a.phase = "finished"
+    a.control = replace(a.control, flight=Flight.FINISHED)
     a._persist()
     task.cancel()  # shutdown: the last state still reaches the disk
     await asyncio.gather(task, return_exceptions=True)

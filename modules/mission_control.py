@@ -1,0 +1,1103 @@
+"""Mission control: every flight decision of the agent, as a pure state machine.
+
+``step(state, input, now) -> (state, commands)``. The state is a frozen :class:`MissionState`;
+inputs are values the agent's shell makes of telemetry, operator events, timer ticks and the
+outcomes of the commands it carried out; commands are values the shell carries out (plan,
+upload with its resume item, select a mode, take off, reply, publish, persist). No I/O and no
+clock in here: ``now`` is an input, so every decision can be tested from a table.
+
+The paper's supervision modules feed it under their own names: USEM's estimate
+(:class:`~umca.modules.state_estimation.VehicleState`) rides in the inputs that need it, EPM
+(:func:`~umca.modules.perception.apply_change`) changes the world, SAM
+(:func:`~umca.modules.situation.assess`) judges the vehicle against it, and TSM
+(:class:`~umca.modules.task_supervision.TaskSupervisor`, :func:`decide`) follows progress and
+picks the action.
+
+Planning and uploading are long and happen in the shell between two inputs: a :class:`MakePlan`
+comes back as :class:`Planned`, an :class:`Upload` as :class:`Uploaded`. The job they carry
+(:class:`PlanJob`) is the context of the decision that started them, so nothing about a replan
+in progress has to live in the state except that an upload is unconfirmed.
+
+The flight's phase (:class:`Phase`) is derived from facts that cannot contradict each other:
+how far the mission got (:class:`Flight`, the persisted part), the operator's standing orders
+(paused, going home), who has control (:class:`~umca.modules.pilot_authority.Authority`), and
+what the vehicle last reported.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from umca.modules.feasibility import EnergyBudget, infeasibility
+from umca.modules.geodesy import LocalFrame
+from umca.modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
+from umca.modules.mission import Finish, MissionSpec, Point
+from umca.modules.mission_schema import MissionError, parse_mission
+from umca.modules.perception import Change, World, apply_change
+from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
+from umca.modules.planning import Plan, VehicleSituation
+from umca.modules.situation import Finding, Situation, assess
+from umca.modules.state_estimation import VehicleState
+from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
+from umca.modules.trajectory import MissionItem, renumber
+from umca.modules.validation import ValidationError, validate_items
+
+REPLAN_COOLDOWN_S = 3.0
+SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
+FINISH_COMMANDS = frozenset({NAV_RETURN_TO_LAUNCH, NAV_LAND})
+LAUNCHING_REASONS = frozenset({"start_mission", "resume", "restart"})  # replans that may take off
+RETURNING_NOTE = "returning home: send resume to fly it"
+
+
+# -- state -----------------------------------------------------------------------------------------
+
+
+class Flight(enum.StrEnum):
+    """How far the mission got; the part of the phase that survives a restart (``phase`` on disk)."""
+
+    IDLE = "idle"
+    PLANNED = "planned"  # uploaded, vehicle on the ground
+    AIRBORNE = "airborne"
+    FINISHED = "finished"
+
+
+class Phase(enum.StrEnum):
+    IDLE = "idle"  # no mission
+    PLANNED = "planned"  # uploaded, on the ground, not launching
+    TAKING_OFF = "taking off"  # arming and climbing
+    FLYING = "flying the mission"
+    PAUSED = "paused by the operator"
+    RETURNING = "returning home"
+    LANDING = "landing"  # flying the mission's own return or landing
+    LANDED = "landed mid-mission"
+    PILOT = "pilot has control"
+    FINISHED = "finished"
+
+
+@dataclass(frozen=True, slots=True)
+class Settings:
+    """The configuration the decisions read (``agent.*`` and ``vehicle.*`` of the agent's config)."""
+
+    replanning: bool = True  # False: the fixed-plan baseline
+    no_safe_plan: str = "hold"  # or "return_home"
+    max_range_m: float | None = None
+    endurance_s: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class MissionState:
+    settings: Settings = field(default_factory=Settings)
+    world: World | None = None
+    flight: Flight = Flight.IDLE
+    paused: bool = False  # the operator's pause stands
+    returning: bool = False  # the operator or supervision sent the vehicle home
+    authority: Authority = field(default_factory=Authority)
+    taking_off: bool = False
+    linked: bool = False  # a vehicle is connected
+    atomic_upload: bool = True  # the connected autopilot swaps missions whole (PX4) or tears them (ArduPilot)
+    in_air: bool = False
+    armed: bool = False
+    plan: Plan | None = None  # the plan in force (uploaded)
+    items: tuple[MissionItem, ...] = ()  # its items, once the upload was confirmed
+    uploading: bool = False  # a newer mission is being uploaded and is not confirmed yet
+    reported: bool = False  # MISSION_CURRENT came since the last confirmation
+    current_index: int | None = None  # the autopilot's current item, in our numbering
+    supervisor: TaskSupervisor = field(default_factory=TaskSupervisor)
+    generation: int = 0
+    source: str | None = None  # digest of the command line's mission this flight came from
+    pending_start: MissionSpec | None = None  # the command line's mission, flown once the vehicle is ready
+    last_replan_t: float = -math.inf
+    withheld_fence: frozenset[str] = frozenset()  # zones kept out of the geofence until the vehicle left them
+    last_decision: str = ""
+
+    @property
+    def phase(self) -> Phase:
+        if self.world is None or self.flight is Flight.IDLE:
+            return Phase.IDLE
+        if self.flight is Flight.FINISHED:
+            return Phase.FINISHED
+        if self.authority.pilot_has_control and self.in_air:
+            return Phase.PILOT
+        if self.taking_off:
+            return Phase.TAKING_OFF
+        if self.flight is Flight.PLANNED:
+            return Phase.PLANNED
+        if not self.in_air:
+            return Phase.LANDED
+        if self.paused:
+            return Phase.PAUSED
+        if self.returning:
+            return Phase.RETURNING
+        if self.finishing:
+            return Phase.LANDING
+        return Phase.FLYING
+
+    @property
+    def finishing(self) -> bool:
+        """The vehicle flies the mission's own end (its return or landing item), or has finished."""
+        index = self.supervisor.current_index
+        if self.flight is Flight.FINISHED:
+            return True
+        return index is not None and 0 <= index < len(self.items) and self.items[index].command in FINISH_COMMANDS
+
+    def may_start_mission(self) -> bool:
+        """At the top of the climb: start the mission unless paused or a pilot took over meanwhile."""
+        return not self.paused and not self.authority.pilot_has_control
+
+
+# -- inputs ----------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Restore:
+    """The agent starts: what the state store holds, and the mission the command line names."""
+
+    saved: Mapping[str, Any] | None
+    mission: MissionSpec | None
+    digest: str | None  # of ``mission``'s content
+
+
+@dataclass(frozen=True, slots=True)
+class LinkUp:
+    atomic_upload: bool
+
+
+@dataclass(frozen=True, slots=True)
+class LinkDown:
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class Status:
+    """USEM's view after a status report: armed, in the air, MAVSDK's mode and the autopilot's name."""
+
+    armed: bool
+    in_air: bool
+    mode: str
+    mode_name: str = ""
+    was_in_air: bool = False
+    mode_reported: bool = True  # the report carried a mode or an in-air flag (not only armed)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeName:
+    """The autopilot's own name of its mode (HEARTBEAT custom_mode), for the operator."""
+
+    name: str
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    """MISSION_CURRENT, in our item numbering; ``t_vehicle`` is the vehicle's clock (TSM's time)."""
+
+    index: int
+    complete: bool
+    t_vehicle: float
+
+
+@dataclass(frozen=True, slots=True)
+class Ready:
+    """The vehicle is connected, its home and a fresh position known: fly what is waiting."""
+
+    vehicle: VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class StartMission:
+    event_id: str | None
+    spec: MissionSpec
+    received: float
+    vehicle: VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class ChangeGoals:
+    """add/remove a target or zone, set priorities: EPM's change, applied when its turn comes."""
+
+    event_id: str
+    event_type: str
+    change: Change
+    received: float
+    vehicle: VehicleState
+    zone_change: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Pause:
+    event_id: str
+
+
+@dataclass(frozen=True, slots=True)
+class Resume:
+    event_id: str
+    vehicle: VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class ReturnHome:
+    event_id: str
+    vehicle: VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class GoHome:
+    """Under the plan lock: plan the way home now (an operator's return_home, after preemption)."""
+
+    event_id: str | None
+    reason: str
+    vehicle: VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class Replan:
+    """Under the plan lock: plan the current world again (resume after a return or a landing)."""
+
+    reason: str
+    event_id: str | None
+    received: float
+    vehicle: VehicleState
+
+
+@dataclass(frozen=True, slots=True)
+class Supervise:
+    """TSM's tick: USEM's estimate, whether the telemetry is judgeable, the vehicle's clock."""
+
+    vehicle: VehicleState
+    not_judgeable: str | None
+    t_vehicle: float
+
+
+@dataclass(frozen=True, slots=True)
+class PlanJob:
+    """One replanning in progress: why, for whom, and against which world."""
+
+    reason: str
+    event_id: str | None
+    event_type: str | None
+    received: float
+    world: World
+    spec: MissionSpec  # what is planned: the world's mission, or its way home
+    situation: VehicleSituation
+    vehicle: VehicleState
+    geometry_changed: bool = False
+    new_mission: bool = False
+    home: bool = False  # the way home (operator, supervision, a failsafe of ours)
+    home_reply: tuple[str, str] | None = None  # (result, reason prefix) to answer once home is decided
+
+
+@dataclass(frozen=True, slots=True)
+class Planned:
+    job: PlanJob
+    plan: Plan | None
+    failure: str | None = None  # PlanningFailure's reason
+
+
+@dataclass(frozen=True, slots=True)
+class Uploaded:
+    job: PlanJob
+    plan: Plan
+    attempts: int
+    error: str | None = None  # None: confirmed
+    cancelled_by: str | None = None  # a safety event cancelled it
+
+
+@dataclass(frozen=True, slots=True)
+class ModeSet:
+    """The outcome of a :class:`SelectMode` that asked to hear it."""
+
+    mode: str
+    event_id: str | None
+    error: str | None = None
+    then: Reply | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class TakeOffEnded:
+    error: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class FenceRestored:
+    error: str | None = None
+
+
+Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | Ready | StartMission | ChangeGoals | Pause
+         | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet | TakeOffEnded
+         | FenceRestored)
+
+
+# -- commands --------------------------------------------------------------------------------------
+
+
+class Result(enum.StrEnum):
+    """An event's outcome (the ``result`` of docs/mqtt.md's reply)."""
+
+    ACCEPTED = "accepted"
+    REPLANNED = "replanned"
+    REPLANNED_WITH_DROPS = "replanned_with_drops"
+    REJECTED = "rejected"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True, slots=True)
+class Reply:
+    event_id: str
+    result: Result
+    reason: str | None = None
+    dropped: Mapping[str, str] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class MakePlan:
+    job: PlanJob
+
+
+@dataclass(frozen=True, slots=True)
+class Upload:
+    """Upload ``items`` (and the geofence) and confirm; in flight, resume at ``resume``."""
+
+    job: PlanJob | None
+    plan: Plan
+    items: tuple[MissionItem, ...]
+    fence: tuple[MissionItem, ...]
+    resume: int | None
+    in_flight: bool
+    restore: bool = False  # putting the previous mission back after a torn upload (no outcome fed back)
+
+
+@dataclass(frozen=True, slots=True)
+class SelectMode:
+    mode: str  # HOLD, MISSION, RETURN
+    event_id: str | None = None  # feed ModeSet back (an operator waits for it)
+    then: Reply | None = None  # the reply to send once the mode was set
+
+
+@dataclass(frozen=True, slots=True)
+class TakeOff:
+    altitude_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class SetSpeed:
+    m_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class CancelReplan:
+    """Cancel the ordinary event being planned or uploaded, and its MAVLink transfer."""
+
+    by: str
+
+
+@dataclass(frozen=True, slots=True)
+class UnderLock:
+    """Feed ``input`` once the plan lock is held (after any replan in progress was cancelled)."""
+
+    input: GoHome | Replan
+
+
+@dataclass(frozen=True, slots=True)
+class UploadFence:
+    fence: tuple[MissionItem, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class PublishPlan:
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class Persist:
+    pass
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    """A replanning's outcome, for the status and the benchmarks."""
+
+    job: PlanJob
+    result: str
+
+
+@dataclass(frozen=True, slots=True)
+class Log:
+    level: str  # "info", "warning", "error"
+    message: str
+
+
+Command = (Reply | MakePlan | Upload | SelectMode | TakeOff | SetSpeed | CancelReplan | UnderLock | UploadFence
+           | PublishPlan | Persist | Record | Log)
+Out = list[Command]
+
+
+# -- the state machine -----------------------------------------------------------------------------
+
+
+def step(state: MissionState, event: Input, now: float) -> tuple[MissionState, Out]:
+    """The state after ``event`` at ``now`` (the agent's monotonic seconds), and what to do."""
+    handler = _HANDLERS[type(event)]
+    return handler(state, event, now)
+
+
+def persisted(state: MissionState, mission: Mapping[str, Any]) -> dict[str, Any]:
+    """What the state store keeps (the format restarts and older agents read)."""
+    assert state.world is not None
+    return {"phase": str(state.flight), "mission": dict(mission), "done": sorted(state.world.done),
+            "dropped": dict(state.world.dropped), "generation": state.generation, "source": state.source,
+            "returning_home": state.returning, "paused": state.paused}
+
+
+def home_only(spec: MissionSpec) -> MissionSpec:
+    """The mission reduced to its way home: same world, no stops left."""
+    return dataclasses.replace(spec, waypoints=(), targets=(), finish=Finish.RETURN_HOME)
+
+
+def _on_restore(state: MissionState, r: Restore, now: float) -> tuple[MissionState, Out]:
+    """``--mission`` (as in a systemd unit) names the mission to fly once: if the saved state came
+    from the same file content, the state wins (resume it, or nothing if it was finished); a
+    different file is a new mission."""
+    fresh = replace(state, pending_start=r.mission, source=r.digest)
+    saved = r.saved
+    if saved is None:
+        return fresh, []
+    same_source = r.digest is not None and saved.get("source") == r.digest
+    if r.mission is not None and not same_source:
+        return fresh, []  # a different mission was asked for: it replaces the saved one
+    if saved.get("phase") in ("idle", "finished"):
+        if same_source:
+            name = (saved.get("mission") or {}).get("name")
+            return replace(fresh, pending_start=None), [
+                Log("info", f"state: mission {name!r} was already flown; send start_mission to fly it again")]
+        return fresh, []
+    try:
+        spec = parse_mission(saved["mission"])
+        flight = Flight(saved["phase"])
+    except (MissionError, KeyError, ValueError, TypeError) as exc:
+        return fresh, [Log("error", f"state: saved mission unusable ({exc}); ignored")]
+    known = set(spec.stop_ids())
+    done = frozenset(s for s in saved.get("done", []) if s in known)
+    paused = bool(saved.get("paused", False))
+    restored = replace(fresh, world=World(spec, done, dict(saved.get("dropped", {}))), flight=flight,
+                       returning=bool(saved.get("returning_home", False)), paused=paused,
+                       # the hold it finds is the operator's pause, so ours
+                       authority=Authority(commanded=HOLD) if paused else state.authority,
+                       source=saved.get("source"), pending_start=None)
+    return restored, [Log("info", f"state: resuming mission {spec.name!r} ({flight}), {len(done)} stops done")]
+
+
+def _on_link_up(state: MissionState, e: LinkUp, now: float) -> tuple[MissionState, Out]:
+    return replace(state, linked=True, atomic_upload=e.atomic_upload), []
+
+
+def _on_link_down(state: MissionState, e: LinkDown, now: float) -> tuple[MissionState, Out]:
+    return replace(state, linked=False), []
+
+
+def _on_status(state: MissionState, s: Status, now: float) -> tuple[MissionState, Out]:
+    out: Out = []
+    new = replace(state, armed=s.armed, in_air=s.in_air)
+    if s.mode_reported:
+        new, out = _observe_control(new, s, now)
+    if s.in_air and new.flight is Flight.PLANNED:
+        new = replace(new, flight=Flight.AIRBORNE)
+        out.append(Persist())
+    elif s.was_in_air and not s.in_air and not s.armed and new.returning and new.flight is Flight.AIRBORNE:
+        # Home: the return is done even if its last upload raced the landing.
+        new = replace(new, flight=Flight.FINISHED)
+        out += [Log("info", "returned home and landed"), Persist()]
+    return new, out
+
+
+def _observe_control(state: MissionState, s: Status, now: float) -> tuple[MissionState, Out]:
+    before = state.authority
+    authority = before.observe(now, s.mode, in_air=s.in_air, taking_off=state.taking_off,
+                               finishing=state.finishing, mode_name=s.mode_name)
+    new = replace(state, authority=authority)
+    out: Out = []
+    if new.paused and before.commanded == HOLD and authority.commanded == MISSION:
+        new = replace(new, paused=False)  # someone put the vehicle back into the mission: the pause is over
+        out.append(Log("warning", "pause ended: the vehicle was put back into the mission by someone else"))
+    if authority.control is not before.control:
+        if authority.pilot_has_control:
+            # A pilot's or a failsafe's mode: no replan of ours may land on top of it.
+            out += [Log("warning", f"pilot has control (mode {s.mode}): the agent stops commanding modes "
+                                   f"(it keeps planning)"),
+                    CancelReplan(authority.describe())]
+        else:
+            out.append(Log("info", f"control back with the agent (mode {s.mode})"))
+    return new, out
+
+
+def _on_mode_name(state: MissionState, m: ModeName, now: float) -> tuple[MissionState, Out]:
+    if m.name == state.authority.mode_name or not m.name:
+        return state, []
+    return replace(state, authority=replace(state.authority, mode_name=m.name)), []
+
+
+def _on_progress(state: MissionState, p: Progress, now: float) -> tuple[MissionState, Out]:
+    new = replace(state, current_index=p.index, reported=state.reported or not state.uploading)
+    if new.world is None or not new.items or new.uploading:
+        return new, []  # the autopilot's item numbers are only ours once the upload is confirmed
+    out: Out = []
+    world = new.world.with_done(done_stops(new.items, p.index, p.complete))
+    if world is not new.world:
+        out += [Log("info", "progress: done " + ", ".join(sorted(world.done - new.world.done))), Persist()]
+        new = replace(new, world=world)
+    if p.complete and new.flight is not Flight.FINISHED:
+        new = replace(new, flight=Flight.FINISHED)
+        out += [Log("info", f"mission {world.spec.name!r} finished"), Persist()]
+    return replace(new, supervisor=new.supervisor.observe(p.t_vehicle, p.index)), out
+
+
+def _on_ready(state: MissionState, r: Ready, now: float) -> tuple[MissionState, Out]:
+    if state.pending_start is not None:
+        return _on_start(replace(state, pending_start=None),
+                         StartMission(None, state.pending_start, now, r.vehicle), now)
+    if state.world is None:
+        return state, []
+    if state.flight is Flight.AIRBORNE and not r.vehicle.in_air:
+        return state, [Log("warning", "resume: the mission was airborne but the vehicle is on the ground; "
+                                      "waiting for a resume or start_mission event (no automatic second take-off)")]
+    return _begin(state, None, reason="restart", event_id=None, event_type=None, received=now,
+                  vehicle=r.vehicle, geometry_changed=True)
+
+
+def _on_start(state: MissionState, e: StartMission, now: float) -> tuple[MissionState, Out]:
+    new = replace(state, returning=False, source=state.source if e.event_id is None else None)
+    return _begin(new, World(e.spec), reason="start_mission", event_id=e.event_id, event_type="start_mission",
+                  received=e.received, vehicle=e.vehicle, geometry_changed=True, new_mission=True)
+
+
+def _on_change(state: MissionState, e: ChangeGoals, now: float) -> tuple[MissionState, Out]:
+    world = state.world
+    if world is None:
+        return state, [Reply(e.event_id, Result.REJECTED, "no mission loaded (send start_mission first)")]
+    if state.flight is Flight.FINISHED and not e.vehicle.in_air:
+        # Changing a flown mission must not launch the vehicle again by surprise.
+        return state, [Reply(e.event_id, Result.REJECTED,
+                             f"mission {world.spec.name!r} is finished; send start_mission for a new flight")]
+    if state.flight is Flight.AIRBORNE and not e.vehicle.in_air:
+        # Landed mid-mission (returned home, a pilot landed it): a change must not take off again.
+        return state, [Reply(e.event_id, Result.REJECTED,
+                             "the vehicle has landed; send resume to fly the rest of the mission, "
+                             "or start_mission for a new one")]
+    if state.returning and not e.zone_change:
+        return _record_while_returning(state, e)
+    if not state.settings.replanning:
+        return state, [Reply(e.event_id, Result.REJECTED,
+                             f"fixed plan: agent.replanning is false, {e.event_type} is not replanned")]
+    return _begin(state, e.change, reason=e.event_type, event_id=e.event_id, event_type=e.event_type,
+                  received=e.received, vehicle=e.vehicle)
+
+
+def _record_while_returning(state: MissionState, e: ChangeGoals) -> tuple[MissionState, Out]:
+    """Returning home, a change of goals does not alter the way home: it is kept in the world (a
+    later resume flies it) without a replan or an upload."""
+    assert state.world is not None
+    try:
+        world, _ = apply_change(state.world, e.change)
+    except MissionError as exc:
+        return state, [Reply(e.event_id, Result.REJECTED, str(exc))]
+    waiting = {t: world.dropped.get(t, RETURNING_NOTE) for t in world.pending_targets()}
+    return replace(state, world=world.with_dropped(waiting)), [
+        Persist(), Reply(e.event_id, Result.ACCEPTED, "returning home: recorded, not flown; send resume to fly it")]
+
+
+def _on_pause(state: MissionState, e: Pause, now: float) -> tuple[MissionState, Out]:
+    out: Out = [CancelReplan("pause")]
+    if not state.linked:
+        return state, [*out, Reply(e.event_id, Result.FAILED, "no vehicle connected")]
+    if state.authority.pilot_has_control:
+        return state, [*out, Reply(e.event_id, Result.REJECTED,
+                                   f"{state.authority.describe()}: the agent does not command modes; "
+                                   f"send resume to take control back")]
+    # Paused first: an upload finishing meanwhile must not resume the mission.
+    new = replace(state, paused=True, authority=state.authority.commanding(HOLD))
+    return new, [*out, SelectMode(HOLD, e.event_id, then=Reply(e.event_id, Result.ACCEPTED))]
+
+
+def _on_resume(state: MissionState, e: Resume, now: float) -> tuple[MissionState, Out]:
+    if not state.linked:
+        return state, [Reply(e.event_id, Result.FAILED, "no vehicle connected")]
+    out: Out = []
+    if state.authority.pilot_has_control:
+        out.append(Log("warning", f"resume: the operator takes control back from the pilot "
+                                  f"({state.authority.shown_mode})"))
+    new = replace(state, paused=False, authority=state.authority.take_back(now))
+    out.append(Persist())
+    if new.returning and new.world is not None:
+        # Resume after a return home: back to the remaining goals.
+        new = replace(new, returning=False, world=new.world.with_dropped({}))
+        return new, [*out, UnderLock(Replan("resume", e.event_id, now, e.vehicle))]
+    if new.world is not None and new.flight is Flight.AIRBORNE and not e.vehicle.in_air:
+        return new, [*out, UnderLock(Replan("resume", e.event_id, now, e.vehicle))]
+    new, select = _select(new, MISSION, event_id=e.event_id, then=Reply(e.event_id, Result.ACCEPTED))
+    return new, [*out, *select]
+
+
+def _on_return_home(state: MissionState, e: ReturnHome, now: float) -> tuple[MissionState, Out]:
+    out: Out = [CancelReplan("return_home")]
+    if not state.linked:
+        return state, [*out, Reply(e.event_id, Result.FAILED, "no vehicle connected")]
+    if not e.vehicle.in_air:
+        return state, [*out, Reply(e.event_id, Result.REJECTED, "the vehicle is on the ground")]
+    return state, [*out, UnderLock(GoHome(e.event_id, "operator request", e.vehicle))]
+
+
+def _on_go_home(state: MissionState, e: GoHome, now: float) -> tuple[MissionState, Out]:
+    reply = (str(Result.ACCEPTED), "") if e.event_id is not None else None
+    return _go_home(state, e.reason, e.event_id, e.vehicle, now, reply)
+
+
+def _go_home(state: MissionState, reason: str, event_id: str | None, vehicle: VehicleState, now: float,
+             reply: tuple[str, str] | None) -> tuple[MissionState, Out]:
+    """Home by a planned, zone-free route when one exists; hold otherwise (never a blind RTL
+    through a known zone)."""
+    if state.world is None:
+        # No mission, no known zones: the autopilot's own return to launch.
+        new, out = _select(state, RETURN)
+        if event_id is not None and reply is not None:
+            out.append(_home_reply(new, event_id, reply, "returning to launch"))
+        return new, out
+    world = state.world.with_dropped({t: f"returned home: {reason}" for t in state.world.pending_targets()})
+    new = replace(state, returning=True, world=world)
+    job = PlanJob(reason=f"return home: {reason}", event_id=event_id, event_type="return_home", received=now,
+                  world=world, spec=home_only(world.spec),
+                  situation=VehicleSituation(position=vehicle.position, airborne=True), vehicle=vehicle, home=True,
+                  home_reply=reply)
+    return new, [Persist(), MakePlan(job)]
+
+
+def _home_reply(state: MissionState, event_id: str, reply: tuple[str, str], outcome: str) -> Reply:
+    result, prefix = reply
+    if result == Result.ACCEPTED and state.authority.pilot_has_control:
+        outcome = f"{state.authority.describe()}: the way home is uploaded, not started"
+    return Reply(event_id, Result(result), f"{prefix}; {outcome}" if prefix else outcome)
+
+
+def _home_failed(state: MissionState, job: PlanJob, why: str) -> tuple[MissionState, Out]:
+    new, out = _select(state, HOLD)
+    out.insert(0, Log("warning", f"return home: no planned route ({why}); holding instead of a straight RTL"))
+    if job.event_id is not None and job.home_reply is not None:
+        out.append(_home_reply(new, job.event_id, job.home_reply, "holding position: no zone-free way home"))
+    return new, out
+
+
+def _on_replan(state: MissionState, e: Replan, now: float) -> tuple[MissionState, Out]:
+    return _begin(state, None, reason=e.reason, event_id=e.event_id, event_type=e.event_id and "resume",
+                  received=e.received, vehicle=e.vehicle)
+
+
+def _begin(state: MissionState, target: World | Change | None, *, reason: str, event_id: str | None,
+           event_type: str | None, received: float, vehicle: VehicleState, geometry_changed: bool = False,
+           new_mission: bool = False) -> tuple[MissionState, Out]:
+    """Plan: ``target`` is a new world, a change to the current one (EPM), or None (the current
+    world). It is applied here, when the replan's turn has come, to the world as it is now."""
+    if not state.linked:
+        if event_id is not None:
+            return state, [Reply(event_id, Result.FAILED, "no vehicle connected: cannot upload a plan")]
+        return state, [Log("warning", f"{reason}: no vehicle connected: cannot upload a plan")]
+    if isinstance(target, World):
+        world = target
+    elif state.world is None:
+        return state, []
+    elif target is None:
+        world = state.world
+    else:
+        try:
+            world, geometry = apply_change(state.world, target)
+        except MissionError as exc:
+            return state, [Reply(event_id, Result.REJECTED, str(exc))] if event_id is not None else []
+        geometry_changed = geometry_changed or geometry
+    if not new_mission and state.world is not None:
+        # Stops the old plan has passed while this waited its turn are done.
+        world = replace(world, done=world.done | state.world.done)
+    airborne = vehicle.in_air
+    situation = VehicleSituation(position=vehicle.position if airborne else None, airborne=airborne,
+                                 done_stops=world.done)
+    # Returning home, every replan (a new zone, supervision, a restart) replans the way home.
+    spec = home_only(world.spec) if state.returning else world.spec
+    job = PlanJob(reason=reason, event_id=event_id, event_type=event_type, received=received, world=world,
+                  spec=spec, situation=situation, vehicle=vehicle, geometry_changed=geometry_changed,
+                  new_mission=new_mission)
+    return state, [MakePlan(job)]
+
+
+def _on_planned(state: MissionState, p: Planned, now: float) -> tuple[MissionState, Out]:
+    job = p.job
+    if job.home:
+        if p.plan is None:
+            return _home_failed(state, job, p.failure or "no plan")
+        try:
+            check_before_upload(job.world.spec, p.plan)
+        except ValidationError as exc:
+            return _home_failed(state, job, f"pre-upload check: {exc}")
+        return _upload(state, job, p.plan)
+    if p.plan is None:
+        return _no_safe_plan(state, job, p.failure or "no plan", [Record(job, "failed")], now)
+    plan = p.plan
+    beyond = None if state.returning else beyond_reach(state.settings, plan, job.world.spec, job.vehicle)
+    out: Out = []
+    if beyond is not None:
+        out.append(Record(job, "beyond reach"))
+        if job.event_id is None and job.situation.airborne:
+            # Supervision's own replan: fly it; SAM sends the vehicle home when the pack demands.
+            out.append(Log("warning", f"plan {job.reason}: {beyond} (flown: supervision returns home when needed)"))
+        elif job.event_id is None:
+            return state, [*out, Log("error", f"{job.reason}: {beyond}; not flown")]
+        elif job.event_type == "add_no_fly_zone":
+            return _no_safe_plan(state, job, beyond, out, now)  # the zone is real all the same
+        else:
+            return state, [*out, Reply(job.event_id, Result.REJECTED, f"{beyond}; nothing changed")]
+    try:
+        check_before_upload(job.world.spec, plan)
+    except ValidationError as exc:
+        # The independent check caught what the planner missed: never upload it.
+        rejected = Record(job, "rejected by pre-upload check")
+        return _no_safe_plan(state, job, f"pre-upload check: {exc}", [*out, rejected], now)
+    new, upload = _upload(state, job, plan)
+    return new, [*out, *upload]
+
+
+def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState, Out]:
+    items = plan.flight.items
+    in_flight = job.situation.airborne
+    # Resume at the first navigation item: a DO_ item made current is executed and left at once, so
+    # MISSION_CURRENT would never confirm it (and MAVSDK's set_current never returns).
+    resume = next((k for k, item in enumerate(items) if item.is_navigation), 0)
+    # A zone the vehicle is inside stays out of the geofence until it has left: the autopilot's
+    # breach action (hold) would otherwise pin it inside, fighting the way out.
+    escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
+    fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
+    return replace(state, uploading=True), [Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
+
+
+def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionState, Out]:
+    job = u.job
+    if u.cancelled_by is not None or u.error is not None:
+        return _upload_failed(state, u)
+    plan = u.plan
+    escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
+    new = replace(state, items=plan.flight.items, uploading=False, reported=False, plan=plan,
+                  generation=state.generation + u.attempts, supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
+                  withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
+    out: Out = []
+    in_flight = job.situation.airborne
+    if in_flight and not new.authority.pilot_has_control:
+        # The skipped DO_CHANGE_SPEED, as a command (ArduPilot refuses it outside AUTO/GUIDED: not fatal).
+        out.append(SetSpeed(plan.spec.cruise_speed_m_s))
+        if not new.paused and new.authority.commanded == HOLD:
+            # The agent held for want of a safe plan: a new safe plan is flown. A hold the agent did
+            # not select is the pilot's or a failsafe's: never overridden.
+            new, select = _select(new, MISSION)
+            out += select
+    if job.home:
+        out.append(PublishPlan())
+        if job.event_id is not None and job.home_reply is not None:
+            out.append(_home_reply(new, job.event_id, job.home_reply, "returning home by a zone-free route"))
+        return new, out
+    world = job.world
+    dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
+    if new.returning:
+        # The way home is flown; every target waits (the reply must not claim them kept).
+        dropped = {t: world.dropped.get(t, RETURNING_NOTE) for t in world.pending_targets()}
+    new = replace(new, world=world.with_dropped(dropped) if dropped != dict(world.dropped) else world)
+    if not in_flight and (job.new_mission or job.reason in LAUNCHING_REASONS
+                          or state.flight in (Flight.IDLE, Flight.PLANNED)):
+        new, launch = _launch(replace(new, flight=Flight.PLANNED), job.world.spec.cruise_altitude_m)
+        out += [Persist(), *launch]
+    elif not in_flight:
+        # Landed after flying: only start_mission or resume may take off again.
+        out += [Log("warning", f"plan {job.reason}: the vehicle has landed; uploaded, not launched"), Persist()]
+    else:
+        new = replace(new, flight=Flight.AIRBORNE)
+        out.append(Persist())
+    new = replace(new, last_replan_t=now)
+    out += [Record(job, "replanned_with_drops" if dropped else "replanned"),
+            Log("info", f"plan {new.generation} ({job.reason}): {len(plan.route.order)} stops "
+                        f"{' '.join(plan.route.order)}, {plan.route.length_m:.0f} m"),
+            PublishPlan()]  # the plan first: whoever gets the reply finds the retained plan current
+    if job.event_id is not None and in_flight and new.authority.pilot_has_control:
+        # Uploaded, so a pilot who hands back finds it current; not started: not our mode to choose.
+        left_out = f"; left out: {', '.join(sorted(dropped))}" if dropped else ""
+        out.append(Reply(job.event_id, Result.ACCEPTED,
+                         f"{new.authority.describe()}: plan uploaded, not started{left_out}"))
+    elif job.event_id is not None:
+        out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
+                         dropped=dropped))
+    return new, out
+
+
+def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]:
+    """Nothing new was confirmed: progress keeps following the previous mission's items."""
+    job = u.job
+    new = replace(state, uploading=False)
+    out: Out = []
+    if u.cancelled_by is not None and job.event_id is not None:
+        out.append(Reply(job.event_id, Result.FAILED,
+                         f"superseded by {u.cancelled_by}: the replan was cancelled, nothing changed"))
+    if new.items and not new.atomic_upload and new.plan is not None:
+        # ArduPilot may now hold a torn mission: put the previous one back, if still safe.
+        new, restore = _restore_previous(new, job.world.spec, job.vehicle)
+        out += restore
+    if u.cancelled_by is not None:
+        return new, out
+    error = f"upload failed after {u.attempts} attempts: {u.error}"
+    if job.home:
+        new, held = _home_failed(new, job, error)
+        return new, [*out, *held]
+    out.append(Record(job, "upload failed"))
+    if job.event_id is not None:
+        out.append(Reply(job.event_id, Result.FAILED, error))
+    else:
+        out.append(Log("warning", f"{job.reason}: {error}"))
+    return new, out
+
+
+def _restore_previous(state: MissionState, world_spec: MissionSpec, vehicle: VehicleState) -> tuple[MissionState, Out]:
+    """Continue the previous mission where the vehicle was, checked from its position onwards."""
+    assert state.plan is not None
+    items = state.items
+    resume = state.supervisor.current_index or 0
+    resume = next((k for k in range(resume, len(items)) if items[k].is_navigation), resume)
+    ahead = renumber(items[resume:])
+    escaping = state.plan.reach.escape.inside if state.plan.reach.escape else ()
+    try:
+        if vehicle.position is None or not ahead:
+            raise ValidationError(["the vehicle's position is unknown"])
+        validate_items(world_spec, ahead, start=vehicle.position, on_ground=False, pending_targets=[],
+                       escaping=escaping)
+    except ValidationError as exc:
+        new, out = _select(state, HOLD)
+        return new, [Log("error", f"upload failed and the previous mission is no longer safe ({exc}): holding"),
+                     *out]
+    fence = tuple(i for i in state.plan.flight.fence if i.subject not in state.withheld_fence)
+    return state, [Upload(None, state.plan, items, fence, resume, True, restore=True)]
+
+
+def _no_safe_plan(state: MissionState, job: PlanJob, reason: str, out: Out, now: float) -> tuple[MissionState, Out]:
+    """No safe plan: keep the old one only if it is still safe; otherwise hold or go home."""
+    out = [*out, Log("error", f"no safe plan: {reason}")]
+    if job.new_mission:
+        # A new mission that cannot be flown changes nothing: the current one stays in force.
+        return state, [*out, Reply(job.event_id, Result.FAILED, reason)] if job.event_id is not None else out
+    # A change takes effect even so (a zone is real even if we cannot route around it), so that
+    # supervision and any way home see it.
+    new = replace(state, world=job.world)
+    current_unsafe = new.plan is not None and current_plan_blocked(new, job.world.spec, job.vehicle)
+    if current_unsafe and new.linked and job.vehicle.in_air:
+        if new.settings.no_safe_plan == "return_home":
+            reply = (str(Result.FAILED), reason) if job.event_id is not None else None
+            new, home = _go_home(new, reason, job.event_id, job.vehicle, now, reply)
+            return new, [*out, *home]
+        suffix = "holding position" if not new.authority.pilot_has_control \
+            else f"{new.authority.describe()}: not commanding a hold"
+        reply = Reply(job.event_id, Result.FAILED, f"{reason}; {suffix}") if job.event_id is not None else None
+        new, select = _select(new, HOLD, event_id=job.event_id, then=reply)
+        return new, [*out, Persist(), *select]
+    out.append(Persist())
+    if job.event_id is not None:
+        suffix = "; the current mission is still safe and continues" if new.plan is not None else ""
+        out.append(Reply(job.event_id, Result.FAILED, reason + suffix))
+    return new, out
+
+
+def _launch(state: MissionState, altitude_m: float) -> tuple[MissionState, Out]:
+    """Take off in the background (a climb may take a while; a pause meanwhile is handled at once)."""
+    if state.taking_off:
+        return state, []  # already climbing: it starts whatever mission is uploaded by then
+    return replace(state, taking_off=True, authority=state.authority.commanding(MISSION)), [TakeOff(altitude_m)]
+
+
+def _on_take_off_ended(state: MissionState, e: TakeOffEnded, now: float) -> tuple[MissionState, Out]:
+    new = replace(state, taking_off=False)
+    if e.error is None:
+        return new, []
+    return replace(new, last_decision=f"take-off failed: {e.error}"), [
+        Log("error", f"take-off failed: {e.error} (the mission stays uploaded; send resume or start_mission)")]
+
+
+def _select(state: MissionState, mode: str, *, event_id: str | None = None,
+            then: Reply | None = None) -> tuple[MissionState, Out]:
+    """Select ``mode`` only while the agent has control: a mode somebody else chose is never overridden."""
+    if state.authority.pilot_has_control:
+        out: Out = [Log("info", f"not selecting {mode}: {state.authority.describe()}")]
+        if then is not None:
+            out.append(then)
+        return state, out
+    return replace(state, authority=state.authority.commanding(mode)), [SelectMode(mode, event_id, then)]
+
+
+def _on_mode_set(state: MissionState, m: ModeSet, now: float) -> tuple[MissionState, Out]:
+    if m.error is None:
+        out: Out = [Persist()] if m.mode == HOLD and state.paused else []
+        return state, [*out, m.then] if m.then is not None else out
+    new = state
+    if m.mode == HOLD and m.then is not None and m.then.result is Result.ACCEPTED and state.paused:
+        new = replace(state, paused=False)  # the pause did not take: the vehicle flies on
+    return new, [Reply(m.event_id, Result.FAILED, m.error)] if m.event_id is not None else [
+        Log("warning", f"{m.mode}: {m.error}")]
+
+
+def _on_supervise(state: MissionState, s: Supervise, now: float) -> tuple[MissionState, Out]:
+    world, plan, vehicle = state.world, state.plan, s.vehicle
+    if world is None or plan is None or state.flight is not Flight.AIRBORNE or not vehicle.in_air:
+        return state, []
+    if s.not_judgeable is not None:
+        return replace(state, last_decision=f"continue: {s.not_judgeable}"), []
+    if state.authority.pilot_has_control:
+        return replace(state, last_decision=f"continue: {state.authority.describe()}; planning, not commanding"), []
+    if vehicle.mode not in SUPERVISED_MODES:
+        # The pilot or a failsafe (RTL, land, manual) has the vehicle: watch, do not replan.
+        return replace(state, last_decision=f"continue: the autopilot flies {vehicle.mode}; not replanning"), []
+    situation = situation_of(state, world.spec, vehicle)
+    if situation is None:
+        return state, []
+    out: Out = []
+    if state.withheld_fence and not situation.has(Finding.INSIDE_ZONE) \
+            and _clear_of(world.spec, state.withheld_fence, vehicle.position):
+        out.append(UploadFence(plan.flight.fence))
+    stalled = not state.paused and state.supervisor.stalled(s.t_vehicle, _expected_s(state, world.spec, vehicle))
+    decision = decide(situation, stalled=stalled, stalls_so_far=state.supervisor.stalls,
+                      finished=state.flight is Flight.FINISHED)
+    new = replace(state, last_decision=f"{decision.action}: {decision.reason}" if decision.reason
+                  else str(decision.action))
+    if decision.action is Action.CONTINUE or now - state.last_replan_t < REPLAN_COOLDOWN_S:
+        return new, out
+    new = replace(new, last_replan_t=now)
+    out.append(Log("warning", f"supervision: {decision.action} ({decision.reason})"))
+    if stalled:
+        new = replace(new, supervisor=new.supervisor.after_stall(s.t_vehicle))
+    if decision.action is Action.REPLAN and not state.settings.replanning:
+        return replace(new, last_decision=f"continue: fixed plan ({decision.reason})"), out
+    if decision.action is Action.REPLAN:
+        new, begun = _begin(new, None, reason=f"supervision: {decision.reason}", event_id=None, event_type=None,
+                            received=now, vehicle=vehicle)
+        return new, [*out, *begun]
+    if decision.action is Action.RETURN and not state.returning:
+        new, home = _go_home(new, decision.reason, None, vehicle, now, None)
+        return new, [*out, *home]
+    if decision.action is Action.HOLD:
+        new, select = _select(new, HOLD)
+        return new, [*out, *select]
+    return new, out
+
+
+def _on_fence_restored(state: MissionState, f: FenceRestored, now: float) -> tuple[MissionState, Out]:
+    if f.error is not None:
+        return state, [Log("warning", f"fence: could not add the zones back ({f.error}); trying again")]
+    zones = ", ".join(sorted(state.withheld_fence))
+    return replace(state, withheld_fence=frozenset()), [Log("info", f"fence: {zones} added back now that the "
+                                                                    f"vehicle is clear")]
+
+
+_HANDLERS: dict[type, Any] = {
+    Restore: _on_restore, LinkUp: _on_link_up, LinkDown: _on_link_down, Status: _on_status, ModeName: _on_mode_name,
+    Progress: _on_progress, Ready: _on_ready, StartMission: _on_start, ChangeGoals: _on_change, Pause: _on_pause,
+    Resume: _on_resume, ReturnHome: _on_return_home, GoHome: _on_go_home, Replan: _on_replan,
+    Supervise: _on_supervise, Planned: _on_planned, Uploaded: _on_uploaded, ModeSet: _on_mode_set,
+    TakeOffEnded: _on_take_off_ended, FenceRestored: _on_fence_restored,
+}
+
+
+# -- SAM and TSM over the plan in force -------------------------------------------------------------
+
+
+def check_before_upload(spec: MissionSpec, plan: Plan) -> None:
+    """Independent of the planner: every leg from where the vehicle is, against the world. Raises
+    ValidationError. Every plan passes here before an :class:`Upload` is made of it."""
+    start = plan.route.start
+    pending = [t.id for t in plan.spec.targets if t.id not in plan.situation.done_stops]
+    escaping = plan.reach.escape.inside if plan.reach.escape else ()
+    validate_items(spec if not plan.dropped else plan.spec, plan.flight.items, start=start,
+                   on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
+    if plan.dropped:
+        # Also against the full world: dropped targets change no keep-outs.
+        validate_items(dataclasses.replace(spec, targets=plan.spec.targets), plan.flight.items, start=start,
+                       on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
+
+
+def beyond_reach(settings: Settings, plan: Plan, spec: MissionSpec, vehicle: VehicleState) -> str | None:
+    """Why the vehicle cannot fly ``plan`` (range cap, battery above the reserve), or None."""
+    caps = [c for c in (settings.max_range_m, spec.vehicle.max_range_m) if c is not None]
+    budget = EnergyBudget(battery_fraction=vehicle.battery_fraction, drain_per_s=vehicle.battery_drain_per_s,
+                          endurance_s=settings.endurance_s or spec.vehicle.endurance_s,
+                          max_range_m=min(caps) if caps else None)
+    return infeasibility(plan.flight.distance_m, plan.flight.flight_time_s, budget)
+
+
+def current_plan_blocked(state: MissionState, spec: MissionSpec, vehicle: VehicleState) -> bool:
+    situation = situation_of(state, spec, vehicle)
+    return situation is not None and (situation.has(Finding.LEG_BLOCKED) or situation.has(Finding.INSIDE_ZONE))
+
+
+def situation_of(state: MissionState, spec: MissionSpec, vehicle: VehicleState) -> Situation | None:
+    """SAM: the vehicle and the rest of the plan in force, against ``spec``'s world."""
+    if not state.items or state.plan is None:
+        return None
+    index = max(0, min(state.current_index or 0, len(state.items) - 1))
+    points = nav_points(state.plan, state.items)
+    path = [p for k, p in points if k >= index]
+    remaining = 0.0
+    if vehicle.position is not None and path:
+        remaining = sum(math.dist(a, b) for a, b in itertools.pairwise([vehicle.position, *path]))
+    before = [p for k, p in points if k < index]
+    escaping = state.plan.reach.escape.inside if state.plan.reach.escape else ()
+    known = {k.id for k in state.plan.space.keepouts}
+    # The autopilot's current item is only ours once the upload is confirmed and reported anew.
+    fresh = not state.uploading and state.reported
+    return assess(spec, position=vehicle.position if vehicle.in_air else None, remaining_path=path,
+                  remaining_m=remaining,
+                  battery_fraction=None if vehicle.battery_stale else vehicle.battery_fraction,
+                  drain_per_s=vehicle.battery_drain_per_s, telemetry_stale=vehicle.link_stale,
+                  leg_from=(before[-1] if before else None) if fresh else None, escaping=escaping,
+                  planned_around=known)
+
+
+def nav_points(plan: Plan, items: Sequence[MissionItem]) -> list[tuple[int, Point]]:
+    """The items that end a leg, with their local positions."""
+    frame = LocalFrame(plan.spec.origin)
+    nav = [(k, i) for k, i in enumerate(items) if i.command in LEG_ENDS and i.frame in GLOBAL_INT_FRAMES]
+    if not nav:
+        return []
+    local = frame.to_local_many([(i.x / 1e7, i.y / 1e7) for _, i in nav])
+    return [(k, (float(x), float(y))) for (k, _), (x, y) in zip(nav, local, strict=True)]
+
+
+def _leg_length(plan: Plan, items: Sequence[MissionItem], index: int) -> float:
+    """Length of the leg that ends at item ``index`` (0 for commands that do not move)."""
+    points = nav_points(plan, items)
+    if points and points[0][0] == index:
+        # The first leg starts where the plan does (home, or the vehicle in flight), not at 0 m.
+        return math.dist(plan.route.start, points[0][1])
+    for (_, p0), (k1, p1) in itertools.pairwise(points):
+        if k1 == index:
+            return math.dist(p0, p1)
+    return 0.0
+
+
+def _expected_s(state: MissionState, spec: MissionSpec, vehicle: VehicleState) -> float:
+    """TSM: how long the current item should take (its leg and its task)."""
+    index = state.supervisor.current_index
+    if state.plan is None or index is None or not 0 <= index < len(state.items):
+        return 60.0
+    leg = _leg_length(state.plan, state.items, index)
+    if state.items[index].command == NAV_RETURN_TO_LAUNCH and vehicle.position is not None:
+        leg = math.dist(vehicle.position, spec.home)
+    return expected_item_time_s(state.items, index, leg, spec.cruise_speed_m_s, spec.cruise_altitude_m)
+
+
+def _clear_of(spec: MissionSpec, zone_ids: frozenset[str], position: Point | None) -> bool:
+    if position is None:
+        return False
+    import shapely
+    p = shapely.Point(position)
+    return all(shapely.Polygon(z.polygon).distance(p) > spec.safety_margin_m
+               for z in spec.no_fly_zones if z.id in zone_ids)
+
