@@ -523,6 +523,7 @@ class Agent:
         if vehicle is None:
             await self._feed(mc.Uploaded(job, command.plan, 0, error="no vehicle connected"))
             return
+        self._log_latency(f"upload ({job.reason})", job.event_id)
         attempts = max(1, self.config.agent.upload_retries)
         total = len(command.items) + vehicle.dialect.offset
         t1 = self._now()
@@ -560,6 +561,7 @@ class Agent:
         try:
             if vehicle is None:
                 raise LinkError("no vehicle connected")
+            self._log_latency(f"mode {command.mode}", command.event_id)
             await {HOLD: vehicle.hold, MISSION: vehicle.resume, RETURN: vehicle.return_home}[command.mode]()
         except AgentError as exc:
             error = str(exc)
@@ -567,6 +569,13 @@ class Agent:
             await self._feed(mc.ModeSet(command.mode, command.event_id, error, command.then))
         elif error is not None:
             self.log.warning("%s not selected: %s", command.mode, error)
+
+    def _log_latency(self, what: str, event_id: str | None) -> None:
+        """What an operator's event made the agent send the vehicle, and how soon after its receipt."""
+        received = self._received_at.get(event_id) if event_id is not None else None
+        if received is not None:
+            self.log.info("%s commanded for event %s, %.0f ms after receipt", what, event_id,
+                          (self._now() - received) * 1e3)
 
     async def _set_speed(self, speed_m_s: float) -> None:
         if self.vehicle is None:

@@ -842,12 +842,14 @@ def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]
     if u.cancelled_by is not None and job.event_id is not None:
         out.append(Reply(job.event_id, Result.FAILED,
                          f"superseded by {u.cancelled_by}: the replan was cancelled, nothing changed"))
+    if u.cancelled_by is not None:
+        # The safety command that cancelled it sets what the vehicle flies now (a hold, the way
+        # home); restoring the old mission here would race it.
+        return new, out
     if new.items and not new.atomic_upload and new.plan is not None:
         # ArduPilot may now hold a torn mission: put the previous one back, if still safe.
         new, restore = _restore_previous(new, job.world.spec, job.vehicle)
         out += restore
-    if u.cancelled_by is not None:
-        return new, out
     error = f"upload failed after {u.attempts} attempts: {u.error}"
     if job.home:
         new, held = _home_failed(new, job, error)

@@ -14,6 +14,7 @@ of vehicle time are what they would be on a real vehicle: longer than the heartb
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import re
 import time
@@ -21,7 +22,7 @@ import time
 import pytest
 
 from .checks import assert_completed_at_home, service_events
-from .harness import AGENT_CONFIG, done, flight, local, of, progress, track
+from .harness import AGENT_CONFIG, flight, of, progress, track
 
 pytestmark = [pytest.mark.e2e]
 
@@ -260,3 +261,59 @@ async def test_reboot_on_the_ground_after_landing(flavour, tmp_path, flights) ->
     assert len(service_events(trace, tuple(REBOOT_TARGET["at"]), "photo")) == 1
     assert progress(after[-1])["phase"] == "finished"
     assert f.agent_exits == [0]
+
+
+# --- 4. the safety lane over the lossy link (issue 8) -------------------------------------------
+
+SAFETY_BUDGET_MS = 200.0
+LATENCY = re.compile(r"(mode hold|upload \(return home: operator request\)) commanded for event (\S+), (\d+) ms")
+
+
+async def _while_an_upload_is_retried(f, safety: str) -> tuple[str, str]:
+    """Send add_target, then ``safety`` while the replan's upload is still in progress over the
+    lossy link; return both event ids. Tries new targets until one's upload is caught in flight."""
+    for k in range(6):
+        change = {"v": 1, "id": f.new_id("add"), "type": "add_target",
+                  "target": {"id": f"TS{k}", "at": [200 + 40 * k, 300], "task": "photo"}}
+        await f.send_raw(json.dumps(change).encode())
+        await asyncio.sleep(0.3)  # the transfer is under way: each lost item costs MAVSDK a retry
+        if change["id"] not in f.replies:
+            event_id = f.new_id(safety)
+            await f.send_raw(json.dumps({"v": 1, "id": event_id, "type": safety}).encode())
+            return change["id"], event_id
+        await f.reply(change["id"])
+    raise AssertionError("no upload was still in progress 0.3 s after its event, six times over")
+
+
+def _commanded(f, event_id: str) -> list[tuple[str, int]]:
+    return [(what, int(ms)) for what, eid, ms in LATENCY.findall(f.log_text()) if eid == event_id]
+
+
+@pytest.mark.timeout(240)
+async def test_pause_and_return_home_are_commanded_within_200_ms_during_a_lossy_upload(tmp_path, flights) -> None:
+    """One flight over 20 % loss: a pause during a replan's upload, resume, then a return home
+    during the next replan's upload. Each cancels the upload and is commanded within 200 ms."""
+    async with flight(tmp_path, "ardupilot", mission("e2e-safety", LOSS_TARGETS), registry=flights,
+                      speedup=LOSS_SPEEDUP, sim_args=("--loss", str(LOSS_PCT), "--seed", str(LOSS_SEED))) as f:
+        await f.wait_airborne(timeout=90)
+        results = {}
+        for safety in ("pause", "return_home"):
+            change_id, safety_id = await _while_an_upload_is_retried(f, safety)
+            superseded = await f.reply(change_id, timeout=60)
+            answer = await f.reply(safety_id, timeout=60)
+            results[safety] = (_commanded(f, safety_id), superseded, answer)
+            print(f"\n{safety}: {results[safety][0]}; the replan: {superseded['result']} "
+                  f"({superseded.get('reason')}); {safety}: {answer['result']} {answer.get('reason') or ''}")
+            if safety == "pause":
+                assert (await f.send({"type": "resume"}, timeout=60))["result"] == "accepted"
+        await f.wait_finished(timeout=150)
+    for safety, (commanded, superseded, answer) in results.items():
+        assert commanded, f"no command logged for {safety}"
+        assert commanded[0][1] <= SAFETY_BUDGET_MS, (safety, commanded)
+        assert superseded["result"] == "failed" and f"superseded by {safety}" in superseded["reason"], superseded
+        assert answer["result"] == "accepted", (safety, answer)
+    # The pause held the vehicle (MAVSDK's hold is ArduCopter's BRAKE or LOITER) until the resume.
+    modes = [e["mode"] for e in of(f.trace, "mode")]
+    assert any(m in ("BRAKE", "LOITER") for m in modes), modes
+    # The return home was flown by a zone-free route and landed at home; one take-off in all.
+    assert_completed_at_home(f, serviced=[], not_serviced=[])

@@ -1,0 +1,146 @@
+"""The agent's shell with scripted fakes of its ports: lanes, preemption, replies, persistence.
+
+Mission control's decisions are tested in ``tests/modules/test_mission_control.py``; here the
+wiring is: does a safety event reach the vehicle at once while an upload is being retried, is
+every event answered once, does the state reach the store.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+from collections.abc import AsyncIterator
+from pathlib import Path
+
+import pytest
+from fakes import FakeBroker, FakeVehicle, MemoryStore, UploadStep
+from umca.agent.app import Agent
+from umca.agent.config import AgentConfig, AgentSettings
+from umca.agent.mission_io import load_domain, load_mission
+
+REPO = Path(__file__).resolve().parents[2]
+SAFETY_BUDGET_S = 0.2  # issue 8: pause / return_home commanded within 200 ms of receipt
+_ids = itertools.count(1)
+
+
+def event(kind: str, **fields: object) -> dict[str, object]:
+    return {"v": 1, "id": f"op-{next(_ids)}", "type": kind, **fields}
+
+
+@contextlib.asynccontextmanager
+async def flying_agent(tmp_path: Path, vehicle: FakeVehicle, store: MemoryStore | None = None,
+                       broker: FakeBroker | None = None) -> AsyncIterator[tuple[Agent, FakeBroker]]:
+    """The agent with fakes, its start-up mission uploaded and the vehicle in the air."""
+    broker = broker or FakeBroker()
+    config = AgentConfig(agent=AgentSettings(state_dir=tmp_path / "state"))
+    agent = Agent(config, load_domain(), mission=load_mission(REPO / "config" / "missions" / "basic.yaml"),
+                  vehicle=lambda: vehicle, broker=lambda: broker, store=store or MemoryStore())
+    task = asyncio.get_running_loop().create_task(agent.run())
+    try:
+        async with asyncio.timeout(10):
+            while not (vehicle.in_air and agent.phase == "airborne" and vehicle.mode == "mission"):
+                await asyncio.sleep(0.02)
+        yield agent, broker
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+async def until(condition, timeout: float = 10.0) -> None:  # type: ignore[no-untyped-def]
+    async with asyncio.timeout(timeout):
+        while not condition():
+            await asyncio.sleep(0.005)
+
+
+ADD = {"id": "T9", "at": [60.0, 40.0], "task": "photo"}
+
+
+@pytest.mark.parametrize("safety", ["pause", "return_home"])
+async def test_a_safety_event_is_commanded_within_200_ms_while_an_upload_is_retried(tmp_path: Path,
+                                                                                  safety: str) -> None:
+    # A lossy link: each attempt of the replan's upload times out after 2 s, three times over.
+    vehicle = FakeVehicle()
+    async with flying_agent(tmp_path, vehicle) as (agent, broker):
+        vehicle.uploads = [UploadStep(2.0, fails=True)] * 3
+        uploads_before = len(vehicle.called("upload"))
+        change = event("add_target", target=ADD)
+        broker.send(change)
+        await until(lambda: len(vehicle.called("upload")) == uploads_before + 1)
+        await asyncio.sleep(0.5)  # into the first attempt's timeout
+        t0 = broker.send(event(safety))
+        if safety == "pause":
+            await until(lambda: vehicle.called("hold"), timeout=5)
+            commanded = vehicle.called("hold")[0].t
+        else:
+            # The way home: planned and its upload started (no hold, no blind RTL).
+            await until(lambda: len(vehicle.called("upload")) >= uploads_before + 2, timeout=5)
+            commanded = vehicle.called("upload")[-1].t
+        assert commanded - t0 < SAFETY_BUDGET_S, f"{safety} commanded {1e3 * (commanded - t0):.0f} ms after receipt"
+        assert vehicle.called("cancel_upload"), "the replan's transfer was abandoned"
+        superseded = await broker.reply(str(change["id"]))
+        assert superseded["result"] == "failed" and f"superseded by {safety}" in superseded["reason"]
+        if safety == "pause":
+            assert agent.paused and agent.control.phase.value == "paused by the operator"
+        else:
+            await until(lambda: agent.returning_home and agent.control.phase.value == "returning home")
+
+
+async def test_every_event_is_answered_once_and_a_redelivery_gets_the_same_answer(tmp_path: Path) -> None:
+    vehicle = FakeVehicle()
+    async with flying_agent(tmp_path, vehicle) as (_, broker):
+        change = event("add_target", target=ADD)
+        broker.send(change)
+        broker.send(change)  # QoS 1 redelivery while it waits: ignored
+        first = await broker.reply(str(change["id"]))
+        assert first["result"] == "replanned"
+        await asyncio.sleep(0.2)
+        assert len(broker.replies(str(change["id"]))) == 1
+        broker.send(change)  # after the answer: the same answer again, not a second replan
+        await until(lambda: len(broker.replies(str(change["id"]))) == 2)
+        assert broker.replies(str(change["id"]))[1] == first
+        assert len([c for c in vehicle.called("upload")]) == 2  # start-up mission + one replan
+
+
+async def test_the_flight_state_reaches_the_store_and_a_restart_resumes_it(tmp_path: Path) -> None:
+    store = MemoryStore()
+    async with flying_agent(tmp_path, FakeVehicle(), store) as (_, broker):
+        pause = event("pause")
+        broker.send(pause)
+        assert (await broker.reply(str(pause["id"])))["result"] == "accepted"
+        await until(lambda: store.state is not None and store.state["paused"])
+    assert store.state is not None and store.state["phase"] == "airborne"
+    # Restarted in the air: the saved pause is the agent's own hold, and no mission is started.
+    vehicle = FakeVehicle(in_air=True)
+    vehicle.mode = "hold"
+    broker = FakeBroker()
+    config = AgentConfig(agent=AgentSettings(state_dir=tmp_path / "state"))
+    agent = Agent(config, load_domain(), vehicle=lambda: vehicle, broker=lambda: broker, store=store)
+    task = asyncio.get_running_loop().create_task(agent.run())
+    try:
+        await until(lambda: len(vehicle.called("upload")) == 1)  # the restart replan
+        await asyncio.sleep(0.3)
+        assert agent.paused and agent.authority.control.value == "agent"
+        assert not vehicle.called("resume") and vehicle.mode == "hold"
+        resume = event("resume")
+        broker.send(resume)
+        assert (await broker.reply(str(resume["id"])))["result"] == "accepted"
+        assert vehicle.called("resume")
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+async def test_a_pilot_takeover_cancels_the_replan_in_progress(tmp_path: Path) -> None:
+    vehicle = FakeVehicle()
+    async with flying_agent(tmp_path, vehicle) as (agent, broker):
+        vehicle.uploads = [UploadStep(5.0, fails=True)]
+        change = event("add_target", target=ADD)
+        broker.send(change)
+        await until(lambda: len(vehicle.called("upload")) == 2)
+        vehicle._set_mode("posctl")  # a pilot's switch on the RC
+        reply = await broker.reply(str(change["id"]), timeout=2.0)
+        assert reply["result"] == "failed" and "superseded by pilot has control" in reply["reason"]
+        assert agent.authority.pilot_has_control and not vehicle.called("hold")

@@ -1,0 +1,610 @@
+"""Mission control, table-driven: every phase against the inputs that matter, without a vehicle.
+
+Each test builds a state, feeds one input to ``step`` and checks the state after it and the
+commands (values) the shell would carry out. No simulator, no broker, no clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import pytest
+from chain_helpers import load_domain
+from umca.modules import mission_control as mc
+from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, Waypoint
+from umca.modules.mission_schema import mission_to_dict
+from umca.modules.perception import AddTarget, AddZone, RemoveTarget, World
+from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority, Control
+from umca.modules.planning import Plan, VehicleSituation, plan_mission
+from umca.modules.state_estimation import VehicleState
+
+ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
+SPEC = MissionSpec(origin=ORIGIN, waypoints=(Waypoint("W1", (100.0, 0.0)), Waypoint("W2", (100.0, 100.0))),
+                   targets=(Target("T1", (0.0, 100.0), "photo"),))
+DOMAIN = load_domain()
+NOW = 100.0
+
+
+def vehicle(*, in_air: bool = True, at: tuple[float, float] | None = (50.0, 0.0), battery: float | None = 0.9,
+            mode: str = MISSION, stale: bool = False) -> VehicleState:
+    return VehicleState(t_s=NOW, position=at, altitude_m=30.0 if in_air else 0.0, velocity=(0.0, 0.0), climb_m_s=0.0,
+                        position_sigma_m=1.0, battery_fraction=battery, battery_drain_per_s=0.0, armed=in_air,
+                        in_air=in_air, mode=mode, mission_seq=None, position_stale=stale, battery_stale=stale,
+                        link_stale=stale)
+
+
+def plan_of(spec: MissionSpec = SPEC, *, airborne: bool = False, at: tuple[float, float] = (50.0, 0.0),
+            done: frozenset[str] = frozenset()) -> Plan:
+    situation = VehicleSituation(position=at if airborne else None, airborne=airborne, done_stops=done)
+    return plan_mission(spec, DOMAIN, situation)
+
+
+GROUND_PLAN = plan_of()
+AIR_PLAN = plan_of(airborne=True)
+
+
+def flying(**kw: Any) -> mc.MissionState:
+    """Airborne on the mission, upload confirmed, the agent in control."""
+    base: dict[str, Any] = dict(world=World(SPEC), flight=mc.Flight.AIRBORNE, linked=True, in_air=True, armed=True,
+                                plan=AIR_PLAN, items=AIR_PLAN.flight.items, reported=True, current_index=1,
+                                authority=Authority(commanded=MISSION, mode=MISSION), generation=3)
+    base.update(kw)
+    return mc.MissionState(**base)
+
+
+def on_ground(**kw: Any) -> mc.MissionState:
+    base: dict[str, Any] = dict(linked=True)
+    base.update(kw)
+    return mc.MissionState(**base)
+
+
+def pilot() -> Authority:
+    return Authority(control=Control.PILOT, commanded=MISSION, mode=HOLD, mode_name="LOITER")
+
+
+def kinds(commands: list[mc.Command]) -> list[str]:
+    return [type(c).__name__ for c in commands]
+
+
+def replies(commands: list[mc.Command]) -> list[mc.Reply]:
+    out = [c for c in commands if isinstance(c, mc.Reply)]
+    for c in commands:  # replies waiting on a mode command count too
+        if isinstance(c, mc.SelectMode) and c.then is not None:
+            out.append(c.then)
+    return out
+
+
+def only(commands: list[mc.Command], kind: type) -> Any:
+    found = [c for c in commands if isinstance(c, kind)]
+    assert len(found) == 1, kinds(commands)
+    return found[0]
+
+
+# -- the phase -------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("state", "phase"), [
+    (mc.MissionState(), mc.Phase.IDLE),
+    (on_ground(world=World(SPEC), flight=mc.Flight.PLANNED), mc.Phase.PLANNED),
+    (on_ground(world=World(SPEC), flight=mc.Flight.PLANNED, taking_off=True), mc.Phase.TAKING_OFF),
+    (flying(), mc.Phase.FLYING),
+    (flying(paused=True), mc.Phase.PAUSED),
+    (flying(returning=True), mc.Phase.RETURNING),
+    (flying(current_index=len(AIR_PLAN.flight.items) - 1,
+            supervisor=mc.TaskSupervisor(current_index=len(AIR_PLAN.flight.items) - 1)), mc.Phase.LANDING),
+    (flying(in_air=False), mc.Phase.LANDED),
+    (flying(authority=pilot()), mc.Phase.PILOT),
+    (flying(flight=mc.Flight.FINISHED, in_air=False), mc.Phase.FINISHED),
+])
+def test_the_phase_follows_from_the_facts(state: mc.MissionState, phase: mc.Phase) -> None:
+    assert state.phase is phase
+
+
+# -- telemetry -------------------------------------------------------------------------------------
+
+
+def test_leaving_the_ground_after_an_upload_makes_the_flight_airborne() -> None:
+    state = on_ground(world=World(SPEC), flight=mc.Flight.PLANNED, taking_off=True,
+                      authority=Authority(commanded=MISSION))
+    new, out = mc.step(state, mc.Status(armed=True, in_air=True, mode="takeoff"), NOW)
+    assert new.flight is mc.Flight.AIRBORNE and mc.Persist() in out
+    assert new.authority.control is Control.AGENT  # the climb's own modes are no takeover
+
+
+def test_landing_after_a_return_home_finishes_the_flight() -> None:
+    new, out = mc.step(flying(returning=True), mc.Status(armed=False, in_air=False, mode="land", was_in_air=True), NOW)
+    assert new.flight is mc.Flight.FINISHED and mc.Persist() in out
+
+
+def test_landing_mid_mission_is_not_finishing_it() -> None:
+    state = flying(authority=Authority(commanded=MISSION, mode=MISSION))
+    new, _ = mc.step(state, mc.Status(armed=False, in_air=False, mode="land", was_in_air=True), NOW)
+    assert new.flight is mc.Flight.AIRBORNE and new.phase is mc.Phase.LANDED
+
+
+@pytest.mark.parametrize("mode", [HOLD, "posctl", "altctl", "manual", RETURN, "land", "offboard"])
+def test_a_mode_the_agent_did_not_select_hands_control_to_the_pilot_and_cancels_the_replan(mode: str) -> None:
+    new, out = mc.step(flying(), mc.Status(armed=True, in_air=True, mode=mode, mode_name="X"), NOW)
+    assert new.phase is mc.Phase.PILOT
+    assert isinstance(out[-1], mc.CancelReplan)
+
+
+def test_the_mission_restarted_by_someone_else_ends_the_pause() -> None:
+    state = flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD))
+    new, out = mc.step(state, mc.Status(armed=True, in_air=True, mode=MISSION), NOW)
+    assert not new.paused and new.authority.control is Control.AGENT
+    assert "Log" in kinds(out)
+
+
+def test_the_agents_own_hold_is_no_takeover() -> None:
+    state = flying(paused=True, authority=Authority(commanded=HOLD, mode=MISSION))
+    new, out = mc.step(state, mc.Status(armed=True, in_air=True, mode=HOLD), NOW)
+    assert new.authority.control is Control.AGENT and not any(isinstance(c, mc.CancelReplan) for c in out)
+
+
+def test_progress_of_an_unconfirmed_upload_marks_nothing_done() -> None:
+    state = flying(uploading=True, reported=False)
+    new, out = mc.step(state, mc.Progress(index=len(AIR_PLAN.flight.items) - 1, complete=True, t_vehicle=1.0), NOW)
+    assert new.world == state.world and out == [] and new.flight is mc.Flight.AIRBORNE
+    assert not new.reported  # SAM must not judge the old plan's index against the new route
+
+
+def test_progress_past_a_stop_marks_it_done_and_completion_finishes() -> None:
+    items = AIR_PLAN.flight.items
+    state = flying()
+    new, out = mc.step(state, mc.Progress(index=len(items) - 1, complete=False, t_vehicle=1.0), NOW)
+    assert new.world is not None and {"W1", "W2"} <= new.world.done
+    assert mc.Persist() in out and new.supervisor.current_index == len(items) - 1
+    new, out = mc.step(new, mc.Progress(index=len(items) - 1, complete=True, t_vehicle=2.0), NOW)
+    assert new.flight is mc.Flight.FINISHED and new.world is not None and set(new.world.done) == {"W1", "W2", "T1"}
+
+
+# -- operator: pause / resume / return home --------------------------------------------------------
+
+
+@pytest.mark.parametrize("state", [flying(), flying(returning=True),
+                                   flying(taking_off=True, flight=mc.Flight.PLANNED)],
+                         ids=["flying", "returning", "climbing"])
+def test_pause_cancels_any_replan_and_holds(state: mc.MissionState) -> None:
+    new, out = mc.step(state, mc.Pause("p1"), NOW)
+    assert isinstance(out[0], mc.CancelReplan)  # first: nothing in progress may resume the mission
+    select = only(out, mc.SelectMode)
+    assert select.mode == HOLD and select.then == mc.Reply("p1", mc.Result.ACCEPTED)
+    assert new.paused and not new.may_start_mission()  # a climb in progress stops at altitude
+
+
+def test_pause_while_a_pilot_has_control_is_refused() -> None:
+    new, out = mc.step(flying(authority=pilot()), mc.Pause("p1"), NOW)
+    (reply,) = replies(out)
+    assert reply.result is mc.Result.REJECTED and "pilot has control (LOITER)" in (reply.reason or "")
+    assert not new.paused and not any(isinstance(c, mc.SelectMode) for c in out)
+
+
+def test_pause_without_a_vehicle_fails() -> None:
+    _, out = mc.step(flying(linked=False), mc.Pause("p1"), NOW)
+    assert replies(out) == [mc.Reply("p1", mc.Result.FAILED, "no vehicle connected")]
+
+
+def test_a_hold_the_vehicle_refused_leaves_the_mission_flying() -> None:
+    state, _ = mc.step(flying(), mc.Pause("p1"), NOW)
+    new, out = mc.step(state, mc.ModeSet(HOLD, "p1", "hold refused", mc.Reply("p1", mc.Result.ACCEPTED)), NOW)
+    assert not new.paused and replies(out) == [mc.Reply("p1", mc.Result.FAILED, "hold refused")]
+
+
+def test_resume_after_a_pause_selects_the_mission() -> None:
+    new, out = mc.step(flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD)),
+                       mc.Resume("r1", vehicle()), NOW)
+    assert not new.paused and only(out, mc.SelectMode).mode == MISSION
+
+
+def test_resume_takes_control_back_from_a_pilot() -> None:
+    new, out = mc.step(flying(authority=pilot()), mc.Resume("r1", vehicle(mode=HOLD)), NOW)
+    assert new.authority.control is Control.AGENT and only(out, mc.SelectMode).mode == MISSION
+
+
+def test_resume_after_a_return_home_replans_the_remaining_goals() -> None:
+    state = flying(returning=True, world=World(SPEC).with_dropped({"T1": "returned home"}))
+    new, out = mc.step(state, mc.Resume("r1", vehicle()), NOW)
+    assert not new.returning and new.world is not None and dict(new.world.dropped) == {}
+    assert isinstance(out[-1], mc.UnderLock) and isinstance(out[-1].input, mc.Replan)
+
+
+def test_resume_of_a_landed_mission_replans_and_may_take_off() -> None:
+    _, out = mc.step(flying(in_air=False), mc.Resume("r1", vehicle(in_air=False)), NOW)
+    assert isinstance(out[-1], mc.UnderLock) and out[-1].input.reason == "resume"
+
+
+def test_return_home_on_the_ground_is_refused() -> None:
+    _, out = mc.step(on_ground(world=World(SPEC), flight=mc.Flight.PLANNED), mc.ReturnHome("h1", vehicle(in_air=False)),
+                     NOW)
+    assert replies(out) == [mc.Reply("h1", mc.Result.REJECTED, "the vehicle is on the ground")]
+
+
+@pytest.mark.parametrize("state", [flying(), flying(taking_off=True, flight=mc.Flight.PLANNED), flying(paused=True)],
+                         ids=["flying", "climbing", "paused"])
+def test_return_home_cancels_the_replan_then_plans_the_way_home(state: mc.MissionState) -> None:
+    _, out = mc.step(state, mc.ReturnHome("h1", vehicle()), NOW)
+    assert kinds(out) == ["CancelReplan", "UnderLock"]
+    new, out = mc.step(state, out[1].input, NOW)
+    job = only(out, mc.MakePlan).job
+    assert new.returning and job.home and job.spec.targets == () and job.spec.waypoints == ()
+    assert new.world is not None and set(new.world.dropped) == {"T1"}
+
+
+def test_the_way_home_uploaded_is_flown_and_answered() -> None:
+    state, out = mc.step(flying(), mc.GoHome("h1", "operator request", vehicle()), NOW)
+    job = only(out, mc.MakePlan).job
+    home = plan_of(job.spec, airborne=True)
+    state, out = mc.step(state, mc.Planned(job, home), NOW)
+    upload = only(out, mc.Upload)
+    assert upload.in_flight and state.uploading
+    state, out = mc.step(state, mc.Uploaded(job, home, attempts=1), NOW)
+    assert not state.uploading and state.plan is home
+    assert replies(out) == [mc.Reply("h1", mc.Result.ACCEPTED, "returning home by a zone-free route")]
+
+
+def test_no_way_home_holds_instead_of_a_blind_rtl() -> None:
+    state, out = mc.step(flying(), mc.GoHome("h1", "operator request", vehicle()), NOW)
+    state, out = mc.step(state, mc.Planned(only(out, mc.MakePlan).job, None, "home is inside zone Z"), NOW)
+    assert only(out, mc.SelectMode).mode == HOLD
+    assert replies(out) == [mc.Reply("h1", mc.Result.ACCEPTED, "holding position: no zone-free way home")]
+
+
+# -- operator: changes of goals --------------------------------------------------------------------
+
+
+ZONE = NoFlyZone("Z1", ((200.0, 200.0), (220.0, 200.0), (220.0, 220.0), (200.0, 220.0)))
+
+
+def change(event_type: str = "add_target", *, v: VehicleState | None = None, zone: bool = False,
+           what: Any = None) -> mc.ChangeGoals:
+    return mc.ChangeGoals("e1", event_type, what or AddTarget(Target("T9", (50.0, 50.0), "photo")), NOW,
+                          v or vehicle(), zone_change=zone)
+
+
+@pytest.mark.parametrize(("state", "event", "reason"), [
+    (mc.MissionState(linked=True), change(), "no mission loaded"),
+    (flying(flight=mc.Flight.FINISHED, in_air=False), change(v=vehicle(in_air=False)), "is finished"),
+    (flying(in_air=False), change(v=vehicle(in_air=False)), "the vehicle has landed"),
+    (flying(settings=mc.Settings(replanning=False)), change(), "fixed plan"),
+])
+def test_changes_that_must_not_replan_are_refused(state: mc.MissionState, event: mc.ChangeGoals, reason: str) -> None:
+    new, out = mc.step(state, event, NOW)
+    (reply,) = replies(out)
+    assert reply.result is mc.Result.REJECTED and reason in (reply.reason or "")
+    assert new == state
+
+
+def test_a_change_while_returning_home_is_recorded_not_flown() -> None:
+    new, out = mc.step(flying(returning=True), change(), NOW)
+    assert not any(isinstance(c, mc.MakePlan) for c in out)
+    assert new.world is not None and "T9" in new.world.dropped
+    assert replies(out)[0].result is mc.Result.ACCEPTED
+
+
+def test_a_zone_while_returning_home_replans_the_way_home() -> None:
+    _, out = mc.step(flying(returning=True), change("add_no_fly_zone", zone=True, what=AddZone(ZONE)), NOW)
+    job = only(out, mc.MakePlan).job
+    assert job.spec.targets == () and ZONE in job.spec.no_fly_zones
+
+
+def test_an_impossible_change_is_rejected_with_the_world_unchanged() -> None:
+    state = flying()
+    new, out = mc.step(state, change("remove_target", what=RemoveTarget("T404")), NOW)
+    assert replies(out)[0].result is mc.Result.REJECTED and new.world == state.world
+
+
+def test_a_change_plans_from_where_the_vehicle_is_with_what_is_done() -> None:
+    state = flying(world=World(SPEC, frozenset({"W1"})))
+    _, out = mc.step(state, change(), NOW)
+    job = only(out, mc.MakePlan).job
+    assert job.situation.airborne and job.situation.position == (50.0, 0.0)
+    assert "W1" in job.situation.done_stops and any(t.id == "T9" for t in job.world.spec.targets)
+
+
+def replan(state: mc.MissionState, event: mc.ChangeGoals | None = None) -> tuple[mc.MissionState, mc.PlanJob, Plan]:
+    state, out = mc.step(state, event or change(), NOW)
+    job = only(out, mc.MakePlan).job
+    return state, job, plan_of(job.spec, airborne=job.situation.airborne, at=job.situation.position or (0, 0),
+                               done=job.situation.done_stops)
+
+
+def test_a_new_plan_is_checked_and_uploaded_resuming_at_its_first_navigation_item() -> None:
+    state, job, plan = replan(flying())
+    new, out = mc.step(state, mc.Planned(job, plan), NOW)
+    upload = only(out, mc.Upload)
+    assert new.uploading and upload.in_flight and plan.flight.items[upload.resume].is_navigation
+    assert new.items == state.items  # the previous mission stays in force until confirmed
+
+
+def test_a_confirmed_upload_in_flight_is_flown_and_answered_replanned() -> None:
+    state, job, plan = replan(flying())
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=2), NOW)
+    assert new.items == plan.flight.items and not new.uploading and new.generation == 5
+    assert "SetSpeed" in kinds(out) and "PublishPlan" in kinds(out)
+    assert replies(out)[-1].result is mc.Result.REPLANNED
+    assert kinds(out).index("PublishPlan") < kinds(out).index("Reply")  # the plan is retained before the reply
+
+
+def test_an_upload_while_a_pilot_has_control_is_accepted_not_started() -> None:
+    state, job, plan = replan(flying(authority=pilot()))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
+    (reply,) = replies(out)
+    assert reply.result is mc.Result.ACCEPTED and "plan uploaded, not started" in (reply.reason or "")
+    assert not any(isinstance(c, mc.SelectMode | mc.SetSpeed) for c in out)
+
+
+def test_a_safe_plan_after_the_agents_own_hold_resumes_the_mission() -> None:
+    state, job, plan = replan(flying(authority=Authority(commanded=HOLD, mode=HOLD)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
+    assert only(out, mc.SelectMode).mode == MISSION
+
+
+def test_a_safe_plan_while_paused_stays_paused() -> None:
+    state, job, plan = replan(flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
+    assert not any(isinstance(c, mc.SelectMode) for c in out)
+
+
+def test_a_failed_upload_on_a_tearing_autopilot_puts_the_previous_mission_back() -> None:
+    state, job, plan = replan(flying(atomic_upload=False, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
+    restore = only(out, mc.Upload)
+    assert restore.restore and restore.items == AIR_PLAN.flight.items and restore.items[restore.resume].is_navigation
+    assert new.items == AIR_PLAN.flight.items and not new.uploading and new.generation == 3
+    assert replies(out)[-1] == mc.Reply("e1", mc.Result.FAILED, "upload failed after 3 attempts: timeout")
+
+
+def test_a_failed_upload_on_an_atomic_autopilot_leaves_the_old_mission_alone() -> None:
+    state, job, plan = replan(flying(atomic_upload=True))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
+    assert not any(isinstance(c, mc.Upload) for c in out) and replies(out)[-1].result is mc.Result.FAILED
+
+
+def test_a_torn_mission_no_longer_safe_is_held_not_restored() -> None:
+    state, job, plan = replan(flying(atomic_upload=False, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    blocked = World(replace(SPEC, no_fly_zones=(NoFlyZone("Z", ((90.0, -20.0), (110.0, -20.0), (110.0, 20.0),
+                                                                   (90.0, 20.0))),)))
+    job = replace(job, world=blocked)
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
+    assert not any(isinstance(c, mc.Upload) for c in out) and only(out, mc.SelectMode).mode == HOLD
+
+
+def test_an_upload_cancelled_by_a_safety_event_is_answered_superseded_and_not_restored() -> None:
+    state, job, plan = replan(flying(atomic_upload=False))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, cancelled_by="pause"), NOW)
+    assert not new.uploading and not any(isinstance(c, mc.Upload) for c in out)
+    assert "superseded by pause" in (replies(out)[0].reason or "")
+
+
+def test_a_plan_beyond_the_battery_is_rejected_and_nothing_changes() -> None:
+    state = flying(settings=mc.Settings(max_range_m=10.0))
+    state, job, plan = replan(state)
+    new, out = mc.step(state, mc.Planned(job, plan), NOW)
+    assert replies(out)[0].result is mc.Result.REJECTED and new.world == state.world
+    assert not any(isinstance(c, mc.Upload) for c in out)
+
+
+def test_no_plan_for_a_zone_keeps_the_zone_and_holds_when_the_current_route_crosses_it() -> None:
+    across = NoFlyZone("Z2", ((90.0, 30.0), (110.0, 30.0), (110.0, 70.0), (90.0, 70.0)))  # on the leg W1 -> W2
+    state = flying(current_index=0)
+    state, out = mc.step(state, change("add_no_fly_zone", zone=True, what=AddZone(across)), NOW)
+    job = only(out, mc.MakePlan).job
+    new, out = mc.step(state, mc.Planned(job, None, "no path around Z2"), NOW)
+    assert new.world is not None and across in new.world.spec.no_fly_zones
+    select = only(out, mc.SelectMode)
+    assert select.mode == HOLD and select.then is not None and "holding position" in (select.then.reason or "")
+
+
+def test_no_plan_for_a_zone_clear_of_the_route_keeps_flying() -> None:
+    state, out = mc.step(flying(), change("add_no_fly_zone", zone=True, what=AddZone(ZONE)), NOW)
+    _new, out = mc.step(state, mc.Planned(only(out, mc.MakePlan).job, None, "no path"), NOW)
+    assert not any(isinstance(c, mc.SelectMode) for c in out)
+    assert "still safe and continues" in (replies(out)[0].reason or "")
+
+
+def test_no_plan_with_no_safe_plan_return_home_goes_home() -> None:
+    across = NoFlyZone("Z2", ((90.0, 30.0), (110.0, 30.0), (110.0, 70.0), (90.0, 70.0)))
+    state = flying(current_index=0, settings=mc.Settings(no_safe_plan="return_home"))
+    state, out = mc.step(state, change("add_no_fly_zone", zone=True, what=AddZone(across)), NOW)
+    new, out = mc.step(state, mc.Planned(only(out, mc.MakePlan).job, None, "no path"), NOW)
+    assert new.returning and only(out, mc.MakePlan).job.home
+
+
+# -- start, restart, link --------------------------------------------------------------------------
+
+
+def test_a_new_mission_on_the_ground_takes_off_once_uploaded() -> None:
+    state, out = mc.step(on_ground(), mc.StartMission("s1", SPEC, NOW, vehicle(in_air=False)), NOW)
+    job = only(out, mc.MakePlan).job
+    state, out = mc.step(state, mc.Planned(job, GROUND_PLAN), NOW)
+    assert only(out, mc.Upload).resume is None
+    new, out = mc.step(state, mc.Uploaded(job, GROUND_PLAN, attempts=1), NOW)
+    assert new.flight is mc.Flight.PLANNED and new.taking_off and only(out, mc.TakeOff).altitude_m == 30.0
+    new, out = mc.step(new, mc.Uploaded(job, GROUND_PLAN, attempts=1), NOW)
+    assert not any(isinstance(c, mc.TakeOff) for c in out)  # already climbing: one take-off
+
+
+def test_a_new_mission_that_cannot_be_planned_changes_nothing() -> None:
+    state = flying()
+    mid, out = mc.step(state, mc.StartMission("s1", SPEC, NOW, vehicle()), NOW)
+    new, out = mc.step(mid, mc.Planned(only(out, mc.MakePlan).job, None, "unreachable"), NOW)
+    assert new.world == state.world and replies(out) == [mc.Reply("s1", mc.Result.FAILED, "unreachable")]
+
+
+def test_a_change_after_landing_uploads_but_never_launches() -> None:
+    state = on_ground(world=World(SPEC), flight=mc.Flight.AIRBORNE, plan=GROUND_PLAN, items=GROUND_PLAN.flight.items)
+    job = mc.PlanJob("supervision", None, None, NOW, World(SPEC), SPEC, VehicleSituation(), vehicle(in_air=False))
+    new, out = mc.step(state, mc.Uploaded(job, GROUND_PLAN, attempts=1), NOW)
+    assert not any(isinstance(c, mc.TakeOff) for c in out) and not new.taking_off
+
+
+def saved(**kw: Any) -> dict[str, Any]:
+    return {"phase": "airborne", "mission": mission_to_dict(SPEC), "done": ["W1"], "dropped": {}, "generation": 4,
+            "source": None, "returning_home": False, "paused": False, **kw}
+
+
+def test_restart_in_flight_resumes_the_saved_mission_with_what_was_done() -> None:
+    new, _ = mc.step(mc.MissionState(), mc.Restore(saved(), None, None), NOW)
+    assert new.flight is mc.Flight.AIRBORNE and new.world is not None and new.world.done == {"W1"}
+    _state, out = mc.step(replace(new, linked=True), mc.Ready(vehicle()), NOW)
+    job = only(out, mc.MakePlan).job
+    assert job.reason == "restart" and job.situation.airborne and "W1" in job.situation.done_stops
+
+
+def test_restart_paused_keeps_the_pause_as_the_agents_own_hold() -> None:
+    new, _ = mc.step(mc.MissionState(), mc.Restore(saved(paused=True), None, None), NOW)
+    assert new.paused and new.authority.commanded == HOLD
+
+
+def test_restart_finding_an_airborne_mission_on_the_ground_does_not_take_off() -> None:
+    new, _ = mc.step(mc.MissionState(), mc.Restore(saved(), None, None), NOW)
+    _, out = mc.step(replace(new, linked=True), mc.Ready(vehicle(in_air=False)), NOW)
+    assert kinds(out) == ["Log"]
+
+
+def test_restart_with_the_same_command_line_mission_already_flown_flies_nothing() -> None:
+    new, _ = mc.step(mc.MissionState(), mc.Restore(saved(phase="finished", source="abc"), SPEC, "abc"), NOW)
+    assert new.pending_start is None and new.world is None
+    _, out = mc.step(replace(new, linked=True), mc.Ready(vehicle(in_air=False)), NOW)
+    assert out == []
+
+
+def test_restart_with_a_different_command_line_mission_flies_the_new_one() -> None:
+    new, _ = mc.step(mc.MissionState(), mc.Restore(saved(source="old"), SPEC, "new"), NOW)
+    assert new.pending_start == SPEC and new.world is None
+    _, out = mc.step(replace(new, linked=True), mc.Ready(vehicle(in_air=False)), NOW)
+    assert only(out, mc.MakePlan).job.new_mission
+
+
+def test_an_unreadable_saved_state_is_ignored_with_an_error() -> None:
+    new, out = mc.step(mc.MissionState(), mc.Restore(saved(mission={"version": 99}), None, None), NOW)
+    assert new.world is None and kinds(out) == ["Log"] and out[0].level == "error"
+
+
+def test_link_loss_then_reboot() -> None:
+    state, _ = mc.step(flying(), mc.LinkDown(), NOW)
+    _, out = mc.step(state, change(), NOW)
+    assert replies(out)[0] == mc.Reply("e1", mc.Result.FAILED, "no vehicle connected: cannot upload a plan")
+    state, _ = mc.step(state, mc.LinkUp(atomic_upload=False), NOW)
+    assert state.linked and not state.atomic_upload
+    _, out = mc.step(state, change(), NOW)
+    assert "MakePlan" in kinds(out)
+
+
+# -- supervision -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("state", "event", "decision"), [
+    (flying(), mc.Supervise(vehicle(), "no fresh telemetry for 4 s", 1.0), "continue: no fresh telemetry"),
+    (flying(authority=pilot()), mc.Supervise(vehicle(mode=HOLD), None, 1.0), "continue: pilot has control"),
+    (flying(), mc.Supervise(vehicle(mode=RETURN), None, 1.0), "continue: the autopilot flies return_to_launch"),
+])
+def test_supervision_watches_without_acting(state: mc.MissionState, event: mc.Supervise, decision: str) -> None:
+    new, out = mc.step(state, event, NOW)
+    assert new.last_decision.startswith(decision) and out == []
+
+
+def test_supervision_replans_around_a_zone_across_the_route_ahead() -> None:
+    across = NoFlyZone("Z2", ((90.0, 30.0), (110.0, 30.0), (110.0, 70.0), (90.0, 70.0)))
+    state = flying(world=World(replace(SPEC, no_fly_zones=(across,))), current_index=0)
+    new, out = mc.step(state, mc.Supervise(vehicle(), None, 1.0), NOW)
+    assert "MakePlan" in kinds(out) and new.last_decision.startswith("replan")
+    _, again = mc.step(new, mc.Supervise(vehicle(), None, 1.5), NOW + 1.0)
+    assert "MakePlan" not in kinds(again)  # the cooldown
+
+
+def test_supervision_sends_a_low_battery_home() -> None:
+    new, out = mc.step(flying(), mc.Supervise(replace(vehicle(battery=0.05), battery_drain_per_s=0.001), None, 1.0),
+                       NOW)
+    assert new.returning and only(out, mc.MakePlan).job.home
+
+
+def test_the_fixed_plan_baseline_never_replans() -> None:
+    across = NoFlyZone("Z2", ((90.0, 30.0), (110.0, 30.0), (110.0, 70.0), (90.0, 70.0)))
+    state = flying(world=World(replace(SPEC, no_fly_zones=(across,))), current_index=0,
+                   settings=mc.Settings(replanning=False))
+    new, out = mc.step(state, mc.Supervise(vehicle(), None, 1.0), NOW)
+    assert "MakePlan" not in kinds(out) and new.last_decision.startswith("continue: fixed plan")
+
+
+def test_persisted_state_reads_back_as_the_same_flight() -> None:
+    state = flying(paused=True, returning=True, world=World(SPEC, frozenset({"W1"}), {"T1": "why"}))
+    data = mc.persisted(state, mission_to_dict(SPEC))
+    new, _ = mc.step(mc.MissionState(), mc.Restore(data, None, None), NOW)
+    assert (new.flight, new.paused, new.returning) == (mc.Flight.AIRBORNE, True, True)
+    assert new.world is not None and new.world.done == {"W1"} and dict(new.world.dropped) == {"T1": "why"}
+
+
+def test_every_input_kind_has_a_handler() -> None:
+    import typing
+    for kind in typing.get_args(mc.Input):
+        assert kind in mc._HANDLERS, kind
+
+
+# -- every phase x every operator and supervision input: the invariants ---------------------------
+
+PHASES = {
+    "idle": on_ground(),
+    "planned": on_ground(world=World(SPEC), flight=mc.Flight.PLANNED, plan=GROUND_PLAN, items=GROUND_PLAN.flight.items),
+    "taking off": flying(flight=mc.Flight.PLANNED, taking_off=True),
+    "flying": flying(),
+    "paused": flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD)),
+    "returning": flying(returning=True),
+    "landing": flying(supervisor=mc.TaskSupervisor(current_index=len(AIR_PLAN.flight.items) - 1)),
+    "landed": flying(in_air=False, armed=False),
+    "pilot": flying(authority=pilot()),
+    "finished": flying(flight=mc.Flight.FINISHED, in_air=False, armed=False),
+    "unlinked": flying(linked=False),
+    "uploading": flying(uploading=True),
+}
+
+
+def inputs_for(state: mc.MissionState) -> dict[str, mc.Input]:
+    v = vehicle(in_air=state.in_air, mode=state.authority.mode)
+    return {
+        "pause": mc.Pause("e1"), "resume": mc.Resume("e1", v), "return_home": mc.ReturnHome("e1", v),
+        "add_target": change(v=v), "add_zone": change("add_no_fly_zone", v=v, zone=True, what=AddZone(ZONE)),
+        "start_mission": mc.StartMission("e1", SPEC, NOW, v), "supervise": mc.Supervise(v, None, 1.0),
+    }
+
+
+CONTINUATIONS = (mc.MakePlan, mc.UnderLock)
+
+
+@pytest.mark.parametrize("phase", sorted(PHASES))
+@pytest.mark.parametrize("kind", ["pause", "resume", "return_home", "add_target", "add_zone", "start_mission",
+                                  "supervise"])
+def test_invariants_of_every_phase_and_input(phase: str, kind: str) -> None:
+    state = PHASES[phase]
+    new, out = mc.step(state, inputs_for(state)[kind], NOW)
+    # Nobody takes off on an event alone: only a confirmed upload launches.
+    assert not any(isinstance(c, mc.TakeOff) for c in out)
+    # A mode somebody else chose is never overridden.
+    if state.authority.pilot_has_control and kind != "resume":
+        assert not any(isinstance(c, mc.SelectMode) for c in out)
+    # The safety events cancel whatever replan is in progress before anything else.
+    if kind in ("pause", "return_home"):
+        assert isinstance(out[0], mc.CancelReplan)
+    # Every operator event is answered now, or carried on by a command whose outcome answers it.
+    if kind != "supervise":
+        answered = [r for r in replies(out) if r.event_id == "e1"]
+        carried = [c for c in out if isinstance(c, CONTINUATIONS)
+                   or (isinstance(c, mc.SelectMode) and c.event_id == "e1")]
+        assert len(answered) + len(carried) >= 1, kinds(out)
+        assert len(answered) <= 1
+    # Nothing unlinked reaches the vehicle.
+    if not state.linked:
+        assert not any(isinstance(c, mc.SelectMode | mc.Upload | mc.MakePlan) for c in out)
+    # A change never erases what was done.
+    if state.world is not None and new.world is not None and kind != "start_mission":
+        assert state.world.done <= new.world.done
