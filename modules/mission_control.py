@@ -895,8 +895,8 @@ def _no_safe_plan(state: MissionState, job: PlanJob, reason: str, out: Out, now:
     current_unsafe = new.plan is not None and current_plan_blocked(new, job.world.spec, job.vehicle)
     if current_unsafe and new.linked and job.vehicle.in_air:
         if new.settings.no_safe_plan == "return_home":
-            reply = (str(Result.FAILED), reason) if job.event_id is not None else None
-            new, home = _go_home(new, reason, job.event_id, job.vehicle, now, reply)
+            answer = (str(Result.FAILED), reason) if job.event_id is not None else None
+            new, home = _go_home(new, reason, job.event_id, job.vehicle, now, answer)
             return new, [*out, *home]
         suffix = "holding position" if not new.authority.pilot_has_control \
             else f"{new.authority.describe()}: not commanding a hold"

@@ -215,12 +215,16 @@ def connect_stops(space: FreeSpace, stops: Sequence[Point]) -> StopGraph:
     rows, cols, weights = [space.corner_edges[0] + s], [space.corner_edges[1] + s], [space.corner_edges[2]]
     # stop <-> stop
     si, sj = np.triu_indices(s, k=1)
-    # stop <-> corner, only where tangent at the corner
+    # stop <-> corner, only where tangent at the corner; a stop between the round margin and the
+    # circumscribing polygon (clear, yet inside an inflated keep-out) keeps every corner edge: a
+    # shortest path to it may leave a corner the way it came (the test's falsifying example: a
+    # 144 m detour for a 78 m path).
     sc_s, sc_c = np.meshgrid(np.arange(s), np.arange(c), indexing="ij")
     sc_s, sc_c = sc_s.ravel(), sc_c.ravel()
     if c:
         tangent = _tangent_at(space.corners[sc_c], space.corner_prev[sc_c], space.corner_next[sc_c], pts[sc_s])
-        sc_s, sc_c = sc_s[tangent], sc_c[tangent]
+        keep = tangent | _inside_inflated(space, pts)[sc_s]
+        sc_s, sc_c = sc_s[keep], sc_c[keep]
     a = np.concatenate([si, sc_s])
     b = np.concatenate([sj, sc_c + s])
     node_points = np.concatenate([pts, space.corners]) if c else pts
@@ -242,6 +246,17 @@ def connect_stops(space: FreeSpace, stops: Sequence[Point]) -> StopGraph:
     stop_dist = dist[:, :s]
     np.fill_diagonal(stop_dist, 0.0)
     return StopGraph(pts, stop_dist, pred, node_points, clear, labels[:s])
+
+
+def _inside_inflated(space: FreeSpace, points: np.ndarray) -> np.ndarray:
+    """True where a point is within the circumscribing polygon of some inflated keep-out."""
+    inside = np.zeros(len(points), dtype=bool)
+    if space.tree is None or len(points) == 0:
+        return inside
+    reach = (space.margin_m + slack_for(space.margin_m)) / math.cos(math.pi / (4 * QUAD_SEGS))
+    pairs = space.tree.query(shapely.points(points), predicate="dwithin", distance=reach)
+    inside[pairs[0]] = True
+    return inside
 
 
 def why_unreachable(space: FreeSpace, graph: StopGraph, stop: int, origin: int = 0) -> str:

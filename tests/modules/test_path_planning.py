@@ -164,3 +164,19 @@ def test_corner_graph_is_built_once_per_world() -> None:
     second = connect_stops(space, [(0, 0), (100, 0), (110, 100)])
     assert second.distance[0, 1] == pytest.approx(first.distance[0, 1])
     assert space.clearance_m > MARGIN
+
+
+def test_a_stop_inside_a_corner_polygon_but_clear_of_the_margin_is_reached_directly() -> None:
+    """Hypothesis found it: a stop 5.29 m from a zone (margin 5 m) sits inside the polygon that
+    circumscribes the round margin. Tangent-only stop edges left it a 144 m detour; the shortest
+    clear path is 78 m (the straight line passes 4.7 m from the zone)."""
+    zone = keepout("K1", ((57.662, 137.233), (45.121, 141.235), (35.982, 151.062), (36.122, 136.475),
+                          (29.218269738071832, 118.84850995208505), (33.809, 112.732), (49.219, 123.893)),
+                   "no-fly zone")
+    a, b = (34.497005160410296, 44.16050174692128), (24.213313537218273, 120.54882844354644)
+    space = build_free_space([zone], MARGIN)
+    graph = connect_stops(space, [a, b])
+    assert graph.clear.all()
+    path = graph.path(0, 1)
+    assert clearance(path, [shapely.Polygon(zone.polygon)]) >= MARGIN
+    assert graph.distance[0, 1] <= reference_length([zone], space.clearance_m, a, b) * 1.01 + 0.1
