@@ -438,7 +438,8 @@ class Agent:
             self.mission_current_count += 1
             self.estimator = e.with_status(vnow, mission_seq=sample.seq)
             offset = self.vehicle.dialect.offset if self.vehicle else 0
-            self._feed_now(mc.Progress(sample.seq - offset, sample.state == MISSION_COMPLETE, self._vehicle_now()))
+            self._feed_now(mc.Progress(sample.seq - offset, sample.state == MISSION_COMPLETE, self._vehicle_now(),
+                                       mission_id=sample.mission_id))
             self._notify_current()
         elif isinstance(sample, LinkSample):
             self.vehicle_connected = sample.connected
@@ -533,7 +534,7 @@ class Agent:
                 try:
                     # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
                     # sent after the new mission was in may confirm it.
-                    await vehicle.upload(command.items, command.fence, resume=command.resume,
+                    confirmation = await vehicle.upload(command.items, command.fence, resume=command.resume,
                                          in_flight=command.in_flight,
                                          wait_current=lambda seq, mission_id: self._wait_current(
                                              seq, mission_id, total, self.mission_current_count))
@@ -546,7 +547,8 @@ class Agent:
                 record = self._records.get(id(job))
                 if record is not None:
                     record.upload_ms = (self._now() - t1) * 1e3
-                await self._feed(mc.Uploaded(job, command.plan, attempt))
+                mission_id = getattr(confirmation, "mission_id", None) or None
+                await self._feed(mc.Uploaded(job, command.plan, attempt, mission_id=mission_id))
                 return
         except asyncio.CancelledError:
             by = self._preempted_by or "a safety event"

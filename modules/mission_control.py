@@ -106,6 +106,7 @@ class MissionState:
     plan: Plan | None = None  # the plan in force (uploaded)
     items: tuple[MissionItem, ...] = ()  # its items, once the upload was confirmed
     uploading: bool = False  # a newer mission is being uploaded and is not confirmed yet
+    mission_id: int | None = None  # the confirmed plan's id, where the autopilot names plans (PX4)
     reported: bool = False  # MISSION_CURRENT came since the last confirmation
     current_index: int | None = None  # the autopilot's current item, in our numbering
     supervisor: TaskSupervisor = field(default_factory=TaskSupervisor)
@@ -199,6 +200,7 @@ class Progress:
     index: int
     complete: bool
     t_vehicle: float
+    mission_id: int = 0  # the plan MISSION_CURRENT names (0: not named)
 
 
 @dataclass(frozen=True, slots=True)
@@ -305,6 +307,7 @@ class Uploaded:
     attempts: int
     error: str | None = None  # None: confirmed
     cancelled_by: str | None = None  # a safety event cancelled it
+    mission_id: int | None = None  # the id the autopilot gave the plan, if it names plans
 
 
 @dataclass(frozen=True, slots=True)
@@ -541,9 +544,13 @@ def _on_mode_name(state: MissionState, m: ModeName, now: float) -> tuple[Mission
 
 
 def _on_progress(state: MissionState, p: Progress, now: float) -> tuple[MissionState, Out]:
+    # The autopilot's item numbers are those of the confirmed plan, unless an upload is under way;
+    # then only a report that names the confirmed plan still counts (PX4: the old mission runs
+    # until the new one is in, and stops it passes meanwhile are done).
+    ours = not state.uploading or (p.mission_id != 0 and p.mission_id == state.mission_id)
     new = replace(state, current_index=p.index, reported=state.reported or not state.uploading)
-    if new.world is None or not new.items or new.uploading:
-        return new, []  # the autopilot's item numbers are only ours once the upload is confirmed
+    if new.world is None or not new.items or not ours:
+        return new, []
     out: Out = []
     world = new.world.with_done(done_stops(new.items, p.index, p.complete))
     if world is not new.world:
@@ -785,7 +792,8 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     plan = u.plan
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
     new = replace(state, items=plan.flight.items, uploading=False, reported=False, plan=plan,
-                  generation=state.generation + u.attempts, supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
+                  mission_id=u.mission_id, generation=state.generation + u.attempts,
+                  supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
     out: Out = []
     in_flight = job.situation.airborne
@@ -802,7 +810,10 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         if job.event_id is not None and job.home_reply is not None:
             out.append(_home_reply(new, job.event_id, job.home_reply, "returning home by a zone-free route"))
         return new, out
-    world = job.world
+    # Stops the old mission passed while this one was uploaded are done, and must not be flown again.
+    during = state.world.done - job.world.done if state.world is not None else frozenset()
+    world = replace(job.world, done=job.world.done | during) if during else job.world
+    passed = sorted(during & set(plan.route.order))
     dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
     if new.returning:
         # The way home is flown; every target waits (the reply must not claim them kept).
@@ -831,6 +842,9 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     elif job.event_id is not None:
         out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
                          dropped=dropped))
+    if passed and in_flight:
+        out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
+                UnderLock(Replan("stops passed during the upload", None, now, job.vehicle))]
     return new, out
 
 

@@ -608,3 +608,34 @@ def test_invariants_of_every_phase_and_input(phase: str, kind: str) -> None:
     # A change never erases what was done.
     if state.world is not None and new.world is not None and kind != "start_mission":
         assert state.world.done <= new.world.done
+
+
+# -- stops passed while an upload was under way -----------------------------------------------------
+
+
+def test_progress_during_an_upload_counts_when_it_names_the_confirmed_plan() -> None:
+    state = flying(uploading=True, mission_id=41)
+    last = len(AIR_PLAN.flight.items) - 1
+    new, _ = mc.step(state, mc.Progress(index=last, complete=False, t_vehicle=1.0, mission_id=41), NOW)
+    assert new.world is not None and {"W1", "W2"} <= new.world.done  # the old mission's progress
+    for other in (0, 42):  # unnamed, or the new plan's numbering: not ours to read against the old items
+        new, _ = mc.step(state, mc.Progress(index=last, complete=False, t_vehicle=1.0, mission_id=other), NOW)
+        assert new.world == state.world
+
+
+def test_a_stop_passed_during_the_upload_is_done_and_replanned_away() -> None:
+    state, job, plan = replan(flying(mission_id=41))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    assert "W1" in plan.route.order
+    # The old mission passes W1 while the new one is still being uploaded.
+    w1_last = max(k for k, item in enumerate(AIR_PLAN.flight.items) if item.stop == "W1")
+    state, _ = mc.step(state, mc.Progress(index=w1_last + 1, complete=False, t_vehicle=1.0, mission_id=41), NOW)
+    assert state.world is not None and "W1" in state.world.done
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, mission_id=42), NOW)
+    assert new.world is not None and "W1" in new.world.done and new.mission_id == 42
+    follow = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert follow and isinstance(follow[0].input, mc.Replan) and follow[0].input.event_id is None
+    assert replies(out)[0].result is mc.Result.REPLANNED  # the event's answer stands
+    # ... and the follow-up plans without it.
+    _, out = mc.step(new, follow[0].input, NOW)
+    assert "W1" in only(out, mc.MakePlan).job.situation.done_stops
