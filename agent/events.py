@@ -22,7 +22,6 @@ the caller and return plain dicts ready for ``json.dumps``.
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from umca.agent.errors import EventError
 from umca.modules.geodesy import LocalFrame
 from umca.modules.limits import MAX_EVENT_ID_CHARS, LimitExceeded, check_document, load_json, shown
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
+from umca.modules.mission_control import Result
 from umca.modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
 
 __all__ = [
@@ -454,14 +454,7 @@ def event_to_dict(event: Event) -> dict[str, Any]:
 
 # --- outbound payloads ----------------------------------------------------------------------------
 
-class ReplyResult(enum.StrEnum):
-    """What became of an event: the ``result`` of its reply."""
-
-    REPLANNED = "replanned"                        # new plan uploaded, every target kept
-    REPLANNED_WITH_DROPS = "replanned_with_drops"  # new plan uploaded; ``dropped`` names the rest
-    ACCEPTED = "accepted"                          # done without a new plan (pause, resume, ...)
-    REJECTED = "rejected"                          # not acted on: the event is invalid or unsafe
-    FAILED = "failed"                              # valid, but carrying it out failed (``reason``)
+ReplyResult = Result  # mission control decides the outcome; the contract's names are its names
 
 
 def reply_payload(event_id: str, result: ReplyResult | str, *, t: float, reason: str | None = None,

@@ -339,13 +339,13 @@ Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | Ready | St
 
 
 class Result(enum.StrEnum):
-    """An event's outcome (the ``result`` of docs/mqtt.md's reply)."""
+    """What became of an event: the ``result`` of its reply (docs/mqtt.md)."""
 
-    ACCEPTED = "accepted"
-    REPLANNED = "replanned"
-    REPLANNED_WITH_DROPS = "replanned_with_drops"
-    REJECTED = "rejected"
-    FAILED = "failed"
+    REPLANNED = "replanned"                        # new plan uploaded, every target kept
+    REPLANNED_WITH_DROPS = "replanned_with_drops"  # new plan uploaded; ``dropped`` names the rest
+    ACCEPTED = "accepted"                          # done without a new plan (pause, resume, ...)
+    REJECTED = "rejected"                          # not acted on: the event is invalid or unsafe
+    FAILED = "failed"                              # valid, but carrying it out failed (``reason``)
 
 
 @dataclass(frozen=True, slots=True)
