@@ -180,6 +180,7 @@ class Agent:
         self._supervising = False
         self._preemptible: asyncio.Task[None] | None = None  # the ordinary event in progress
         self._preempted_by = ""
+        self._preempt_restores = False
         self._received_at: dict[str, float] = {}  # event id -> monotonic receipt, until its reply
         self._records: dict[int, ReplanRecord] = {}  # id(PlanJob) -> its timings, until recorded
         self._busy_refusals = 0
@@ -286,6 +287,8 @@ class Agent:
                 await self._carry_out(command)
         except AgentError as exc:
             self.log.warning("%s", exc)
+        except Exception:  # a task of the group: an error here must not end the agent
+            self.log.exception("internal error carrying out %s (the agent carries on)", commands)
 
     def _carry_out_now(self, command: mc.Command) -> bool:
         if isinstance(command, mc.Log):
@@ -313,7 +316,7 @@ class Agent:
         elif isinstance(command, mc.SetSpeed):
             await self._set_speed(command.m_s)
         elif isinstance(command, mc.CancelReplan):
-            await self._preempt(command.by)
+            await self._preempt(command.by, restore=command.restore)
         elif isinstance(command, mc.UnderLock):
             async with self._locked():
                 # Its estimate as it is now that the lock is ours, not when it was asked for.
@@ -501,13 +504,16 @@ class Agent:
             plan, times = timed_plan(job.spec, self.domain, job.situation, space=self._space_for(job.world.spec),
                                      drop_unreachable=not job.home, ordering=self.config.planning.ordering)
         except PlanningFailure as failure:
-            self._records[id(job)] = record
-            await self._feed(mc.Planned(job, None, failure.reason))
-            return
-        record.planned_ms = (self._now() - t0) * 1e3
-        record.stage_ms = times.as_dict()
+            plan, reason = None, failure.reason
+        else:
+            reason = None
+            record.planned_ms = (self._now() - t0) * 1e3
+            record.stage_ms = times.as_dict()
         self._records[id(job)] = record
-        await self._feed(mc.Planned(job, plan))
+        try:
+            await self._feed(mc.Planned(job, plan, reason))  # and on: check, upload, reply
+        finally:
+            self._records.pop(id(job), None)  # recorded by then, or not a replan to record
 
     async def _upload(self, command: mc.Upload) -> None:
         """Upload and confirm, retrying; the previous mission stays until this one is confirmed.
@@ -516,6 +522,7 @@ class Agent:
         if command.restore:
             if vehicle is not None:
                 with contextlib.suppress(LinkError, CommandRejected):
+                    await vehicle.cancel_upload()  # a transfer cut short by a cancel must not block this one
                     await vehicle.upload(command.items, command.fence, resume=command.resume, in_flight=True)
                     self.log.warning("upload failed; previous mission restored at item %s", command.resume)
             return
@@ -528,33 +535,39 @@ class Agent:
         attempts = max(1, self.config.agent.upload_retries)
         total = len(command.items) + vehicle.dialect.offset
         t1 = self._now()
-        attempt, last_error = 0, ""
+        attempt, last_error, confirmation = 0, "", None
         try:
             for attempt in range(1, attempts + 1):
                 try:
                     # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
                     # sent after the new mission was in may confirm it.
-                    confirmation = await vehicle.upload(command.items, command.fence, resume=command.resume,
-                                         in_flight=command.in_flight,
-                                         wait_current=lambda seq, mission_id: self._wait_current(
-                                             seq, mission_id, total, self.mission_current_count))
+                    confirmation = await vehicle.upload(
+                        command.items, command.fence, resume=command.resume, in_flight=command.in_flight,
+                        wait_current=lambda seq, mission_id: self._wait_current(seq, mission_id, total,
+                                                                                self.mission_current_count))
+                    break
                 except (LinkError, CommandRejected) as exc:
                     last_error = str(exc)
                     self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
                     if attempt < attempts:
                         await asyncio.sleep(UPLOAD_BACKOFF_S * attempt)
-                    continue
-                record = self._records.get(id(job))
-                if record is not None:
-                    record.upload_ms = (self._now() - t1) * 1e3
-                mission_id = getattr(confirmation, "mission_id", None) or None
-                await self._feed(mc.Uploaded(job, command.plan, attempt, mission_id=mission_id))
-                return
+            else:
+                attempt = 0  # none confirmed
         except asyncio.CancelledError:
-            by = self._preempted_by or "a safety event"
-            await self._feed(mc.Uploaded(job, command.plan, attempt, cancelled_by=by))
+            # Cancelled before any attempt was confirmed: mission control hears it as such. (A cancel
+            # after the outcome was fed lands in what followed it, answered already.)
+            await self._feed(mc.Uploaded(job, command.plan, attempt, cancelled_by=self._preempted_by or
+                                         "the agent shutting down", restore_after_cancel=self._preempt_restores,
+                                         vehicle=self._estimate()))
             raise
-        await self._feed(mc.Uploaded(job, command.plan, attempts, error=last_error))
+        if attempt == 0:
+            await self._feed(mc.Uploaded(job, command.plan, attempts, error=last_error, vehicle=self._estimate()))
+            return
+        record = self._records.get(id(job))
+        if record is not None:
+            record.upload_ms = (self._now() - t1) * 1e3
+        mission_id = getattr(confirmation, "mission_id", None) or None
+        await self._feed(mc.Uploaded(job, command.plan, attempt, mission_id=mission_id, vehicle=self._estimate()))
 
     async def _select_mode(self, command: mc.SelectMode) -> None:
         """Mission control chose the mode (only ever while the agent has control)."""
@@ -568,7 +581,7 @@ class Agent:
         except AgentError as exc:
             error = str(exc)
         if command.event_id is not None or command.then is not None:
-            await self._feed(mc.ModeSet(command.mode, command.event_id, error, command.then))
+            await self._feed(mc.ModeSet(command.mode, command.event_id, error, command.then, command.undo_pause))
         elif error is not None:
             self.log.warning("%s not selected: %s", command.mode, error)
 
@@ -749,16 +762,19 @@ class Agent:
                 await self._reply(item.event_id, ev.ReplyResult.FAILED,
                                   "internal error in the agent (logged on the vehicle); nothing changed")
 
-    async def _preempt(self, by: str) -> None:
+    async def _preempt(self, by: str, *, restore: bool = False) -> None:
         """A safety input first: cancel the ordinary event being planned or uploaded (the previous
         mission stays in force; the safety command then sets what the vehicle flies)."""
         task = self._preemptible
         if task is None or task.done() or task is asyncio.current_task():
             return
-        self._preempted_by = by
+        self._preempted_by, self._preempt_restores = by, restore
         self.log.warning("%s: cancelling the replan in progress (%s)", by, task.get_name())
         task.cancel()
-        await asyncio.wait({task})
+        try:
+            await asyncio.wait({task})
+        finally:
+            self._preempted_by, self._preempt_restores = "", False
         if self.vehicle is not None:
             await self.vehicle.cancel_upload()
 

@@ -308,6 +308,8 @@ class Uploaded:
     error: str | None = None  # None: confirmed
     cancelled_by: str | None = None  # a safety event cancelled it
     mission_id: int | None = None  # the id the autopilot gave the plan, if it names plans
+    restore_after_cancel: bool = False  # the cancel was a CancelReplan(restore=True)
+    vehicle: VehicleState | None = None  # USEM's estimate when the outcome came (fresher than the job's)
 
 
 @dataclass(frozen=True, slots=True)
@@ -318,6 +320,7 @@ class ModeSet:
     event_id: str | None
     error: str | None = None
     then: Reply | None = None
+    undo_pause: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -379,6 +382,7 @@ class SelectMode:
     mode: str  # HOLD, MISSION, RETURN
     event_id: str | None = None  # feed ModeSet back (an operator waits for it)
     then: Reply | None = None  # the reply to send once the mode was set
+    undo_pause: bool = False  # refused: the pause this hold was for did not take
 
 
 @dataclass(frozen=True, slots=True)
@@ -393,9 +397,12 @@ class SetSpeed:
 
 @dataclass(frozen=True, slots=True)
 class CancelReplan:
-    """Cancel the ordinary event being planned or uploaded, and its MAVLink transfer."""
+    """Cancel the ordinary event being planned or uploaded, and its MAVLink transfer. ``restore``:
+    a torn mission is put back afterwards (a pilot's takeover); a pause or a return home sets
+    what the vehicle flies itself, and a restore would race it."""
 
     by: str
+    restore: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -510,8 +517,9 @@ def _on_status(state: MissionState, s: Status, now: float) -> tuple[MissionState
     if s.in_air and new.flight is Flight.PLANNED:
         new = replace(new, flight=Flight.AIRBORNE)
         out.append(Persist())
-    elif s.was_in_air and not s.in_air and not s.armed and new.returning and new.flight is Flight.AIRBORNE:
-        # Home: the return is done even if its last upload raced the landing.
+    elif s.was_in_air and not s.in_air and new.returning and new.flight is Flight.AIRBORNE:
+        # Home: the return is done even if its last upload raced the landing. (MAVSDK reports
+        # in-air and armed separately: the landing is the in-air flag going down, the disarm follows.)
         new = replace(new, flight=Flight.FINISHED)
         out += [Log("info", "returned home and landed"), Persist()]
     return new, out
@@ -529,9 +537,10 @@ def _observe_control(state: MissionState, s: Status, now: float) -> tuple[Missio
     if authority.control is not before.control:
         if authority.pilot_has_control:
             # A pilot's or a failsafe's mode: no replan of ours may land on top of it.
-            out += [Log("warning", f"pilot has control (mode {s.mode}): the agent stops commanding modes "
-                                   f"(it keeps planning)"),
-                    CancelReplan(authority.describe())]
+            out.append(Log("warning", f"pilot has control (mode {s.mode}): the agent stops commanding modes "
+                                      f"(it keeps planning)"))
+            if not new.returning:  # the way home is still uploaded, for a pilot who hands back
+                out.append(CancelReplan(authority.describe(), restore=True))
         else:
             out.append(Log("info", f"control back with the agent (mode {s.mode})"))
     return new, out
@@ -626,7 +635,8 @@ def _on_pause(state: MissionState, e: Pause, now: float) -> tuple[MissionState, 
                                    f"send resume to take control back")]
     # Paused first: an upload finishing meanwhile must not resume the mission.
     new = replace(state, paused=True, authority=state.authority.commanding(HOLD))
-    return new, [*out, SelectMode(HOLD, e.event_id, then=Reply(e.event_id, Result.ACCEPTED))]
+    return new, [*out, SelectMode(HOLD, e.event_id, then=Reply(e.event_id, Result.ACCEPTED),
+                                  undo_pause=not state.paused)]
 
 
 def _on_resume(state: MissionState, e: Resume, now: float) -> tuple[MissionState, Out]:
@@ -668,10 +678,9 @@ def _go_home(state: MissionState, reason: str, event_id: str | None, vehicle: Ve
     through a known zone)."""
     if state.world is None:
         # No mission, no known zones: the autopilot's own return to launch.
-        new, out = _select(state, RETURN)
-        if event_id is not None and reply is not None:
-            out.append(_home_reply(new, event_id, reply, "returning to launch"))
-        return new, out
+        then = _home_reply(state, event_id, reply, "returning to launch") \
+            if event_id is not None and reply is not None else None
+        return _select(state, RETURN, event_id=event_id, then=then)
     world = state.world.with_dropped({t: f"returned home: {reason}" for t in state.world.pending_targets()})
     new = replace(state, returning=True, world=world)
     job = PlanJob(reason=f"return home: {reason}", event_id=event_id, event_type="return_home", received=now,
@@ -689,11 +698,10 @@ def _home_reply(state: MissionState, event_id: str, reply: tuple[str, str], outc
 
 
 def _home_failed(state: MissionState, job: PlanJob, why: str) -> tuple[MissionState, Out]:
-    new, out = _select(state, HOLD)
-    out.insert(0, Log("warning", f"return home: no planned route ({why}); holding instead of a straight RTL"))
-    if job.event_id is not None and job.home_reply is not None:
-        out.append(_home_reply(new, job.event_id, job.home_reply, "holding position: no zone-free way home"))
-    return new, out
+    then = _home_reply(state, job.event_id, job.home_reply, "holding position: no zone-free way home") \
+        if job.event_id is not None and job.home_reply is not None else None
+    new, out = _select(state, HOLD, event_id=job.event_id if then is not None else None, then=then)
+    return new, [Log("warning", f"return home: no planned route ({why}); holding instead of a straight RTL"), *out]
 
 
 def _on_replan(state: MissionState, e: Replan, now: float) -> tuple[MissionState, Out]:
@@ -786,6 +794,9 @@ def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState
 
 
 def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionState, Out]:
+    """The new plan is in force. The commands that cannot suspend (state, plan, reply) come first,
+    those that wait on the vehicle (speed, mode, a follow-up replan) after the reply: a safety
+    event that cancels them then finds the event answered, and the answer true."""
     job = u.job
     if u.cancelled_by is not None or u.error is not None:
         return _upload_failed(state, u)
@@ -795,21 +806,13 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
                   mission_id=u.mission_id, generation=state.generation + u.attempts,
                   supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
-    out: Out = []
     in_flight = job.situation.airborne
-    if in_flight and not new.authority.pilot_has_control:
-        # The skipped DO_CHANGE_SPEED, as a command (ArduPilot refuses it outside AUTO/GUIDED: not fatal).
-        out.append(SetSpeed(plan.spec.cruise_speed_m_s))
-        if not new.paused and new.authority.commanded == HOLD:
-            # The agent held for want of a safe plan: a new safe plan is flown. A hold the agent did
-            # not select is the pilot's or a failsafe's: never overridden.
-            new, select = _select(new, MISSION)
-            out += select
+    new, vehicle_commands = _fly_the_new_plan(new, plan, in_flight)
     if job.home:
-        out.append(PublishPlan())
+        out: Out = [PublishPlan()]
         if job.event_id is not None and job.home_reply is not None:
             out.append(_home_reply(new, job.event_id, job.home_reply, "returning home by a zone-free route"))
-        return new, out
+        return new, [*out, *vehicle_commands]
     # Stops the old mission passed while this one was uploaded are done, and must not be flown again.
     during = state.world.done - job.world.done if state.world is not None else frozenset()
     world = replace(job.world, done=job.world.done | during) if during else job.world
@@ -819,6 +822,7 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         # The way home is flown; every target waits (the reply must not claim them kept).
         dropped = {t: world.dropped.get(t, RETURNING_NOTE) for t in world.pending_targets()}
     new = replace(new, world=world.with_dropped(dropped) if dropped != dict(world.dropped) else world)
+    out = []
     if not in_flight and (job.new_mission or job.reason in LAUNCHING_REASONS
                           or state.flight in (Flight.IDLE, Flight.PLANNED)):
         new, launch = _launch(replace(new, flight=Flight.PLANNED), job.world.spec.cruise_altitude_m)
@@ -842,10 +846,25 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     elif job.event_id is not None:
         out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
                          dropped=dropped))
+    out += vehicle_commands
     if passed and in_flight:
         out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
-                UnderLock(Replan("stops passed during the upload", None, now, job.vehicle))]
+                UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
     return new, out
+
+
+def _fly_the_new_plan(state: MissionState, plan: Plan, in_flight: bool) -> tuple[MissionState, Out]:
+    """In flight: the plan's speed (the DO_CHANGE_SPEED the in-flight upload skips), and the
+    mission mode again if the agent itself held for want of a safe plan."""
+    if not in_flight or state.authority.pilot_has_control:
+        return state, []
+    # ArduPilot refuses the speed command outside AUTO/GUIDED: not fatal, the mission has its own.
+    out: Out = [SetSpeed(plan.spec.cruise_speed_m_s)]
+    if not state.paused and state.authority.commanded == HOLD:
+        # A hold the agent did not select is the pilot's or a failsafe's: never overridden.
+        state, select = _select(state, MISSION)
+        out += select
+    return state, out
 
 
 def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]:
@@ -856,19 +875,21 @@ def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]
     if u.cancelled_by is not None and job.event_id is not None:
         out.append(Reply(job.event_id, Result.FAILED,
                          f"superseded by {u.cancelled_by}: the replan was cancelled, nothing changed"))
-    if u.cancelled_by is not None:
+    if u.cancelled_by is not None and not u.restore_after_cancel:
         # The safety command that cancelled it sets what the vehicle flies now (a hold, the way
         # home); restoring the old mission here would race it.
         return new, out
     if new.items and not new.atomic_upload and new.plan is not None:
-        # ArduPilot may now hold a torn mission: put the previous one back, if still safe.
-        new, restore = _restore_previous(new, job.world.spec, job.vehicle)
+        # ArduPilot may now hold a torn mission: put the previous one back, if still safe, checked
+        # from where the vehicle is now.
+        new, restore = _restore_previous(new, job.world.spec, u.vehicle or job.vehicle)
         out += restore
+    if u.cancelled_by is not None:
+        return new, out
     error = f"upload failed after {u.attempts} attempts: {u.error}"
     if job.home:
         new, held = _home_failed(new, job, error)
         return new, [*out, *held]
-    out.append(Record(job, "upload failed"))
     if job.event_id is not None:
         out.append(Reply(job.event_id, Result.FAILED, error))
     else:
@@ -955,7 +976,7 @@ def _on_mode_set(state: MissionState, m: ModeSet, now: float) -> tuple[MissionSt
         out: Out = [Persist()] if m.mode == HOLD and state.paused else []
         return state, [*out, m.then] if m.then is not None else out
     new = state
-    if m.mode == HOLD and m.then is not None and m.then.result is Result.ACCEPTED and state.paused:
+    if m.undo_pause and state.paused:
         new = replace(state, paused=False)  # the pause did not take: the vehicle flies on
     return new, [Reply(m.event_id, Result.FAILED, m.error)] if m.event_id is not None else [
         Log("warning", f"{m.mode}: {m.error}")]

@@ -186,10 +186,68 @@ def test_pause_without_a_vehicle_fails() -> None:
     assert replies(out) == [mc.Reply("p1", mc.Result.FAILED, "no vehicle connected")]
 
 
+def refused(select: mc.SelectMode, error: str = "hold refused") -> mc.ModeSet:
+    return mc.ModeSet(select.mode, select.event_id, error, select.then, select.undo_pause)
+
+
 def test_a_hold_the_vehicle_refused_leaves_the_mission_flying() -> None:
-    state, _ = mc.step(flying(), mc.Pause("p1"), NOW)
-    new, out = mc.step(state, mc.ModeSet(HOLD, "p1", "hold refused", mc.Reply("p1", mc.Result.ACCEPTED)), NOW)
+    state, out = mc.step(flying(), mc.Pause("p1"), NOW)
+    new, out = mc.step(state, refused(only(out, mc.SelectMode)), NOW)
     assert not new.paused and replies(out) == [mc.Reply("p1", mc.Result.FAILED, "hold refused")]
+
+
+def test_a_second_pause_whose_hold_is_refused_leaves_the_first_pause_standing() -> None:
+    state, out = mc.step(flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD)), mc.Pause("p2"), NOW)
+    new, out = mc.step(state, refused(only(out, mc.SelectMode)), NOW)
+    assert new.paused and replies(out)[0].result is mc.Result.FAILED
+
+
+def test_landing_home_finishes_on_the_in_air_report_alone() -> None:
+    # MAVSDK reports in-air and armed separately: the landing report still says armed.
+    new, _ = mc.step(flying(returning=True), mc.Status(armed=True, in_air=False, mode="land", was_in_air=True), NOW)
+    assert new.flight is mc.Flight.FINISHED
+    # ... and a report that changes nothing in the air finishes nothing.
+    new, _ = mc.step(flying(returning=True), mc.Status(armed=True, in_air=True, mode=MISSION, was_in_air=True), NOW)
+    assert new.flight is mc.Flight.AIRBORNE
+
+
+def test_return_home_without_a_mission_is_answered_by_the_rtl_commands_outcome() -> None:
+    state = flying(world=None, plan=None, items=())
+    _, out = mc.step(state, mc.GoHome("h1", "operator request", vehicle()), NOW)
+    select = only(out, mc.SelectMode)
+    assert select.mode == RETURN and select.event_id == "h1" and not replies([c for c in out if c is not select])
+    _, out = mc.step(state, refused(select, "RTL refused"), NOW)
+    assert replies(out) == [mc.Reply("h1", mc.Result.FAILED, "RTL refused")]
+
+
+def test_no_way_home_and_a_refused_hold_is_answered_failed() -> None:
+    state, out = mc.step(flying(), mc.GoHome("h1", "operator request", vehicle()), NOW)
+    state, out = mc.step(state, mc.Planned(only(out, mc.MakePlan).job, None, "home is inside zone Z"), NOW)
+    _, out = mc.step(state, refused(only(out, mc.SelectMode)), NOW)
+    assert replies(out) == [mc.Reply("h1", mc.Result.FAILED, "hold refused")]
+
+
+def test_a_pilot_takeover_cancels_the_replan_and_the_torn_mission_is_put_back() -> None:
+    new, out = mc.step(flying(atomic_upload=False), mc.Status(armed=True, in_air=True, mode="posctl"), NOW)
+    cancel = only(out, mc.CancelReplan)
+    assert cancel.restore
+    state, job, plan = replan(replace(flying(atomic_upload=False), uploading=True))
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, cancelled_by="pilot", restore_after_cancel=True,
+                                        vehicle=vehicle()), NOW)
+    assert only(out, mc.Upload).restore and "superseded by pilot" in (replies(out)[0].reason or "")
+
+
+def test_a_pilot_takeover_on_the_way_home_does_not_cancel_its_upload() -> None:
+    _, out = mc.step(flying(returning=True), mc.Status(armed=True, in_air=True, mode="posctl"), NOW)
+    assert not any(isinstance(c, mc.CancelReplan) for c in out)
+
+
+def test_the_reply_goes_out_before_any_command_that_waits_on_the_vehicle() -> None:
+    state, job, plan = replan(flying(authority=Authority(commanded=HOLD, mode=HOLD)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
+    reply_at = kinds(out).index("Reply")
+    assert all(kinds(out).index(k) > reply_at for k in ("SetSpeed", "SelectMode"))
 
 
 def test_resume_after_a_pause_selects_the_mission() -> None:
