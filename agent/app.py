@@ -1219,6 +1219,7 @@ class Agent:
             summary["stop_items"] = self.plan.flight.stop_items
             summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]}
                                 for z in self.plan.spec.no_fly_zones]
+            summary["map"] = _map_summary(self.world.spec if self.world is not None else self.plan.spec)
         return summary
 
     def _vehicle_status(self) -> dict[str, Any]:
@@ -1245,6 +1246,8 @@ class Agent:
                                              "rel_alt_m": round(pos.rel_alt_m, 2)}
         if position is not None and state.position is not None:
             position["x_m"], position["y_m"] = round(state.position[0], 2), round(state.position[1], 2)
+        if position is not None:
+            position.update(_course(pos.north_m_s, pos.east_m_s))
         battery = None if state.battery_fraction is None else {
             "remaining": round(state.battery_fraction, 4), "drain_per_min": round(state.battery_drain_per_s * 60, 5)}
         progress = None
@@ -1280,6 +1283,31 @@ class Agent:
                 self.log.error("supervision has not run for %.0f s: not feeding the watchdog",
                                self._now() - self._supervised_t)
             await asyncio.sleep(period)
+
+
+# Below this ground speed a hovering multicopter's velocity is GPS noise: its course means nothing.
+_MIN_COURSE_SPEED_M_S = 0.5
+
+
+def _course(north_m_s: float, east_m_s: float) -> dict[str, Any]:
+    """Ground speed and course over ground (degrees clockwise from north; None while hovering), for
+    a map's heading arrow: the status carries no attitude, and a mission multicopter flies nose first."""
+    speed = math.hypot(north_m_s, east_m_s)
+    course = round(math.degrees(math.atan2(east_m_s, north_m_s)) % 360.0, 1) if speed >= _MIN_COURSE_SPEED_M_S else None
+    return {"ground_speed_m_s": round(speed, 2), "course_deg": course}
+
+
+def _map_summary(spec: MissionSpec) -> dict[str, Any]:
+    """What a map needs beyond the route (``plan.map``): the frame, home, the margin and every
+    waypoint, target (dropped ones too: they are in no leg) and obstacle, in local metres."""
+    origin = spec.origin
+    return {"origin": {"lat": origin.lat_deg, "lon": origin.lon_deg, "alt": origin.alt_m},
+            "home": list(spec.home), "safety_margin_m": spec.safety_margin_m,
+            "waypoints": [{"id": w.id, "at": list(w.at)} for w in spec.waypoints],
+            "targets": [{"id": t.id, "at": list(t.at), "task": t.task, "priority": t.priority,
+                         "duration": t.duration_s} for t in spec.targets],
+            "obstacles": [{"id": o.id, "polygon": [list(p) for p in o.polygon], "height": o.height_m}
+                          for o in spec.obstacles]}
 
 
 def _replan_summary(record: ReplanRecord) -> dict[str, Any]:

@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("umca.agent.demo_cli", "fly a demo: embedded broker, simulated vehicle, agent, events"),
     "sim": ("umca.sitl_scripts.sim_cli", "run the built-in simulated vehicle (MAVLink over UDP)"),
     "inject": ("umca.sitl_scripts.inject_cli", "publish one operator event over MQTT"),
+    "console": ("umca.agent.console.cli", "the operator console: a live web map of every vehicle on the broker"),
     "experiment": ("umca.experiments.cli", "fly the paper's evaluation campaign through the agent; results and report"),
 }
 

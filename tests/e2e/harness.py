@@ -131,10 +131,13 @@ def services_near(trace: list[dict[str, Any]], at: tuple[float, float], radius_m
 # --- the MQTT observer ---------------------------------------------------------------------------
 
 class Observer:
-    """Records every message under ``umca/uav1/#``; publishes events; reconnects by itself."""
+    """Records every message under ``umca/VID/#`` (default ``umca/uav1``); publishes events; reconnects
+    by itself. ``events`` keeps the raw payloads seen on the events topic (ours and anyone else's)."""
 
-    def __init__(self, host: str, port: int) -> None:
+    def __init__(self, host: str, port: int, prefix: str = PREFIX) -> None:
         self.host, self.port = host, port
+        self.prefix = prefix
+        self.events: list[bytes] = []
         self.replies: dict[str, dict[str, Any]] = {}
         self.reply_counts: collections.Counter[str] = collections.Counter()  # replies per event id
         self.errors: list[dict[str, Any]] = []
@@ -162,7 +165,7 @@ class Observer:
             try:
                 async with aiomqtt.Client(self.host, port=self.port, identifier=f"e2e-{uuid.uuid4().hex[:8]}",
                                           keepalive=5) as client:
-                    await client.subscribe(f"{PREFIX}/#", qos=1)
+                    await client.subscribe(f"{self.prefix}/#", qos=1)
                     self._client = client
                     self.connects += 1
                     self._connected.set()
@@ -176,14 +179,17 @@ class Observer:
             await asyncio.sleep(0.2)
 
     async def _record(self, topic: str, payload: bytes) -> None:
-        if topic == f"{PREFIX}/events":
-            return  # our own (sometimes hostile) test payloads
+        if topic == f"{self.prefix}/events":
+            self.events.append(payload)  # not parsed: often our own hostile test payloads
+            async with self._changed:
+                self._changed.notify_all()
+            return
         try:
             data = json.loads(payload)
         except (ValueError, RecursionError):
             return
         data["_wall"] = time.monotonic()
-        suffix = topic[len(PREFIX) + 1:]
+        suffix = topic[len(self.prefix) + 1:]
         if suffix == "events/reply":
             self.replies[data.get("id")] = data
             self.reply_counts[data.get("id")] += 1
@@ -213,7 +219,7 @@ class Observer:
                 if client is None:
                     continue
                 try:
-                    await client.publish(f"{PREFIX}/events", payload, qos=1)
+                    await client.publish(f"{self.prefix}/events", payload, qos=1)
                     return
                 except aiomqtt.MqttError:
                     await asyncio.sleep(0.1)
@@ -233,6 +239,7 @@ class Flight:
     config_file: Path
     log_file: Path
     agent: asyncio.subprocess.Process | None = None
+    vehicle_id: str = VID
     agent_exits: list[int] = field(default_factory=list)
     trace: list[dict[str, Any]] = field(default_factory=list)
     _seq: int = 0
@@ -241,7 +248,7 @@ class Flight:
 
     async def start_agent(self, *, with_mission: bool = True) -> None:
         args = [sys.executable, "-m", "umca.agent.cli", "run", "--config", str(self.config_file),
-                "--vehicle-url", self.sim.connection_url, "--vehicle-id", VID,
+                "--vehicle-url", self.sim.connection_url, "--vehicle-id", self.vehicle_id,
                 "--mqtt-host", self.broker.host, "--mqtt-port", str(self.broker.port),
                 "--state-dir", str(self.state_dir)]
         if with_mission and self.mission_file is not None:
@@ -389,10 +396,13 @@ def write_mission(directory: Path, mission: dict[str, Any]) -> Path:
 async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None = None, *,
                  start_agent: bool = True, with_mission: bool = True, speedup: float = SPEEDUP,
                  registry: list[Flight] | None = None, sim_args: tuple[str, ...] = (),
-                 vehicle: SimHandle | None = None, agent_config: str = AGENT_CONFIG) -> AsyncIterator[Flight]:
+                 vehicle: SimHandle | None = None, agent_config: str = AGENT_CONFIG,
+                 vehicle_id: str = VID, broker: MosquittoBroker | None = None) -> AsyncIterator[Flight]:
     """mosquitto + the simulated vehicle + the agent (``--mission`` if given); SIGTERM at the end.
 
     ``agent_config`` is the agent's YAML configuration (default: ``AGENT_CONFIG``).
+    ``vehicle_id`` and ``broker``: several vehicles on one broker (a fleet) — pass a running
+    ``MosquittoBroker``, which is then left running; each flight observes its own ``umca/VID/#``.
     After the block: ``f.trace`` holds the complete trace, ``f.agent_exits`` the exit codes.
     ``vehicle``: an already running vehicle (a real SITL, tests/sitl) instead of the built-in
     simulator; it is left running and ``f.trace`` stays empty.
@@ -401,16 +411,18 @@ async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None =
     config = directory / "agent.yaml"
     config.write_text(agent_config)
     mission_file = write_mission(directory, mission) if mission is not None else None
-    broker = MosquittoBroker()
-    await broker.start()
+    own_broker = broker is None
+    if broker is None:
+        broker = MosquittoBroker()
+        await broker.start()
     try:
         vehicle_cm = contextlib.nullcontext(vehicle) if vehicle is not None else running_sim(
             flavour=flavour, speedup=speedup, trace=directory / "trace.jsonl", extra_args=sim_args)
         async with vehicle_cm as sim:
-            observer = Observer(broker.host, broker.port)
+            observer = Observer(broker.host, broker.port, f"umca/{vehicle_id}")
             await observer.start()
             f = Flight(directory, flavour, broker, sim, observer, mission_file, directory / "state", config,
-                       directory / "agent.log")
+                       directory / "agent.log", vehicle_id=vehicle_id)
             if registry is not None:
                 registry.append(f)
             try:
@@ -423,5 +435,6 @@ async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None =
         if vehicle is None:
             f.trace = read_trace(str(directory / "trace.jsonl"))
     finally:
-        await broker.stop()
-        broker.cleanup()
+        if own_broker:
+            await broker.stop()
+            broker.cleanup()
