@@ -101,3 +101,96 @@ async def open_console(context: Any, url: str) -> Any:
     page.on("console", lambda msg: page.script_errors.append(msg.text) if msg.type == "error" else None)
     await page.goto(url)
     return page
+
+
+# --- what a test does on the page ----------------------------------------------------------------
+
+async def click_local(page: Any, vehicle_id: str, point: tuple[float, float]) -> None:
+    """A real mouse click on the map where ``point`` (the vehicle's local metres) is drawn."""
+    at = await page.evaluate("([v, p]) => umcaConsole.toScreen(v, p)", [vehicle_id, list(point)])
+    await page.mouse.click(at["x"], at["y"])
+
+
+async def select_vehicle(page: Any, vehicle_id: str) -> None:
+    await page.click(f'.vehicle[data-vehicle="{vehicle_id}"]')
+    await page.wait_for_selector(f'#hands-vehicle:text-is("{vehicle_id}")')
+
+
+async def draw_zone(page: Any, vehicle_id: str, polygon: list[tuple[float, float]], zone_id: str) -> None:
+    """Draw no-fly zone, one click per vertex, Finish zone, name it, send."""
+    await page.click("#draw-zone")
+    for vertex in polygon:
+        await click_local(page, vehicle_id, vertex)
+    await page.click("#finish-zone")
+    await page.fill("#zone-form input[name=id]", zone_id)
+    await page.click("#send-zone")
+
+
+async def place_target(page: Any, vehicle_id: str, at: tuple[float, float], target_id: str, *, task: str = "photo",
+                       priority: str = "0", duration: str = "0") -> None:
+    """Add target, one click on the map, the small form, send."""
+    await page.click("#add-target")
+    await click_local(page, vehicle_id, at)
+    await page.fill("#target-form input[name=id]", target_id)
+    await page.fill("#target-form input[name=task]", task)
+    await page.fill("#target-form input[name=priority]", priority)
+    await page.fill("#target-form input[name=duration]", duration)
+    await page.click("#send-target")
+
+
+async def reply_shown(page: Any, event_id: str, timeout_s: float = 20.0) -> dict[str, str]:
+    """The agent's reply as the page's log shows it beside the event: ``{"result", "text"}``."""
+    selector = f'.log-row[data-event-id="{event_id}"] .reply:not([data-result="waiting"])'
+    node = await page.wait_for_selector(selector, timeout=timeout_s * 1000)
+    return {"result": await node.get_attribute("data-result"), "text": await node.inner_text()}
+
+
+async def stops_shown(page: Any, vehicle_id: str) -> dict[str, dict[str, str]]:
+    """Each stop marker drawn for the vehicle: ``{stop id: {"state", "order", "label"}}``."""
+    return await page.evaluate("""(v) => Object.fromEntries([...document.querySelectorAll(
+        `.stop-label[data-vehicle="${v}"]`)].map((n) => [n.dataset.stop,
+        {state: n.dataset.state, order: n.dataset.order, label: n.textContent}]))""", vehicle_id)
+
+
+async def field_shown(page: Any, vehicle_id: str, name: str) -> str:
+    return await page.inner_text(f'.vehicle[data-vehicle="{vehicle_id}"] [data-field="{name}"]')
+
+
+def zone_ahead(spec: Any, plan: dict[str, Any], vehicle_xy: tuple[float, float], zone_id: str
+               ) -> list[tuple[float, float]] | None:
+    """A zone across a leg the vehicle has not started, clear of every stop, home and the vehicle."""
+    import shapely
+
+    from umca.modules.scenarios import zone_across
+
+    stops = [w.at for w in spec.waypoints] + [t.at for t in spec.targets] + [spec.home]
+    stops += [tuple(t["at"]) for t in (plan.get("map") or {}).get("targets", [])]
+    keepouts = [shapely.Polygon(o.polygon).buffer(spec.safety_margin_m) for o in spec.obstacles]
+    legs = [leg for leg in plan["route"]["legs"] if len(leg["path"]) >= 2]
+    for leg in legs[1:]:
+        for a, b in zip(leg["path"], leg["path"][1:], strict=False):
+            if ((b[0] - a[0]) ** 2 + (b[1] - a[1]) ** 2) ** 0.5 < 70:
+                continue
+            zone = zone_across(spec, tuple(a), tuple(b), zone_id, half_width_m=15.0, half_length_m=6.0)
+            grown = shapely.Polygon(zone.polygon).buffer(spec.safety_margin_m + 8)
+            if any(grown.contains(shapely.Point(p)) for p in stops) or grown.distance(shapely.Point(vehicle_xy)) < 50:
+                continue
+            if any(grown.intersects(k) for k in keepouts):
+                continue
+            return [(round(x, 1), round(y, 1)) for x, y in zone.polygon]
+    return None
+
+
+def events_of(observer: Any, kind: str) -> list[dict[str, Any]]:
+    """The events of one type the observer saw on the broker (parsed)."""
+    import json
+
+    out = []
+    for raw in observer.events:
+        try:
+            data = json.loads(raw)
+        except ValueError:
+            continue
+        if isinstance(data, dict) and data.get("type") == kind:
+            out.append(data)
+    return out

@@ -292,8 +292,10 @@
   }
 
   function drawMarker(v) {
-    const p = v.status && v.status.position;
-    if (!p || typeof p.x_m !== "number") return;
+    const now = v.status && v.status.position;
+    if (now && typeof now.x_m === "number") v.lastPosition = now;
+    const p = v.lastPosition;   // an offline vehicle stays where it was last seen, greyed
+    if (!p) return;
     const c = course(v);
     const icon = L.divIcon({ className: "", iconSize: [24, 30], iconAnchor: [12, 15],
       html: el("div", { class: `vehicle-marker${online(v) ? "" : " offline"}`, "data-vehicle": v.id,
