@@ -26,7 +26,7 @@ def one_line_error(result: subprocess.CompletedProcess[str]) -> str:
     return lines[0]
 
 
-@pytest.mark.parametrize("command", ["plan", "run", "demo", "sim", "inject"])
+@pytest.mark.parametrize("command", ["plan", "run", "demo", "sim", "inject", "console"])
 def test_every_subcommand_has_help(command: str) -> None:
     result = umca(command, "--help")
     assert result.returncode == 0
@@ -36,7 +36,7 @@ def test_every_subcommand_has_help(command: str) -> None:
 def test_top_level_help_lists_the_subcommands() -> None:
     result = umca("--help")
     assert result.returncode == 0
-    for command in ("plan", "run", "demo", "sim", "inject"):
+    for command in ("plan", "run", "demo", "sim", "inject", "console"):
         assert command in result.stdout
 
 

@@ -20,6 +20,7 @@ and scripts may use HTTP basic authentication (any user name).
 from __future__ import annotations
 
 import asyncio
+import base64
 import contextlib
 import hmac
 import ipaddress
@@ -289,11 +290,11 @@ class ConsoleServer:
     def _authorised(self, request: web.Request) -> bool:
         if request.cookies.get(SESSION_COOKIE) in self._sessions:
             return True
-        auth = request.headers.get("Authorization", "")
-        if auth.startswith("Basic "):
-            with contextlib.suppress(ValueError):
-                decoded = aiohttp.BasicAuth.decode(auth)
-                return self._password_ok(decoded.password)
+        scheme, _, credentials = request.headers.get("Authorization", "").partition(" ")
+        if scheme.lower() == "basic":
+            with contextlib.suppress(ValueError, UnicodeDecodeError):
+                _user, _, password = base64.b64decode(credentials, validate=True).decode().partition(":")
+                return self._password_ok(password)
         return False
 
     @web.middleware

@@ -24,7 +24,6 @@ from umca.sitl_scripts.broker import MosquittoBroker
 
 from .support import (
     browser,
-    click_local,
     draw_zone,
     events_of,
     field_shown,
@@ -221,13 +220,14 @@ async def test_two_vehicles_on_one_broker(tmp_path: Path, flights: list[Flight],
             async with running_console(broker.host, broker.port, log_dir=tmp_path) as console, \
                     browser(chromium) as context:
                 page = await open_console(context, console.url)
-                await wait_page(page, "() => document.querySelectorAll('path.route-uav1, path.route-uav2').length === 2")
+                await wait_page(page, "() => document.querySelectorAll('path.route-uav1, path.route-uav2').length == 2")
                 # Both live: each card online, each marker moving.
                 for vid in ("uav1", "uav2"):
-                    await page.wait_for_selector(f'.vehicle[data-vehicle="{vid}"] [data-field="state"]:text-is("online")')
-                before = await page.evaluate("() => [...umcaConsole.state.vehicles.values()].map((v) => v.track.length)")
-                await wait_page(page, "(n) => [...umcaConsole.state.vehicles.values()].every((v, i) => v.track.length > n[i] + 2)",
-                                before)
+                    await page.wait_for_selector(f'.vehicle[data-vehicle="{vid}"] [data-field="state"]'
+                                                 ':text-is("online")')
+                lengths = "() => [...umcaConsole.state.vehicles.values()].map((v) => v.track.length)"
+                before = await page.evaluate(lengths)
+                await wait_page(page, f"(n) => ({lengths})().every((k, i) => k > n[i] + 2)", before)
                 # The second vehicle is drawn where it is: 450 m north of the first (its own frame).
                 a = await page.evaluate("() => umcaConsole.toScreen('uav1', [0, 0])")
                 b = await page.evaluate("() => umcaConsole.toScreen('uav2', [0, 0])")
