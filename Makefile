@@ -1,11 +1,12 @@
 # Two commands set up and run everything on a fresh machine:
 #   make demo   - the main job: simulated vehicle, MQTT broker, agent, injected events
-#   make test   - the whole test suite (installs mosquitto from apt if missing)
+#   make test   - the whole test suite (installs mosquitto, and chromium for the console's browser tests,
+#                 from apt if missing)
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test install wheel-check bench bench-agent clean
+.PHONY: demo test install wheel-check bench bench-agent bench-console clean
 
 $(BIN)/umca: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -20,6 +21,7 @@ demo: install
 
 test: install
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
+	@command -v chromium >/dev/null || ( apt-get update -qq && apt-get install -y -qq chromium chromium-driver )
 	$(BIN)/python -m pytest -q
 	$(MAKE) --no-print-directory wheel-check
 
@@ -35,7 +37,9 @@ wheel-check: install
 	  && $(WHEEL_CHECK)/venv/bin/umca plan "$$($(WHEEL_CHECK)/venv/bin/python -c \
 	     'import importlib.resources as r; print(r.files("umca.config") / "missions" / "complex.yaml")')" --out plan \
 	  && $(WHEEL_CHECK)/venv/bin/umca demo --out out \
-	  && test -s out/report.md && test -s plan/mission.plan && echo "wheel-check: ok (umca from a wheel, run in $(WHEEL_CHECK)/run)"
+	  && test -s out/report.md && test -s plan/mission.plan \
+	  && $(WHEEL_CHECK)/venv/bin/python $(CURDIR)/tests/console/wheel_check.py \
+	  && echo "wheel-check: ok (umca from a wheel, run in $(WHEEL_CHECK)/run)"
 
 # The peer pipeline (extremitypathfinder pins numpy<2) lives in its own venv, never in ours.
 PEERS ?= .venv-peers
@@ -51,6 +55,10 @@ bench: install
 # In-flight replanning (pure, ~10 s) and the real agent end to end (mosquitto + both simulated flavours, ~2.5 min).
 bench-agent: install
 	$(BIN)/python benchmarks/replan_bench.py && $(BIN)/python benchmarks/agent_bench.py
+
+# The operator console: page load with 2 vehicles and 100-stop plans, server CPU with 20 open pages (~1 min).
+bench-console: install
+	$(BIN)/python benchmarks/console_bench.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

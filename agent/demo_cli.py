@@ -6,6 +6,11 @@ computer); then plays the operator: during the flight it injects a new target, a
 across the route ahead and a priority change, showing live status lines. It ends with a report
 (``report.md`` and ``report.png``: planned routes, the track the vehicle really flew, the zones)
 and exits 0 only if the mission completed and no zone was entered.
+
+With ``--console`` the operator console (``umca console``) runs on the demo's broker too: open the
+URL it prints to watch the flight and interfere with it (draw a zone, place a target, pause...).
+The flight is slower then (speed-up 5 unless given), and once it is over the demo stays up for
+``--linger`` seconds, or until Ctrl-C, before it writes its report.
 """
 
 from __future__ import annotations
@@ -24,19 +29,31 @@ from pathlib import Path
 from typing import Any
 
 DEFAULT_MISSION = "dynamic.yaml"
+SPEEDUP, CONSOLE_SPEEDUP = 20.0, 5.0  # with the console a newcomer needs time to watch and act
+TIMEOUT_S, CONSOLE_TIMEOUT_S = 240.0, 900.0
+LINGER_S = 300.0
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", help="mission file (default: the packaged config/missions/dynamic.yaml)")
     parser.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="simulated autopilot (default px4)")
-    parser.add_argument("--speedup", type=float, default=20.0, help="simulation speed-up (default 20)")
+    parser.add_argument("--speedup", type=float, default=None,
+                        help=f"simulation speed-up (default {SPEEDUP:g}; {CONSOLE_SPEEDUP:g} with --console)")
     parser.add_argument("--out", default="out/demo", metavar="DIR", help="where the report goes (default out/demo)")
     parser.add_argument("--mqtt-host", help="use this broker instead of starting an embedded one")
     parser.add_argument("--mqtt-port", type=int, default=1883, help="port of --mqtt-host (default 1883)")
     parser.add_argument("--seed", type=int, default=1, help="simulator seed (wind gusts, GPS noise)")
     parser.add_argument("--wind", default="3,270", help="steady wind SPEED_M_S,FROM_DEG for the simulator (default 3,270)")
     parser.add_argument("--gps-noise", type=float, default=0.5, help="GPS noise sigma in metres (default 0.5)")
-    parser.add_argument("--timeout", type=float, default=240.0, help="give up after this many wall seconds (default 240)")
+    parser.add_argument("--timeout", type=float, default=None,
+                        help=f"give up after this many wall seconds (default {TIMEOUT_S:g}; "
+                             f"{CONSOLE_TIMEOUT_S:g} with --console)")
+    console = parser.add_argument_group("operator console")
+    console.add_argument("--console", action="store_true", help="also serve the operator console on the demo's broker")
+    console.add_argument("--console-listen", default="127.0.0.1:8080", metavar="HOST:PORT",
+                         help="the console's address (default 127.0.0.1:8080; loopback only)")
+    console.add_argument("--linger", type=float, default=LINGER_S, metavar="SECONDS",
+                         help=f"with --console: stay up this long after the flight, or until Ctrl-C (default {LINGER_S:g})")
 
 
 def missing_extra(*modules: str) -> str | None:
@@ -47,15 +64,31 @@ def missing_extra(*modules: str) -> str | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if (why := missing_extra("pymavlink", "amqtt", "matplotlib")) is not None:
+    if (why := missing_extra("pymavlink", "amqtt", "matplotlib", *(("aiohttp",) if args.console else ()))) is not None:
         print(f"umca demo: {why}", file=sys.stderr)
         return 2
+    args.speedup = args.speedup if args.speedup is not None else CONSOLE_SPEEDUP if args.console else SPEEDUP
+    args.timeout = args.timeout if args.timeout is not None else CONSOLE_TIMEOUT_S if args.console else TIMEOUT_S
     if args.speedup <= 0 or args.speedup > 100:
         print("umca demo: --speedup must be in (0, 100]", file=sys.stderr)
         return 2
+    if args.console:
+        from umca.agent.console.cli import UsageError, parse_listen
+        from umca.agent.console.server import is_loopback
+        try:
+            args.console_address = parse_listen(args.console_listen)
+        except UsageError as exc:
+            print(f"umca demo: --console-{str(exc).removeprefix('--')}", file=sys.stderr)
+            return 2
+        if not is_loopback(args.console_address[0]):
+            print("umca demo: --console-listen: the demo's console listens on loopback only", file=sys.stderr)
+            return 2
     try:
         return asyncio.run(_demo(args))
     except DemoError as exc:
+        print(f"umca demo: {exc}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # the console's address is taken
         print(f"umca demo: {exc}", file=sys.stderr)
         return 1
 
@@ -93,6 +126,8 @@ async def _demo(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     async with contextlib.AsyncExitStack() as stack:
         host, port = await _broker(stack, args)
+        if args.console:
+            await _console(stack, args, host, port)
         sim = await _simulator(stack, args, spec, out)
         agent = await _agent(stack, args, mission_path, sim.connection_url, host, port, out)
         observer = Observer()
@@ -102,11 +137,44 @@ async def _demo(args: argparse.Namespace) -> int:
             script = _Script(spec)
             try:
                 completed = await _operate(client, observer, script, agent, args)
+                if args.console:
+                    await _linger(args.linger)
             finally:
                 watcher.cancel()
         await _stop_agent(agent)
     # The simulator has stopped and flushed its trace: judge the flight from it, not from the agent.
     return _report(out, script.mission_now(), observer, sim.trace, completed)
+
+
+async def _console(stack: contextlib.AsyncExitStack, args: argparse.Namespace, host: str, port: int) -> None:
+    """The operator console on the demo's broker, in this process (the demo's agent uses prefix umca)."""
+    from umca.agent.config import MqttConfig
+    from umca.agent.console.server import ConsoleServer, ConsoleSettings
+
+    listen_host, listen_port = args.console_address
+    settings = ConsoleSettings(mqtt=MqttConfig(host=host, port=port), host=listen_host, port=listen_port)
+    server = await stack.enter_async_context(ConsoleServer(settings))
+    print(f"console  {server.url}  open it to watch the flight and interfere: draw a no-fly zone, place a target, "
+          f"pause, return home", flush=True)
+
+
+async def _linger(seconds: float) -> None:
+    """Keep broker, vehicle, agent and console up after the flight: until ``seconds`` pass or Ctrl-C."""
+    import signal
+
+    if seconds <= 0:
+        return
+    print(f"console  the flight is over; everything stays up for {seconds:g} s so you can look around "
+          f"(Ctrl-C to end now and write the report)", flush=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    loop.add_signal_handler(signal.SIGINT, stop.set)
+    try:
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(seconds):
+                await stop.wait()
+    finally:
+        loop.remove_signal_handler(signal.SIGINT)
 
 
 def _packaged_mission() -> Path:

@@ -244,6 +244,7 @@
       return;
     }
     v.card.classList.remove("offline");
+    v.lastOnline = s;   // what an offline vehicle's map and tables keep showing
     setField(v, "state", "online", "state-online");
     setField(v, "mode", `${s.mode ?? "–"}${s.armed ? " · armed" : s.armed === false ? " · disarmed" : ""}`);
     const control = s.control || {};
@@ -392,7 +393,7 @@
   }
 
   function drawStops(v, group, route) {
-    const progress = (v.status && v.status.progress) || {};
+    const progress = (v.lastOnline && v.lastOnline.progress) || {};
     const done = new Set(progress.done || []);
     const dropped = Object.assign({}, (v.plan && v.plan.dropped) || {}, progress.dropped || {});
     const order = (route.order || []).filter((id) => id !== "home");
@@ -455,7 +456,7 @@
     $("#hands-vehicle").textContent = v.id;
     $("#hands-vehicle").style.color = v.colour;
     const m = (v.plan && v.plan.map) || {};
-    const progress = (v.status && v.status.progress) || {};
+    const progress = (v.lastOnline && v.lastOnline.progress) || {};
     const done = new Set(progress.done || []);
     const dropped = progress.dropped || {};
     const body = $("#targets tbody");
