@@ -53,7 +53,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     console.add_argument("--console-listen", default="127.0.0.1:8080", metavar="HOST:PORT",
                          help="the console's address (default 127.0.0.1:8080; loopback only)")
     console.add_argument("--linger", type=float, default=LINGER_S, metavar="SECONDS",
-                         help=f"with --console: stay up this long after the flight, or until Ctrl-C (default {LINGER_S:g})")
+                         help=f"with --console: stay up this long after the flight, or until Ctrl-C "
+                              f"(default {LINGER_S:g})")
 
 
 def missing_extra(*modules: str) -> str | None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import signal
 from pathlib import Path
 from typing import Any
@@ -250,7 +251,8 @@ async def test_two_vehicles_on_one_broker(tmp_path: Path, flights: list[Flight],
                 assert await page.locator("path.zone-uav1").count() == 0
                 assert progress(f1.status()).get("phase") == "airborne"
                 assert page.script_errors == [], page.script_errors
-                await page.screenshot(path=str(tmp_path / "console.png"))
+                # The README's picture: UMCA_CONSOLE_SCREENSHOT=docs/console.png pytest tests/console -k two
+                await page.screenshot(path=os.environ.get("UMCA_CONSOLE_SCREENSHOT") or str(tmp_path / "console.png"))
     finally:
         await broker.stop()
         broker.cleanup()
