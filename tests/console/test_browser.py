@@ -9,6 +9,7 @@ shown beside it on the page. Nothing is mocked.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import os
@@ -258,11 +259,49 @@ async def test_two_vehicles_on_one_broker(tmp_path: Path, flights: list[Flight],
         broker.cleanup()
 
 
-async def test_password_login_then_a_vehicle_appears(tmp_path: Path, flights: list[Flight], chromium: str) -> None:
-    """With UMCA_CONSOLE_PASSWORD the page asks for it; a vehicle that comes online later appears live."""
+@contextlib.asynccontextmanager
+async def tile_server() -> Any:
+    """A tile server on loopback that answers every tile with the same small PNG and records the paths."""
+    from importlib import resources
+
+    from aiohttp import web
+
+    png = resources.files("umca.agent.console").joinpath("static", "leaflet", "images", "layers.png").read_bytes()
+    requested: list[str] = []
+
+    async def tile(request: web.Request) -> web.Response:
+        requested.append(request.path)
+        return web.Response(body=png, content_type="image/png")
+
+    app = web.Application()
+    app.add_routes([web.get("/{z}/{x}/{y}.png", tile)])
+    runner = web.AppRunner(app, access_log=None)
+    await runner.setup()
+    site = web.TCPSite(runner, "127.0.0.1", 0)
+    await site.start()
+    try:
+        yield f"http://127.0.0.1:{runner.addresses[0][1]}/{{z}}/{{x}}/{{y}}.png", requested
+    finally:
+        await runner.cleanup()
+
+
+def tile_of(lat: float, lon: float, zoom: int) -> str:
+    n = 2 ** zoom
+    y = (1 - math.asinh(math.tan(math.radians(lat))) / math.pi) / 2 * n
+    return f"/{zoom}/{int((lon + 180) / 360 * n)}/{int(y)}.png"
+
+
+async def test_password_tiles_and_a_vehicle_that_appears(tmp_path: Path, flights: list[Flight], chromium: str) -> None:
+    """With UMCA_CONSOLE_PASSWORD the page asks for it; with --tiles each vehicle sits on the tile map
+    where its mission frame puts it; a vehicle that comes online later appears live."""
+    from umca.modules.geodesy import LocalFrame
+    from umca.modules.mission import GeoPoint
+
     async with flight(tmp_path / "uav1", "px4", PATROL, speedup=SPEEDUP, registry=flights, start_agent=False) as f, \
-            running_console(f.broker.host, f.broker.port, env={"UMCA_CONSOLE_PASSWORD": "s3cret"},
-                            log_dir=tmp_path) as console, browser(chromium) as context:
+            tile_server() as (tiles, requested), \
+            running_console(f.broker.host, f.broker.port, "--tiles", tiles, "--tiles-attribution", "test tiles",
+                            env={"UMCA_CONSOLE_PASSWORD": "s3cret"}, log_dir=tmp_path) as console, \
+            browser(chromium) as context:
         page = await open_console(context, console.url)
         assert page.url.endswith("/login")
         await page.fill("input[name=password]", "wrong")
@@ -280,4 +319,16 @@ async def test_password_login_then_a_vehicle_appears(tmp_path: Path, flights: li
         await page.wait_for_selector('.vehicle-marker[data-vehicle="uav1"]', timeout=30_000)
         await page.click('.vehicle-marker[data-vehicle="uav1"]')
         assert await page.text_content("#hands-vehicle") == "uav1"
+        # On the tile map: the tiles under the mission are fetched, and a local point is drawn where
+        # the agent's own geodesy (pymap3d) puts it.
+        zoom = await page.evaluate("() => umcaConsole.map.getZoom()")
+        await f.observer.wait_for(lambda: tile_of(ORIGIN["lat"], ORIGIN["lon"], zoom) in requested, 10, "the home tile")
+        assert "test tiles" in await page.inner_text(".leaflet-control-attribution")
+        lat, lon = LocalFrame(GeoPoint(ORIGIN["lat"], ORIGIN["lon"], ORIGIN["alt"])).to_geodetic((300.0, 200.0))
+        drawn = await page.evaluate("() => umcaConsole.toScreen('uav1', [300, 200])")
+        expected = await page.evaluate("""([lat, lon]) => {
+            const p = umcaConsole.map.latLngToContainerPoint([lat, lon]);
+            const box = umcaConsole.map.getContainer().getBoundingClientRect();
+            return {x: box.left + p.x, y: box.top + p.y}; }""", [lat, lon])
+        assert math.dist((drawn["x"], drawn["y"]), (expected["x"], expected["y"])) < 1.0
         assert [e for e in page.script_errors if "401" not in e] == []

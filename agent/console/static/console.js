@@ -235,6 +235,7 @@
   function onStatus(v, message) {
     v.status = message.data;
     v.statusRx = message.rx_t;
+    v.seenAt = Date.now();
     const s = v.status;
     if (!online(v)) {
       setField(v, "state", "offline", "state-offline");
@@ -750,6 +751,18 @@
     };
   }
 
+  // An online vehicle whose status stopped coming (its agent or its link is stuck; the last will
+  // comes only when the broker gives up on it) is shown as such, with the age of what is shown.
+  const STALE_MS = 5000;
+  setInterval(() => {
+    for (const v of state.vehicles.values()) {
+      if (!online(v) || !v.seenAt) continue;
+      const age = Date.now() - v.seenAt;
+      if (age > STALE_MS) setField(v, "state", `no status for ${Math.round(age / 1000)} s`, "state-offline");
+      else if (v.card.querySelector('[data-field="state"]').textContent !== "online") setField(v, "state", "online", "state-online");
+    }
+  }, 1000);
+
   // --- wiring -------------------------------------------------------------------------------------
 
   $("#draw-zone").onclick = () => setMode("zone");
@@ -787,6 +800,7 @@
       return out;
     },
     fit: fitAll,
+    get map() { return map; },
   };
 
   connect();
