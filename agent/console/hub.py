@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import re
 import uuid
 from collections.abc import Callable
@@ -116,7 +117,7 @@ class ConsoleHub:
         vehicle, suffix = parsed
         kind = _KIND[suffix]
         try:
-            data = json.loads(payload)
+            data = _strict_json(payload)
         except (ValueError, RecursionError) as exc:
             return self._logged(self._unreadable(vehicle, suffix, payload, f"not JSON: {exc}"))
         if not isinstance(data, dict):
@@ -208,9 +209,25 @@ class ConsoleHub:
         return message
 
 
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"number out of range: {text[:20]}")
+    return value
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not JSON")
+
+
+def _strict_json(text: str | bytes) -> Any:
+    """JSON as the standard says: no NaN, no Infinity, no 1e400 (the pages are sent strict JSON)."""
+    return json.loads(text, parse_float=_finite, parse_constant=_no_constant)
+
+
 def _page_request(text: str | bytes) -> dict[str, Any]:
     try:
-        request = json.loads(text)
+        request = _strict_json(text)
     except (ValueError, RecursionError) as exc:
         raise PageRequestError(f"request is not JSON: {exc}") from None
     if not isinstance(request, dict):

@@ -53,6 +53,7 @@ CLIENT_QUEUE = 1024                  # messages a slow page may fall behind befo
 _RECONNECT_MIN_S, _RECONNECT_MAX_S = 0.5, 10.0
 _LOGIN_FAILURE_DELAY_S = 0.5         # slows password guessing to two tries a second per connection
 _LOOPBACK_NAMES = ("localhost", "127.0.0.1", "[::1]")
+_SHUTDOWN_S = 2.0                    # how long a stopping console waits for its pages
 
 
 def is_loopback(host: str) -> bool:
@@ -124,7 +125,7 @@ class ConsoleServer:
         app.add_routes([web.get("/", self._index), web.get("/static/{path:.+}", self._static),
                         web.get("/ws", self._socket), web.get("/login", self._login_form),
                         web.post("/login", self._login)])
-        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=_SHUTDOWN_S)
         await self._runner.setup()
         site = web.TCPSite(self._runner, self.settings.host, self.settings.port)
         try:
@@ -141,12 +142,12 @@ class ConsoleServer:
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                         tb: TracebackType | None) -> None:
         if self._mqtt_task is not None:
-            self._mqtt_task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._mqtt_task
-        for page in list(self.pages):
-            with contextlib.suppress(Exception):
-                await page.socket.close(code=aiohttp.WSCloseCode.GOING_AWAY, message=b"console stopped")
+            await _stop(self._mqtt_task)
+        closing = [page.socket.close(code=aiohttp.WSCloseCode.GOING_AWAY, message=b"console stopped")
+                   for page in list(self.pages)]
+        with contextlib.suppress(Exception):  # a page that does not answer its close frame is not waited for
+            async with asyncio.timeout(_SHUTDOWN_S):
+                await asyncio.gather(*closing, return_exceptions=True)
         if self._runner is not None:
             await self._runner.cleanup()
 
@@ -192,11 +193,10 @@ class ConsoleServer:
         data = bytes(payload) if isinstance(payload, bytes | bytearray) else str(payload or "").encode()
         try:
             page_message = self.hub.from_broker(str(message.topic), data)
-        except Exception:  # a bug in the hub must cost one message, never the console
+            if page_message is not None:
+                self.broadcast(page_message)
+        except Exception:  # a bug must cost one message, never the console
             self.log.exception("console: message on %s not handled", message.topic)
-            return
-        if page_message is not None:
-            self.broadcast(page_message)
 
     # --- pages ----------------------------------------------------------------------------------
 
@@ -310,6 +310,18 @@ class ConsoleServer:
             raise web.HTTPFound("/login")
         return web.Response(status=401, text="console: log in first\n",
                             headers={"WWW-Authenticate": 'Basic realm="umca console"'})
+
+
+async def _stop(task: asyncio.Task[None]) -> None:
+    """Cancel the MQTT task and wait for it, cancelling again if it hangs on: aiomqtt's exit waits
+    for the broker's goodbye without a timeout, which a connection cancelled half-way never gets."""
+    for _ in range(5):
+        task.cancel()
+        done, _pending = await asyncio.wait({task}, timeout=_SHUTDOWN_S / 2)
+        if done:
+            with contextlib.suppress(asyncio.CancelledError, aiomqtt.MqttError):
+                task.result()
+            return
 
 
 def _static_files() -> Iterator[tuple[str, tuple[bytes, str]]]:

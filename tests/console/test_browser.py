@@ -332,3 +332,44 @@ async def test_password_tiles_and_a_vehicle_that_appears(tmp_path: Path, flights
             return {x: box.left + p.x, y: box.top + p.y}; }""", [lat, lon])
         assert math.dist((drawn["x"], drawn["y"]), (expected["x"], expected["y"])) < 1.0
         assert [e for e in page.script_errors if "401" not in e] == []
+
+
+HOSTILE = "<img src=x onerror=\"window.pwned=1\">"
+
+
+async def test_hostile_payloads_are_shown_as_text_and_break_nothing(tmp_path: Path, mosquitto: MosquittoBroker,
+                                                                    chromium: str) -> None:
+    """Whatever a publisher puts on the broker, the page shows it as text and goes on: no markup
+    from a payload is ever run, and a plan or status of the wrong shape draws what it can."""
+    import aiomqtt
+
+    bad_vehicle = f"evil{HOSTILE}"
+    async with aiomqtt.Client(mosquitto.host, mosquitto.port) as client:
+        await client.publish(f"umca/{bad_vehicle}/status", json.dumps({
+            "v": 1, "state": "online", "mode": HOSTILE, "control": {"by": HOSTILE, "mode": 5},
+            "battery": {"remaining": "full"}, "position": {"x_m": "a", "y_m": None, "course_deg": "<b>"},
+            "progress": {"done": "W1", "dropped": [1], "pending_targets": 3, "mission": HOSTILE}}), retain=True)
+        await client.publish(f"umca/{bad_vehicle}/plan", json.dumps({"v": 1, "plan": {
+            "route": {"order": "W1", "legs": [None, 3, {"to": HOSTILE, "path": "nope"},
+                                              {"to": "T1", "path": [[0, 0], [10, "x"], [20, 20]]}]},
+            "zones": [None, {"id": HOSTILE, "polygon": [[0, 0], [30, 0], [30, 30]]}, {"id": "Z2", "polygon": 7}],
+            "map": {"origin": {"lat": "x"}, "home": "here", "safety_margin_m": "wide", "obstacles": 5,
+                    "targets": [None, {"id": HOSTILE, "at": [5, 5], "task": HOSTILE, "priority": HOSTILE}],
+                    "waypoints": [{"id": "W1", "at": [1e400, 0]}]}}}).replace("Infinity", "1e308"), retain=True)
+        async with running_console(mosquitto.host, mosquitto.port, log_dir=tmp_path) as console, \
+                browser(chromium) as context:
+            page = await open_console(context, console.url)
+            await page.wait_for_selector(".vehicle")
+            await client.publish(f"umca/{bad_vehicle}/events/reply", json.dumps(
+                {"v": 1, "id": HOSTILE, "result": HOSTILE, "reason": HOSTILE, "handled_ms": "fast"}))
+            await client.publish(f"umca/{bad_vehicle}/errors", json.dumps({"v": 1, "error": HOSTILE,
+                                                                           "payload_excerpt": HOSTILE}))
+            await client.publish(f"umca/{bad_vehicle}/events", b"\xff not json <script>window.pwned=1</script>")
+            await client.publish(f"umca/{bad_vehicle}/status", b'{"v": 1, "state": "online", "mode": NaN}')
+            await page.wait_for_selector(".log-row.error >> nth=2")
+            assert await page.evaluate("() => window.pwned") is None
+            assert await page.locator("#log img, #vehicles img, .leaflet-pane img, script:not([src])").count() == 0
+            assert HOSTILE in await page.inner_text(".vehicle")
+            assert HOSTILE in await page.inner_text("#log")
+            assert await page.locator("path.zone").count() == 1  # the one zone with a polygon
+            assert page.script_errors == [], page.script_errors

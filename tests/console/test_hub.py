@@ -63,7 +63,9 @@ def test_other_topics_are_ignored(hub: ConsoleHub, topic: str) -> None:
 
 
 @pytest.mark.parametrize("payload,problem", [(b"\xff\xfe", "not JSON"), (b"[1, 2]", "not a JSON object"),
-                                             (b"NaN-ish", "not JSON"), (b"[" * 100_000, "not JSON")])
+                                             (b"NaN-ish", "not JSON"), (b"[" * 100_000, "not JSON"),
+                                             (b'{"x": NaN}', "NaN is not JSON"), (b'{"x": -Infinity}', "not JSON"),
+                                             (b'{"x": 1e400}', "number out of range: 1e400")])
 def test_unreadable_payloads_become_one_log_entry(hub: ConsoleHub, payload: bytes, problem: str) -> None:
     message = hub.from_broker("fleet/umca/uav1/status", payload)
     assert message is not None and message["kind"] == "error" and message["data"]["source"] == "console"
@@ -117,6 +119,8 @@ def test_the_console_judges_nothing_the_agent_would(hub: ConsoleHub) -> None:
     ('{"op": "send", "vehicle": "uav1", "event": "pause"}', 'event: expected a JSON object, got "pause"'),
     ('{"op": "send", "vehicle": "uav1", "event": {}, "extra": 1}', "extra: unexpected field in a send request"),
     ("[" * 50_000 + "]" * 50_000, "request is not JSON"),
+    ('{"op": "send", "vehicle": "uav1", "event": {"x": NaN}}', "request is not JSON: NaN is not JSON"),
+    ('{"op": "send", "vehicle": "uav1", "event": {"x": 1e999}}', "request is not JSON: number out of range"),
 ])
 def test_malformed_page_requests_get_one_line_and_publish_nothing(hub: ConsoleHub, text: str, error: str) -> None:
     outcome = hub.from_page(text)

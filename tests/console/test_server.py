@@ -110,8 +110,11 @@ async def test_an_oversized_frame_closes_that_page_only(mqtt_broker: tuple[str, 
         await receive(big, "snapshot")
         await receive(fine, "snapshot")
         await big.send_str("x" * (300 * 1024))
-        closed = await big.receive()
-        assert closed.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+        async with asyncio.timeout(5):
+            while (frame := await big.receive()).type == aiohttp.WSMsgType.TEXT:
+                pass  # e.g. the broker's connection state, pushed to every page
+        assert frame.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+        assert frame.data == aiohttp.WSCloseCode.MESSAGE_TOO_BIG
         await fine.send_str("[]")
         assert (await receive(fine, "answer"))["error"] == "request is not a JSON object"
 
@@ -186,3 +189,17 @@ def test_only_loopback_listens_without_a_password() -> None:
     with pytest.raises(ValueError, match="needs a console password"):
         ConsoleSettings(mqtt=MqttConfig(), host="0.0.0.0")
     ConsoleSettings(mqtt=MqttConfig(), host="0.0.0.0", password="x")
+
+
+async def test_payloads_no_page_could_parse_cost_one_log_line(mqtt_broker: tuple[str, int]) -> None:
+    """NaN, Infinity and 1e400 are not JSON for a browser: the console logs them and goes on."""
+    host, port = mqtt_broker
+    async with console(host, port) as server, aiomqtt.Client(host, port) as agent, aiohttp.ClientSession() as http, \
+            http.ws_connect(server.url + "ws") as ws:
+        await connected(ws, await receive(ws, "snapshot"))
+        for bad in (b'{"v": 1, "state": "online", "t": NaN}', b'{"v": 1, "t": 1e400}', b'{"v": Infinity}'):
+            await agent.publish("umca/uav3/status", bad, qos=1)
+            error = await receive(ws, "error")
+            assert error["data"]["source"] == "console" and error["data"]["error"].startswith("umca/uav3/status")
+        await agent.publish("umca/uav3/status", b'{"v": 1, "state": "online"}', qos=1)
+        assert (await receive(ws, "status"))["data"] == {"v": 1, "state": "online"}

@@ -19,6 +19,7 @@
   const COLOURS = ["#1d5fbf", "#d9480f", "#2b8a3e", "#7048e8", "#c2255c", "#0b7285", "#e67700", "#5c940d"];
   const TRACK_POINTS = 5000;          // per vehicle; older points are dropped
   const LOG_ROWS = 500;
+  const REPLY_WAIT_S = 30;             // how long the action box waits for a reply before it says so
   const WGS84_A = 6378137.0, WGS84_E2 = 6.69437999014e-3;
 
   const state = {
@@ -52,6 +53,13 @@
     }
     return node;
   }
+  // Broker data is shown, never trusted: whatever a field holds, the page takes lists, objects and
+  // points only where they are lists, objects and points.
+  const arr = (x) => (Array.isArray(x) ? x : []);
+  const obj = (x) => (x && typeof x === "object" && !Array.isArray(x) ? x : {});
+  const MAX_METRES = 1e7;              // local metres beyond this are on no map (and would stall the grid)
+  const isPoint = (p) => Array.isArray(p) && p.length >= 2 && [p[0], p[1]].every((c) => Number.isFinite(c)
+    && Math.abs(c) <= MAX_METRES);
   const fmt = (v, digits = 0) => (typeof v === "number" && isFinite(v) ? v.toFixed(digits) : "–");
   const clock = (t) => (typeof t === "number" ? new Date(t * 1000).toTimeString().slice(0, 8) : "");
 
@@ -104,12 +112,13 @@
         const step = gridStep(scale);
         const nw = map.unproject([coords.x * size.x, coords.y * size.y], coords.z);
         const se = map.unproject([(coords.x + 1) * size.x, (coords.y + 1) * size.y], coords.z);
-        for (let x = Math.ceil(nw.lng / step) * step; x <= se.lng; x += step) {
+        const x0 = Math.ceil(nw.lng / step) * step, y0 = Math.ceil(se.lat / step) * step;
+        for (let k = 0, x = x0; x <= se.lng && k < 64; k++, x = x0 + k * step) {  // k: never an endless loop
           const px = Math.round((x - nw.lng) * scale) + 0.5;
           ctx.strokeStyle = x === 0 ? "#9aa5b1" : (x % (step * 5) === 0 ? "#d3d9df" : "#eaedf0");
           ctx.beginPath(); ctx.moveTo(px, 0); ctx.lineTo(px, size.y); ctx.stroke();
         }
-        for (let y = Math.ceil(se.lat / step) * step; y <= nw.lat; y += step) {
+        for (let k = 0, y = y0; y <= nw.lat && k < 64; k++, y = y0 + k * step) {
           const py = Math.round((nw.lat - y) * scale) + 0.5;
           ctx.strokeStyle = y === 0 ? "#9aa5b1" : (y % (step * 5) === 0 ? "#d3d9df" : "#eaedf0");
           ctx.beginPath(); ctx.moveTo(0, py); ctx.lineTo(size.x, py); ctx.stroke();
@@ -130,14 +139,15 @@
       const ctx = canvas.getContext("2d");
       const scale = Math.pow(2, map.getZoom());
       let step = gridStep(scale);
-      while (step * scale < 70) step *= step.toString()[0] === "2" ? 2.5 : 2;
+      for (let k = 0; step * scale < 70 && k < 40; k++) step *= step.toString()[0] === "2" ? 2.5 : 2;
       const nw = map.containerPointToLatLng([0, 0]), se = map.containerPointToLatLng([size.x, size.y]);
       ctx.font = "10px system-ui, sans-serif";
       ctx.fillStyle = "#7b8794";
-      for (let x = Math.ceil(nw.lng / step) * step; x <= se.lng; x += step) {
+      const x0 = Math.ceil(nw.lng / step) * step, y0 = Math.ceil(se.lat / step) * step;
+      for (let k = 0, x = x0; x <= se.lng && k < 64; k++, x = x0 + k * step) {
         ctx.fillText(`${x} m`, map.latLngToContainerPoint([nw.lat, x]).x + 3, 11);
       }
-      for (let y = Math.ceil(se.lat / step) * step; y <= nw.lat; y += step) {
+      for (let k = 0, y = y0; y <= nw.lat && k < 64; k++, y = y0 + k * step) {
         if (map.latLngToContainerPoint([y, nw.lng]).y > 16) ctx.fillText(`${y} m`, 3, map.latLngToContainerPoint([y, nw.lng]).y - 3);
       }
     };
@@ -153,9 +163,9 @@
 
   function origin(v) {
     const m = v.plan && v.plan.map;
-    if (m && m.origin && typeof m.origin.lat === "number") return m.origin;
-    const p = v.status && v.status.position;
-    if (p && typeof p.lat === "number" && typeof p.x_m === "number") {
+    if (m && m.origin && Math.abs(m.origin.lat) <= 90 && Math.abs(m.origin.lon) <= 180) return m.origin;
+    const p = obj(v.status && v.status.position);
+    if (Math.abs(p.lat) <= 90 && Math.abs(p.lon) <= 180 && isPoint([p.x_m, p.y_m])) {
       // No plan yet: the status's lat/lon and local x/y together give the frame.
       const r = radii(p.lat);
       return { lat: p.lat - (p.y_m / r.m) * 180 / Math.PI,
@@ -233,7 +243,7 @@
   }
 
   function onStatus(v, message) {
-    v.status = message.data;
+    v.status = obj(message.data);
     v.statusRx = message.rx_t;
     v.seenAt = Date.now();
     const s = v.status;
@@ -248,25 +258,25 @@
     v.lastOnline = s;   // what an offline vehicle's map and tables keep showing
     setField(v, "state", "online", "state-online");
     setField(v, "mode", `${s.mode ?? "–"}${s.armed ? " · armed" : s.armed === false ? " · disarmed" : ""}`);
-    const control = s.control || {};
+    const control = obj(s.control);
     setField(v, "control", control.by ? `${control.by} (${control.mode ?? "?"})` : "–",
              control.by === "pilot" ? "control-pilot" : "");
-    const battery = s.battery || {};
+    const battery = obj(s.battery);
     setField(v, "battery", typeof battery.remaining === "number"
       ? `${(battery.remaining * 100).toFixed(0)} %` + (typeof battery.drain_per_min === "number"
         ? ` (−${(battery.drain_per_min * 100).toFixed(1)} %/min)` : "") : "–");
-    const p = s.position;
-    setField(v, "position", p ? `x ${fmt(p.x_m)} m, y ${fmt(p.y_m)} m, alt ${fmt(p.rel_alt_m, 1)} m` : "–");
+    const p = obj(s.position);
+    setField(v, "position", typeof p.x_m === "number" ? `x ${fmt(p.x_m)} m, y ${fmt(p.y_m)} m, alt ${fmt(p.rel_alt_m, 1)} m` : "–");
     setField(v, "heading", headingText(v));
-    const progress = s.progress || {};
+    const progress = obj(s.progress);
     setField(v, "mission", progress.mission ? `${progress.mission}: ${progress.phase} (${progress.supervision ?? "–"})`
       : progress.phase ?? "none");
-    const done = (progress.done || []).length, pending = (progress.pending_targets || []).length;
-    const dropped = Object.keys(progress.dropped || {}).length;
+    const done = arr(progress.done).length, pending = arr(progress.pending_targets).length;
+    const dropped = Object.keys(obj(progress.dropped)).length;
     setField(v, "stops", progress.items !== undefined
       ? `${done} done, ${pending} targets pending${dropped ? `, ${dropped} dropped` : ""}; item ${progress.current_item ?? "–"}/${progress.items}`
       : "–");
-    if (p && typeof p.x_m === "number") {
+    if (isPoint([p.x_m, p.y_m])) {
       const last = v.track[v.track.length - 1];
       if (!last || last[0] !== p.x_m || last[1] !== p.y_m) {
         v.track.push([p.x_m, p.y_m]);
@@ -276,26 +286,30 @@
     drawTrack(v);
     drawMarker(v);
     const doneKey = JSON.stringify([progress.done, progress.dropped]);
-    if (doneKey !== v.doneKey) { v.doneKey = doneKey; drawPlan(v); }
+    if (doneKey !== v.doneKey) {
+      v.doneKey = doneKey;
+      drawPlan(v);
+      if (v.id === state.selected) renderHands();
+    }
   }
 
   function course(v) {
-    const p = v.status && v.status.position;
-    if (p && typeof p.course_deg === "number") return p.course_deg;
+    const p = obj(v.status && v.status.position);
+    if (Number.isFinite(p.course_deg)) return p.course_deg;
     const n = v.track.length;            // an older agent: the last move of the track
     if (n < 2) return null;
     const [x0, y0] = v.track[n - 2], [x1, y1] = v.track[n - 1];
     return Math.hypot(x1 - x0, y1 - y0) < 0.5 ? null : (Math.atan2(x1 - x0, y1 - y0) * 180 / Math.PI + 360) % 360;
   }
   function headingText(v) {
-    const c = course(v), p = v.status.position || {};
+    const c = course(v), p = obj(v.status.position);
     if (c === null) return "– (hovering)";
     return `${c.toFixed(0)}° (course over ground${typeof p.ground_speed_m_s === "number" ? `, ${p.ground_speed_m_s.toFixed(1)} m/s` : ""})`;
   }
 
   function drawMarker(v) {
-    const now = v.status && v.status.position;
-    if (now && typeof now.x_m === "number") v.lastPosition = now;
+    const now = obj(v.status && v.status.position);
+    if (isPoint([now.x_m, now.y_m])) v.lastPosition = now;
     const p = v.lastPosition;   // an offline vehicle stays where it was last seen, greyed
     if (!p) return;
     const c = course(v);
@@ -326,14 +340,14 @@
   // --- the plan: route, stops in visiting order, zones and obstacles with their margins ----------
 
   function onPlan(v, message) {
-    v.plan = (message.data && message.data.plan) || null;
+    v.plan = obj(message.data).plan && typeof message.data.plan === "object" ? obj(message.data.plan) : null;
     drawPlan(v);
     if (v.plan && !state.fitted.has(v.id)) { state.fitted.add(v.id); fitAll(); }
     renderHands();
   }
 
   function polygonLatLngs(v, polygon) {
-    return (polygon || []).filter((p) => Array.isArray(p)).map((p) => toMap(v, p));
+    return arr(polygon).filter(isPoint).map((p) => toMap(v, p));
   }
 
   function drawPlan(v) {
@@ -342,27 +356,29 @@
     v.layers.margins = [];
     const plan = v.plan;
     if (!plan) return;
-    const m = plan.map || {};
+    const m = obj(plan.map);
     const margin = typeof m.safety_margin_m === "number" ? m.safety_margin_m : null;
-    for (const o of m.obstacles || []) {
+    for (const o of arr(m.obstacles).map(obj)) {
       const ll = polygonLatLngs(v, o.polygon);
+      if (ll.length < 3) continue;
       addMargin(v, ll, margin, "#5c6773");
       group.addLayer(L.polygon(ll, { color: "#5c6773", weight: 1, fillColor: "#8a96a3", fillOpacity: 0.45,
                                      className: `obstacle obstacle-${v.id}` })
         .bindTooltip(el("span", {}, `obstacle ${o.id}${o.height === null || o.height === undefined ? "" : `, ${o.height} m high`}`
           + (margin !== null ? `, margin ${margin} m` : ""))));
     }
-    for (const z of plan.zones || []) {
+    for (const z of arr(plan.zones).map(obj)) {
       const ll = polygonLatLngs(v, z.polygon);
+      if (ll.length < 3) continue;
       addMargin(v, ll, margin, "#c92a2a");
       group.addLayer(L.polygon(ll, { color: "#c92a2a", weight: 2, fillColor: "#fa5252", fillOpacity: 0.25,
                                      className: `zone zone-${v.id}` })
         .bindTooltip(el("span", {}, `no-fly zone ${z.id} (${v.id})` + (margin !== null ? `, margin ${margin} m` : ""))));
     }
-    const route = plan.route || {};
+    const route = obj(plan.route);
     const path = [];
-    for (const leg of route.legs || []) {
-      for (const p of leg.path || []) {
+    for (const leg of arr(route.legs)) {
+      for (const p of arr(obj(leg).path).filter(isPoint)) {
         const ll = toMap(v, p);
         const last = path[path.length - 1];
         if (!last || !last.equals(ll)) path.push(ll);
@@ -372,7 +388,7 @@
       group.addLayer(L.polyline(path, { color: v.colour, weight: 3, opacity: 0.85, className: `route route-${v.id}` }));
     }
     drawStops(v, group, route);
-    if (Array.isArray(m.home)) {
+    if (isPoint(m.home)) {
       group.addLayer(L.marker(toMap(v, m.home), { keyboard: false, interactive: false,
         icon: L.divIcon({ className: "", iconSize: [16, 16], iconAnchor: [8, 8],
                           html: el("div", { class: "home-marker", style: `--colour:${v.colour}` }, "⌂") }) }));
@@ -383,25 +399,26 @@
 
   function stopPositions(v, route) {
     const at = new Map();
-    const m = (v.plan && v.plan.map) || {};
-    for (const w of m.waypoints || []) at.set(w.id, { at: w.at, kind: "waypoint" });
-    for (const t of m.targets || []) at.set(t.id, { at: t.at, kind: "target", task: t.task, priority: t.priority });
-    for (const leg of route.legs || []) {   // an agent without plan.map: the legs' ends
-      const end = (leg.path || [])[leg.path.length - 1];
+    const m = obj(v.plan && v.plan.map);
+    for (const w of arr(m.waypoints).map(obj)) at.set(w.id, { at: w.at, kind: "waypoint" });
+    for (const t of arr(m.targets).map(obj)) at.set(t.id, { at: t.at, kind: "target", task: t.task, priority: t.priority });
+    for (const leg of arr(route.legs).map(obj)) {   // an agent without plan.map: the legs' ends
+      const path = arr(obj(leg).path);
+      const end = path[path.length - 1];
       if (end && leg.to !== "home" && !at.has(leg.to)) at.set(leg.to, { at: end, kind: "stop" });
     }
     return at;
   }
 
   function drawStops(v, group, route) {
-    const progress = (v.lastOnline && v.lastOnline.progress) || {};
-    const done = new Set(progress.done || []);
-    const dropped = Object.assign({}, (v.plan && v.plan.dropped) || {}, progress.dropped || {});
-    const order = (route.order || []).filter((id) => id !== "home");
+    const progress = obj(v.lastOnline && v.lastOnline.progress);
+    const done = new Set(arr(progress.done));
+    const dropped = Object.assign({}, obj(v.plan && v.plan.dropped), obj(progress.dropped));
+    const order = arr(route.order).filter((id) => id !== "home");
     const positions = stopPositions(v, route);
     const number = new Map(order.map((id, i) => [id, i + 1]));
     for (const [id, info] of positions) {
-      if (!Array.isArray(info.at)) continue;
+      if (!isPoint(info.at)) continue;
       const stateName = done.has(id) ? "done" : id in dropped ? "dropped" : number.has(id) ? "pending" : "unplanned";
       const label = stateName === "done" ? "✓" : stateName === "dropped" ? "✗" : number.has(id) ? String(number.get(id)) : "·";
       const tip = `${id}${info.task ? ` (${info.task}, priority ${info.priority ?? 0})` : ""}: ${stateName}`
@@ -456,14 +473,16 @@
     if (!v) return;
     $("#hands-vehicle").textContent = v.id;
     $("#hands-vehicle").style.color = v.colour;
-    const m = (v.plan && v.plan.map) || {};
-    const progress = (v.lastOnline && v.lastOnline.progress) || {};
-    const done = new Set(progress.done || []);
-    const dropped = progress.dropped || {};
+    const m = obj(v.plan && v.plan.map);
+    const progress = obj(v.lastOnline && v.lastOnline.progress);
+    const done = new Set(arr(progress.done));
+    const dropped = obj(progress.dropped);
     const body = $("#targets tbody");
     const typed = new Map([...body.querySelectorAll("input")].filter((i) => i.dataset.dirty)
       .map((i) => [i.dataset.target, i.value]));   // keep what the operator is typing across updates
-    body.replaceChildren(...(m.targets || []).map((t) => {
+    const focused = document.activeElement && body.contains(document.activeElement) ? document.activeElement.dataset.target : null;
+    $("#offline-note").hidden = online(v) || !v.status;
+    body.replaceChildren(...arr(m.targets).map(obj).map((t) => {
       const s = done.has(t.id) ? "done" : t.id in dropped ? "dropped" : "pending";
       const input = el("input", { "data-target": t.id, value: typed.get(t.id) ?? String(t.priority ?? 0),
                                   inputmode: "numeric", "aria-label": `priority of ${t.id}` });
@@ -475,7 +494,11 @@
         el("td", {}, el("button", { title: `remove_target ${t.id}`, "data-remove-target": t.id,
                                     onclick: () => send("remove_target", { target_id: t.id }, `remove_target ${t.id}`) }, "✕")));
     }));
-    $("#zones").replaceChildren(...((v.plan && v.plan.zones) || []).map((z) => el("li", { "data-zone": z.id },
+    if (focused) {
+      const input = body.querySelector(`input[data-target="${CSS.escape(focused)}"]`);
+      if (input) input.focus();
+    }
+    $("#zones").replaceChildren(...arr(v.plan && v.plan.zones).map(obj).map((z) => el("li", { "data-zone": z.id },
       el("span", {}, z.id),
       el("button", { title: `remove_no_fly_zone ${z.id}`, "data-remove-zone": z.id,
                      onclick: () => send("remove_no_fly_zone", { zone_id: z.id }, `remove_no_fly_zone ${z.id}`) }, "✕"))));
@@ -545,8 +568,8 @@
   }
 
   function freshId(v, prefix) {
-    const taken = new Set([...((v.plan && v.plan.map && v.plan.map.targets) || []).map((t) => t.id),
-                           ...((v.plan && v.plan.zones) || []).map((z) => z.id)]);
+    const taken = new Set([...arr(v.plan && v.plan.map && v.plan.map.targets).map((t) => obj(t).id),
+                           ...arr(v.plan && v.plan.zones).map((z) => obj(z).id)]);
     for (let n = 1; ; n++) { const id = `${prefix}-op${n}`; if (!taken.has(id)) return id; }
   }
 
@@ -625,14 +648,14 @@
   function eventSummary(data) {
     const t = data.type;
     if (t === "add_target" && data.target) return `add_target ${data.target.id} at ${JSON.stringify(data.target.at)}`;
-    if (t === "add_no_fly_zone" && data.zone) return `add_no_fly_zone ${data.zone.id} (${(data.zone.polygon || []).length} vertices)`;
+    if (t === "add_no_fly_zone" && data.zone) return `add_no_fly_zone ${data.zone.id} (${arr(data.zone.polygon).length} vertices)`;
     if (t === "remove_target") return `remove_target ${data.target_id}`;
     if (t === "remove_no_fly_zone") return `remove_no_fly_zone ${data.zone_id}`;
     if (t === "set_priority") return `set_priority ${JSON.stringify(data.priorities)}`;
     return String(t);
   }
   function onEvent(message) {
-    const data = message.data || {};
+    const data = obj(message.data);
     const row = logRow(message, message.ours ? "sent" : "event", `${eventSummary(data)}  [${data.id}]`,
                        message.ours ? "ours" : "");
     row.dataset.eventId = data.id;
@@ -659,7 +682,7 @@
     span.dataset.result = message.data.result;
   }
   function onReply(message) {
-    const r = message.data || {};
+    const r = obj(message.data);
     state.replies.set(r.id, message);
     const row = state.eventRows.get(r.id);
     if (row) attachReply(row, message);
@@ -672,7 +695,7 @@
     }
   }
   function onError(message) {
-    const e = message.data || {};
+    const e = obj(message.data);
     logRow(message, e.source === "console" ? "unreadable" : "error",
            `${e.error}${e.payload_excerpt ? `  payload: ${e.payload_excerpt}` : ""}`, "error");
   }
@@ -686,7 +709,17 @@
     }
     info.eventId = message.event_id;
     if (state.replies.has(message.event_id)) onReply(state.replies.get(message.event_id));
-    else showAction(info.summary, `sent as ${message.event_id}; waiting for ${message.vehicle}'s reply`, "waiting");
+    else {
+      showAction(info.summary, `sent as ${message.event_id}; waiting for ${message.vehicle}'s reply`, "waiting");
+      // The broker keeps no event for an agent that is not connected: say so rather than wait forever.
+      setTimeout(() => {
+        if (state.requests.get(message.request) === info) {
+          showAction(info.summary, `no reply from ${message.vehicle} after ${REPLY_WAIT_S} s: is its agent online? `
+                                   + "Send it again (a new id) if needed.", "failed");
+          state.requests.delete(message.request);
+        }
+      }, REPLY_WAIT_S * 1000);
+    }
   }
 
   // --- the socket ---------------------------------------------------------------------------------
@@ -725,13 +758,12 @@
     setLink();
     $("#log").replaceChildren();
     state.eventRows.clear();
-    for (const [id, entry] of Object.entries(message.vehicles || {})) {
+    for (const [id, entry] of Object.entries(obj(message.vehicles))) {
       const v = vehicle(id);
-      if (entry.plan) { v.plan = (entry.plan.data && entry.plan.data.plan) || null; }
       if (entry.status) onStatus(v, entry.status);
       if (entry.plan) onPlan(v, entry.plan);
     }
-    for (const entry of message.log || []) handle(entry);
+    for (const entry of arr(message.log)) handle(entry);
   }
 
   function connect(delay = 500) {
