@@ -158,6 +158,21 @@ async def test_one_vehicle_shown_and_operated(tmp_path: Path, flights: list[Flig
             await page.wait_for_selector('#zones li[data-zone="Z-web"]')
             assert await page.locator("path.zone-uav1").count() == 1
 
+            # --- a zone over a target: the agent drops it, the page crosses it out ------------------
+            over_t2 = [(305.0, 105.0), (335.0, 105.0), (335.0, 135.0), (305.0, 135.0)]
+            await draw_zone(page, "uav1", over_t2, "Z-t2")
+            event = await new_event(f, "add_no_fly_zone", 1)
+            reply = await f.reply(event["id"])
+            assert reply["result"] == "replanned_with_drops" and "T2" in reply["dropped"], reply
+            shown = await reply_shown(page, event["id"])
+            assert shown["result"] == "replanned_with_drops" and "dropped T2" in shown["text"]
+            await page.wait_for_selector('.stop-label[data-stop="T2"][data-state="dropped"]:text-is("✗")')
+            await page.wait_for_selector('#targets tr[data-target="T2"] td.dropped')
+            await page.click('#zones button[data-remove-zone="Z-t2"]')
+            event = await new_event(f, "remove_no_fly_zone", 0)
+            assert (await reply_shown(page, event["id"]))["result"] == "replanned"
+            await page.wait_for_selector('.stop-label[data-stop="T2"][data-state="pending"]')
+
             # --- a priority the agent refuses: the page shows the agent's reason --------------------
             await page.fill('#targets input[data-target="T1"]', "high")
             await page.click("#set-priority")
@@ -175,7 +190,7 @@ async def test_one_vehicle_shown_and_operated(tmp_path: Path, flights: list[Flig
 
             # --- remove the zone and the target -----------------------------------------------------
             await page.click('#zones button[data-remove-zone="Z-web"]')
-            event = await new_event(f, "remove_no_fly_zone", 0)
+            event = await new_event(f, "remove_no_fly_zone", 1)
             assert event["zone_id"] == "Z-web" and set(event) == {"v", "id", "t", "type", "zone_id"}
             assert (await reply_shown(page, event["id"]))["result"] == "replanned"
             await page.wait_for_selector('#zones li[data-zone="Z-web"]', state="detached")
@@ -205,6 +220,7 @@ async def test_one_vehicle_shown_and_operated(tmp_path: Path, flights: list[Flig
             await f.stop_agent(signal.SIGKILL)
             await page.wait_for_selector('.vehicle.offline[data-vehicle="uav1"]', timeout=20_000)
             assert await field_shown(page, "uav1", "state") == "offline"
+            await page.wait_for_selector("#offline-note", state="visible")  # events sent now would be lost
             await page.wait_for_selector('.vehicle-marker.offline[data-vehicle="uav1"]')
             assert page.script_errors == [], page.script_errors
             assert not (await page.locator(".log-row.error").count())
