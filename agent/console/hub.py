@@ -16,7 +16,8 @@ one-line error, never an exception.
 Page messages (server → page), one JSON object per WebSocket frame:
 
 - ``{"kind": "snapshot", "broker": {...}, "vehicles": {VID: {"status", "plan"}}, "log": [...]}``
-- ``{"kind": "status" | "plan", "vehicle", "data", "rx_t"}``: a vehicle's retained topics
+- ``{"kind": "status" | "plan", "vehicle", "data", "rx_t"}``: a vehicle's retained topics (``data``
+  null: the retained message was deleted; without status and plan the vehicle is gone)
 - ``{"kind": "event", "vehicle", "data", "ours", "request", "rx_t"}``: an event on the broker
   (``ours``: sent by this console, ``request``: the page request that made it)
 - ``{"kind": "reply", "vehicle", "data", "rtt_ms", "rx_t"}``: ``rtt_ms`` is publish → reply as
@@ -116,6 +117,8 @@ class ConsoleHub:
             return None
         vehicle, suffix = parsed
         kind = _KIND[suffix]
+        if not payload and kind in ("status", "plan"):
+            return self._cleared(vehicle, kind)
         try:
             data = _strict_json(payload)
         except (ValueError, RecursionError) as exc:
@@ -137,6 +140,15 @@ class ConsoleHub:
             sent = self._pending.pop(data.get("id"), None) if isinstance(data.get("id"), str) else None
             message["rtt_ms"] = None if sent is None else round((self.monotonic() - sent) * 1e3, 1)
         return self._logged(message)
+
+    def _cleared(self, vehicle: str, kind: str) -> dict[str, Any]:
+        """An empty retained payload deletes the retained message: the vehicle (or its plan) is gone
+        from the broker, and from the pages once neither its status nor its plan is left."""
+        state = self._vehicle(vehicle)
+        setattr(state, kind, None)
+        if state.status is None and state.plan is None:
+            del self.vehicles[vehicle]
+        return {"kind": kind, "vehicle": vehicle, "data": None, "rx_t": self.clock()}
 
     def _split(self, topic: str) -> tuple[str, str] | None:
         head = self.prefix + "/"

@@ -388,4 +388,9 @@ async def test_hostile_payloads_are_shown_as_text_and_break_nothing(tmp_path: Pa
             assert HOSTILE in await page.inner_text(".vehicle")
             assert HOSTILE in await page.inner_text("#log")
             assert await page.locator("path.zone").count() == 1  # the one zone with a polygon
+            # Deleting the retained messages (empty payloads) removes the vehicle from the page.
+            for suffix in ("plan", "status"):
+                await client.publish(f"umca/{bad_vehicle}/{suffix}", b"", retain=True)
+            await page.wait_for_selector("#no-vehicles", state="visible")
+            assert await page.locator(".vehicle, path.zone, .stop-label").count() == 0
             assert page.script_errors == [], page.script_errors

@@ -56,6 +56,16 @@ def test_retained_status_and_plan_are_kept_for_pages_that_open_later(hub: Consol
     assert snapshot["log"] == []  # state is not history
 
 
+def test_a_deleted_retained_message_forgets_the_vehicle(hub: ConsoleHub) -> None:
+    hub.from_broker("fleet/umca/uav1/status", b'{"v": 1, "state": "offline"}')
+    hub.from_broker("fleet/umca/uav1/plan", b'{"v": 1, "plan": {}}')
+    assert hub.from_broker("fleet/umca/uav1/plan", b"")["data"] is None
+    assert hub.snapshot()["vehicles"]["uav1"]["plan"] is None
+    message = hub.from_broker("fleet/umca/uav1/status", b"")
+    assert message["kind"] == "status" and message["data"] is None
+    assert hub.snapshot()["vehicles"] == {} and list(hub.log) == []
+
+
 @pytest.mark.parametrize("topic", ["umca/uav1/status", "fleet/umca/status", "fleet/umca/uav1/telemetry",
                                    "fleet/umca//status", "fleet/umca/uav1/events/reply/x"])
 def test_other_topics_are_ignored(hub: ConsoleHub, topic: str) -> None:

@@ -337,6 +337,23 @@
     }
   }
 
+  // A retained message deleted on the broker: a plan gone is undrawn; a vehicle with neither a
+  // status nor a plan left is removed from the page.
+  function onCleared(message) {
+    const v = state.vehicles.get(message.vehicle);
+    if (!v) return;
+    if (message.kind === "plan") { v.plan = null; drawPlan(v); renderHands(); }
+    else v.status = null;
+    if (v.status || v.plan) return;
+    v.layers.plan.remove();
+    for (const layer of [v.layers.track, v.layers.marker]) if (layer) layer.remove();
+    v.card.remove();
+    state.vehicles.delete(v.id);
+    state.fitted.delete(v.id);
+    if (state.selected === v.id) select([...state.vehicles.keys()][0] || null);
+    $("#no-vehicles").hidden = state.vehicles.size > 0;
+  }
+
   // --- the plan: route, stops in visiting order, zones and obstacles with their margins ----------
 
   function onPlan(v, message) {
@@ -734,8 +751,10 @@
   function handle(message) {
     switch (message.kind) {
       case "snapshot": return onSnapshot(message);
-      case "status": return onStatus(vehicle(message.vehicle), message);
-      case "plan": return onPlan(vehicle(message.vehicle), message);
+      case "status":
+      case "plan":
+        if (message.data === null) return onCleared(message);
+        return message.kind === "status" ? onStatus(vehicle(message.vehicle), message) : onPlan(vehicle(message.vehicle), message);
       case "event": return onEvent(message);
       case "reply": return onReply(message);
       case "error": return onError(message);
