@@ -13,7 +13,8 @@ import sys
 import pytest
 
 ONBOARD = ["umca.agent.cli", "umca.agent.run_cli", "umca.agent.app"]
-NOT_ONBOARD = ("umca.sitl_scripts", "umca.experiments", "matplotlib", "amqtt", "pymavlink")
+NOT_ONBOARD = ("umca.sitl_scripts", "umca.experiments", "umca.agent.console", "aiohttp", "matplotlib", "amqtt",
+               "pymavlink")
 
 
 def loaded_after(*modules: str) -> list[str]:
