@@ -114,6 +114,9 @@ async def test_one_vehicle_shown_and_operated(tmp_path: Path, flights: list[Flig
             assert (await field_shown(page, "uav1", "control")).startswith(status["control"]["by"])
             assert "%" in await field_shown(page, "uav1", "battery")
             assert "x " in await field_shown(page, "uav1", "position")
+            # Mission control's phase, as the status names it ("flying the mission", ...).
+            await wait_page(page, "() => document.querySelector('.vehicle[data-vehicle=\"uav1\"] "
+                                  "[data-field=\"mission\"]').textContent.includes('flying the mission')")
             stops = await stops_shown(page, "uav1")
             assert set(stops) == {w["id"] for w in PATROL["waypoints"]} | {t["id"] for t in PATROL["targets"]}
             order = [s for s in plan["route"]["order"] if s != "home"]

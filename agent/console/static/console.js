@@ -269,8 +269,10 @@
     setField(v, "position", typeof p.x_m === "number" ? `x ${fmt(p.x_m)} m, y ${fmt(p.y_m)} m, alt ${fmt(p.rel_alt_m, 1)} m` : "–");
     setField(v, "heading", headingText(v));
     const progress = obj(s.progress);
-    setField(v, "mission", progress.mission ? `${progress.mission}: ${progress.phase} (${progress.supervision ?? "–"})`
-      : progress.phase ?? "none");
+    // progress.state (mission control's phase: "paused by the operator", ...) where the agent sends it.
+    const phase = typeof progress.state === "string" ? progress.state : progress.phase;
+    setField(v, "mission", progress.mission ? `${progress.mission}: ${phase} (${progress.supervision ?? "–"})`
+      : phase ?? "none");
     const done = arr(progress.done).length, pending = arr(progress.pending_targets).length;
     const dropped = Object.keys(obj(progress.dropped)).length;
     setField(v, "stops", progress.items !== undefined
