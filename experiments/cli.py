@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -75,6 +77,14 @@ def run(args: argparse.Namespace) -> int:
     return asyncio.run(_experiment(args, runs, strategies))
 
 
+def _cpu_used() -> dict[str, float]:
+    """CPU seconds of this process (the operator, judging, report) and of its finished children
+    (agents, simulators, brokers), user + system."""
+    me = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return {"self": round(me.ru_utime + me.ru_stime, 1), "children": round(kids.ru_utime + kids.ru_stime, 1)}
+
+
 async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]) -> int:
     from umca.agent.mission_io import load_domain
     from umca.experiments.campaign import build_campaign
@@ -117,6 +127,8 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         if hasattr(disturbances, "__dict__")
         else {k: getattr(disturbances, k) for k in disturbances.__slots__},
         "wall_s_this_invocation": round(time.monotonic() - started, 1),
+        "cpu_s_this_invocation": _cpu_used(),
+        "load_avg_at_end": [round(x, 2) for x in os.getloadavg()],
     }
     write_outputs(out, meta, records)
     ours = [r for r in records if r["strategy"] == "ours" and not r["tag"] and r["feasible"]]

@@ -73,6 +73,14 @@ class FlightLog:
     timed_out: str = ""
     agent_exit: int | None = None
     wall_s: float = 0.0
+    phases_s: dict[str, float] = field(default_factory=dict)  # wall seconds per phase of the run
+    cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds (user + system) per process
+
+    def mark(self, phase: str, since: float) -> float:
+        """Add the wall time from ``since`` to now to ``phase``; returns now (the next phase's start)."""
+        now = time.monotonic()
+        self.phases_s[phase] = round(self.phases_s.get(phase, 0.0) + now - since, 3)
+        return now
 
 
 class VehicleClock(asyncio.DatagramProtocol):
@@ -150,6 +158,15 @@ def agent_config(strategy: str, url: str, host: str, port: int, state_dir: Path)
     return config
 
 
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system, all threads) a live process has used so far; 0 if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return 0.0
+    return round((int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), 2)
+
+
 def _limit_compute(core: int | None) -> Callable[[], None] | None:
     if core is None:
         return None
@@ -177,46 +194,51 @@ async def fly(
 ) -> FlightLog:
     """Fly one run; ``events`` are ``{"t_s": .., "payload": {...}}``; the trace lands in ``trace_file``."""
     log = FlightLog()
-    started = time.monotonic()
+    started = t = time.monotonic()
     directory.mkdir(parents=True, exist_ok=True)
     trace_file.unlink(missing_ok=True)
-    async with (
-        MosquittoBroker() as broker,
-        running_sim(
-            flavour=flavour, speedup=speedup, trace=trace_file, seed=seed, extra_args=disturbances.sim_args()
-        ) as sim,
-    ):
+    async with contextlib.AsyncExitStack() as stack:
+        broker = await stack.enter_async_context(MosquittoBroker())
+        t = log.mark("broker_start", t)
+        sim = await stack.enter_async_context(
+            running_sim(
+                flavour=flavour, speedup=speedup, trace=trace_file, seed=seed, extra_args=disturbances.sim_args()
+            )
+        )
+        t = log.mark("sim_start", t)
         loop = asyncio.get_running_loop()
         clock = VehicleClock()
         transport, _ = await loop.create_datagram_endpoint(lambda: clock, local_addr=("127.0.0.1", sim.gcs_port))
+        stack.callback(transport.close)
         config_file = directory / "agent.json"
         config_file.write_text(
             json.dumps(agent_config(strategy, sim.connection_url, broker.host, broker.port, directory / "state"))
         )
-        agent_log = (directory / "agent.log").open("wb")
+        agent_log = stack.enter_context((directory / "agent.log").open("wb"))
+        agent = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "umca.agent.cli",
+            "run",
+            "--config",
+            str(config_file),
+            "--mission",
+            str(mission_file),
+            stdin=asyncio.subprocess.DEVNULL,
+            stdout=agent_log,
+            stderr=asyncio.subprocess.STDOUT,
+            preexec_fn=_limit_compute(core),
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
         try:
-            agent = await asyncio.create_subprocess_exec(
-                sys.executable,
-                "-m",
-                "umca.agent.cli",
-                "run",
-                "--config",
-                str(config_file),
-                "--mission",
-                str(mission_file),
-                stdin=asyncio.subprocess.DEVNULL,
-                stdout=agent_log,
-                stderr=asyncio.subprocess.STDOUT,
-                preexec_fn=_limit_compute(core),
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
-            try:
-                await _operate(broker, clock, agent, events, log, speedup, flight_budget_s)
-            finally:
-                log.agent_exit = await _stop(agent)
+            await _operate(broker, clock, agent, events, log, speedup, flight_budget_s)
         finally:
-            agent_log.close()
-            transport.close()
+            t = time.monotonic()
+            log.cpu_s["agent"] = process_cpu_s(agent.pid)
+            log.cpu_s["sim"] = process_cpu_s(sim.process.pid)
+            log.agent_exit = await _stop(agent)
+            t = log.mark("agent_stop", t)
+    log.mark("sim_broker_stop", t)
     log.energy_wh = None if clock.energy_hj is None else clock.energy_hj / 36.0
     log.wall_s = time.monotonic() - started
     return log
@@ -255,6 +277,7 @@ async def _script(
 ) -> None:
     """Wait for take-off, send each event at its vehicle time, wait for the landing (disarmed)."""
     wall = lambda sim_s: sim_s / speedup + 30.0  # noqa: E731  (wall allowance for a span of vehicle time)
+    t = time.monotonic()
     # Armed and above 1 m: before its estimate is ready the vehicle's relative altitude means nothing.
     if not await clock.wait(lambda: (clock.armed and clock.rel_alt_m > 1.0) or agent.returncode is not None, wall(180)):
         log.timed_out = "no take-off within 180 s of vehicle time"
@@ -263,6 +286,7 @@ async def _script(
         log.timed_out = f"the agent exited with code {agent.returncode} before take-off"
         return
     log.takeoff_t = clock.t
+    t = log.mark("agent_start_to_takeoff", t)
     for event in events:
         due = log.takeoff_t + float(event["t_s"])
         await clock.wait(lambda due=due: clock.t >= due or not clock.armed, wall(event["t_s"]))
@@ -284,7 +308,9 @@ async def _script(
         log.timed_out = f"still flying {budget_s:.0f} s of vehicle time after take-off"
     elif agent.returncode is not None:
         log.timed_out = f"the agent exited with code {agent.returncode} in flight"
+    t = log.mark("takeoff_to_landed", t)
     await asyncio.sleep(0.5)  # the last replies and statuses
+    log.mark("after_landing_wait", t)
 
 
 async def _watch(client: Any, log: FlightLog) -> None:

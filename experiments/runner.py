@@ -154,8 +154,10 @@ async def fly_and_judge(out: Path, run: RunPlan, disturbances: Disturbances, cor
         core=core,
         flight_budget_s=max(BUDGET_MIN_S, BUDGET_FACTOR * estimated),
     )
+    t = time.monotonic()
     trace = read_trace(str(out / trace_rel)) if (out / trace_rel).exists() else []
     record = build_record(run, case, trace, log, trace_rel)
+    record["phases_s"]["judge"] = round(time.monotonic() - t, 3)
     path = out / "runs" / f"{run.id}.json"
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(record, indent=1))
@@ -247,5 +249,7 @@ def build_record(
         "latency_ms": [r["latency_ms"] for r in replans if r["latency_ms"] is not None],
         "energy_wh": None if log.energy_wh is None else round(log.energy_wh, 2),
         "wall_s": round(log.wall_s, 1),
+        "phases_s": dict(log.phases_s),
+        "cpu_s": dict(log.cpu_s),
         "agent_exit": log.agent_exit,
     }
