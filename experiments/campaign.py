@@ -101,6 +101,12 @@ def build_campaign(runs: int, seed: int, domain: Domain) -> list[MissionCase]:
     return cases
 
 
+def table1_subset(cases: list[MissionCase]) -> list[MissionCase]:
+    """The paper's 50 missions inside any campaign: the first 20 basic, 20 complex and 10 dynamic
+    (mission seeds depend on the index only, so these are the ``--campaign paper`` missions)."""
+    return [c for c in cases if int(c.id.rsplit("-", 1)[1]) < PAPER_COUNTS[c.category]]
+
+
 def _mission_seed(seed: int, category: str, index: int) -> int:
     """A stable per-mission seed (independent of the run count, so a larger campaign extends a smaller)."""
     return int(

@@ -51,6 +51,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--missions", metavar="ID,ID", help="fly only these missions of the campaign (e.g. dynamic-0003)"
     )
+    parser.add_argument(
+        "--no-reuse",
+        action="store_true",
+        help="a new broker and simulator for every flight (default: one of each per job, reused)",
+    )
     parser.add_argument("--report-only", action="store_true", help="rebuild results.json and the report from runs/")
 
 
@@ -85,10 +90,33 @@ def _cpu_used() -> dict[str, float]:
     return {"self": round(me.ru_utime + me.ru_stime, 1), "children": round(kids.ru_utime + kids.ru_stime, 1)}
 
 
+def _previous_invocations(out: Path) -> list[dict]:
+    try:
+        return list(json.loads((out / "results.json").read_text())["meta"].get("invocations", []))
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def _invocation(meta: dict) -> dict:
+    """What one invocation did, kept in results.json across resumes: a campaign flown in pieces
+    says how long each piece took."""
+    return {
+        "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "flown": meta["flown_this_invocation"],
+        "wall_s": meta["wall_s_this_invocation"],
+        "cpu_s": meta["cpu_s_this_invocation"],
+        "jobs": meta["jobs"],
+        "speedup": meta["speedup"],
+        "check_speedup": meta["check_speedup"],
+        "reuse": meta["reuse"],
+        "load_avg_at_end": meta["load_avg_at_end"],
+    }
+
+
 async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]) -> int:
     from umca.agent.mission_io import load_domain
-    from umca.experiments.campaign import build_campaign
-    from umca.experiments.flight import Disturbances
+    from umca.experiments.campaign import build_campaign, table1_subset
+    from umca.experiments.flight import Disturbances, flavour_speedup
     from umca.experiments.report import write_outputs
     from umca.experiments.runner import RunPlan, finished, run_all, write_inputs
 
@@ -105,15 +133,25 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         cases = [c for c in cases if c.id in wanted]
     write_inputs(out, cases)
     flavours = ["px4", "ardupilot"] if args.flavour == "both" else [args.flavour]
-    plan = [RunPlan(c, s, f, args.speedup) for c in cases for s in strategies for f in flavours]
+    speedups = {f: flavour_speedup(f, args.speedup) for f in flavours}
+    for f, x in speedups.items():
+        if x != args.speedup:
+            print(
+                f"umca experiment: the {f} flavour flies at {x:g}x, not {args.speedup:g}x "
+                f"(above {x:g}x the agent's wall-clock arming retries outlast the vehicle's auto-disarm)",
+                file=sys.stderr,
+            )
+    plan = [RunPlan(c, s, f, speedups[f]) for c in cases for s in strategies for f in flavours]
     if args.check_speedup is not None:
         tag = f"x{args.check_speedup:g}"
-        plan += [RunPlan(c, "ours", flavours[0], args.check_speedup, tag) for c in cases[:50]]
+        check_x = flavour_speedup(flavours[0], args.check_speedup)
+        plan += [RunPlan(c, "ours", flavours[0], check_x, tag) for c in table1_subset(cases)]
     disturbances = Disturbances()
+    before = {p.id for p in plan if finished(out, p) is not None}
     if args.report_only:
         records = [r for p in plan if (r := finished(out, p)) is not None]
     else:
-        records = await run_all(out, plan, args.jobs, disturbances)
+        records = await run_all(out, plan, args.jobs, disturbances, reuse=not args.no_reuse)
     meta = {
         "campaign": args.campaign,
         "seed": args.seed,
@@ -122,14 +160,18 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         "flavours": flavours,
         "speedup": args.speedup,
         "check_speedup": args.check_speedup,
+        "flavour_speedups": speedups,
         "jobs": args.jobs,
+        "reuse": not args.no_reuse,
         "disturbances": disturbances.__dict__
         if hasattr(disturbances, "__dict__")
         else {k: getattr(disturbances, k) for k in disturbances.__slots__},
         "wall_s_this_invocation": round(time.monotonic() - started, 1),
         "cpu_s_this_invocation": _cpu_used(),
         "load_avg_at_end": [round(x, 2) for x in os.getloadavg()],
+        "flown_this_invocation": 0 if args.report_only else sum(1 for p in plan if p.id not in before),
     }
+    meta["invocations"] = [*_previous_invocations(out), _invocation(meta)]
     write_outputs(out, meta, records)
     ours = [r for r in records if r["strategy"] == "ours" and not r["tag"] and r["feasible"]]
     done = sum(r["completed"] for r in ours)

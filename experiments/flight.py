@@ -28,10 +28,14 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from umca.sitl_scripts.broker import MosquittoBroker
-from umca.sitl_scripts.sim.harness import running_sim
+from umca.sitl_scripts.sim.harness import SimHandle, running_sim
 
-VID = "exp1"
 AGENT_NICE = 10
+# The agent retries a refused take-off every ~0.35 s of wall time; the ArduPilot flavour refuses
+# take-off for ~3 s of vehicle time after arming and disarms after 10 s idle on the ground. Above
+# ~28x a retry comes after the auto-disarm, re-arms and is refused again, for ever: measured at 60x
+# (never took off). 20x leaves the margin.
+ARDUPILOT_MAX_SPEEDUP = 20.0
 STRATEGIES: dict[str, dict[str, Any]] = {
     "ours": {},
     "fixed": {"agent": {"replanning": False}},
@@ -69,7 +73,10 @@ class FlightLog:
     replies: dict[str, dict[str, Any]] = field(default_factory=dict)
     replans: list[dict[str, Any]] = field(default_factory=list)  # distinct status.progress.last_replan
     plans: list[dict[str, Any]] = field(default_factory=list)  # status.plan summaries, each new generation
-    energy_wh: float | None = None
+    energy_reported_wh: float | None = None  # the vehicle's BATTERY_STATUS energy_consumed, last seen
+    vehicle_id: str = ""
+    last_status_wall: float = 0.0  # when the agent's latest status arrived (operator's clock)
+    retained_cleared: list[str] = field(default_factory=list)
     timed_out: str = ""
     agent_exit: int | None = None
     wall_s: float = 0.0
@@ -145,10 +152,12 @@ class VehicleClock(asyncio.DatagramProtocol):
         return True
 
 
-def agent_config(strategy: str, url: str, host: str, port: int, state_dir: Path) -> dict[str, Any]:
+def agent_config(
+    strategy: str, url: str, host: str, port: int, state_dir: Path, vehicle_id: str = "exp1"
+) -> dict[str, Any]:
     """The agent's configuration for one strategy: the shared settings plus the strategy's knobs."""
     config: dict[str, Any] = {
-        "vehicle": {"url": url, "id": VID, "connect_timeout_s": 60},
+        "vehicle": {"url": url, "id": vehicle_id, "connect_timeout_s": 60},
         "mqtt": {"host": host, "port": port, "keepalive_s": 10},
         "agent": {"state_dir": str(state_dir), "status_interval_s": 0.25, "no_safe_plan": "return_home"},
         "planning": {},
@@ -156,6 +165,11 @@ def agent_config(strategy: str, url: str, host: str, port: int, state_dir: Path)
     for section, values in STRATEGIES[strategy].items():
         config[section].update(values)
     return config
+
+
+def flavour_speedup(flavour: str, speedup: float) -> float:
+    """The speed-up a flavour is flown at: as asked, but at most ``ARDUPILOT_MAX_SPEEDUP`` for ArduPilot."""
+    return min(speedup, ARDUPILOT_MAX_SPEEDUP) if flavour == "ardupilot" else speedup
 
 
 def process_cpu_s(pid: int) -> float:
@@ -178,8 +192,105 @@ def _limit_compute(core: int | None) -> Callable[[], None] | None:
     return limit
 
 
+class Station:
+    """One job's broker and simulator, kept running from flight to flight.
+
+    Per flight only the agent is a new process. The broker stays; each flight's agent gets its own
+    vehicle id (so its own topics and MQTT client id), and the retained messages under that id are
+    cleared once the agent has stopped. The simulator stays while the flavour and the speed-up do;
+    each flight starts a fresh vehicle in it (``SimHandle.new_flight``: new seed, new trace, clock at
+    0, on the ground at home, no mission, default parameters) on the same UDP ports. ``reuse=False``
+    starts a new simulator for every flight, as before.
+    """
+
+    def __init__(self, disturbances: Disturbances, name: str = "s0", *, reuse: bool = True) -> None:
+        self.disturbances = disturbances
+        self.name = name
+        self.reuse = reuse
+        self.flights = 0
+        self.broker: MosquittoBroker | None = None
+        self.sim: SimHandle | None = None
+        self._sim_key: tuple[str, float] | None = None
+        self._sim_stack: contextlib.AsyncExitStack | None = None
+
+    async def __aenter__(self) -> Station:
+        self.broker = MosquittoBroker()
+        await self.broker.start()
+        return self
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self._stop_sim()
+        if self.broker is not None:
+            await self.broker.stop()
+            self.broker.cleanup()
+            self.broker = None
+
+    def next_vehicle_id(self) -> str:
+        self.flights += 1
+        return f"exp-{self.name}-{self.flights}"
+
+    async def sim_for(self, flavour: str, speedup: float, seed: int, trace: Path) -> SimHandle:
+        """A simulator of ``flavour`` at ``speedup`` with a fresh vehicle seeded ``seed``, tracing to ``trace``."""
+        key = (flavour, speedup)
+        if self.reuse and self.sim is not None and self._sim_key == key and self.sim.process.returncode is None:
+            await self.sim.new_flight(seed, trace)
+            return self.sim
+        await self._stop_sim()
+        stack = contextlib.AsyncExitStack()
+        self.sim = await stack.enter_async_context(
+            running_sim(
+                flavour=flavour,
+                speedup=speedup,
+                trace=trace,
+                seed=seed,
+                extra_args=self.disturbances.sim_args(),
+                reusable=self.reuse,
+            )
+        )
+        self._sim_stack, self._sim_key = stack, key
+        return self.sim
+
+    async def end_flight(self) -> None:
+        """After a flight: the trace closed and complete on disk (a reused simulator starts an idle
+        vehicle with no trace; a throw-away one stops)."""
+        if self.reuse and self.sim is not None and self.sim.process.returncode is None:
+            await self.sim.new_flight(0, None)
+        else:
+            await self._stop_sim()
+
+    async def _stop_sim(self) -> None:
+        stack, self._sim_stack, self.sim, self._sim_key = self._sim_stack, None, None, None
+        if stack is not None:
+            await stack.aclose()
+
+
+async def clear_retained(broker: MosquittoBroker, vehicle_id: str, timeout_s: float = 5.0) -> list[str]:
+    """Remove every retained message under ``umca/VEHICLE_ID/``; returns the topics cleared.
+
+    The broker sends a new subscriber the retained messages first, so once a marker published
+    after subscribing comes back, every retained message has been seen."""
+    import aiomqtt
+
+    cleared: list[str] = []
+    marker = f"umca/{vehicle_id}/_experiment/marker"
+    async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-clear-{vehicle_id}") as client:
+        await client.subscribe(f"umca/{vehicle_id}/#", qos=1)
+        await client.publish(marker, b"x", qos=1)
+        async with asyncio.timeout(timeout_s):
+            async for message in client.messages:
+                topic = str(message.topic)
+                if topic == marker:
+                    break
+                if message.retain and message.payload:
+                    cleared.append(topic)
+        for topic in cleared:
+            await client.publish(topic, b"", qos=1, retain=True)
+    return cleared
+
+
 async def fly(
     *,
+    station: Station,
     directory: Path,
     mission_file: Path,
     trace_file: Path,
@@ -188,58 +299,61 @@ async def fly(
     flavour: str,
     speedup: float,
     seed: int,
-    disturbances: Disturbances,
     core: int | None,
     flight_budget_s: float,
 ) -> FlightLog:
-    """Fly one run; ``events`` are ``{"t_s": .., "payload": {...}}``; the trace lands in ``trace_file``."""
+    """Fly one run through ``station``; ``events`` are ``{"t_s": .., "payload": {...}}``; the trace
+    lands in ``trace_file``, complete when this returns."""
     log = FlightLog()
     started = t = time.monotonic()
     directory.mkdir(parents=True, exist_ok=True)
     trace_file.unlink(missing_ok=True)
-    async with contextlib.AsyncExitStack() as stack:
-        broker = await stack.enter_async_context(MosquittoBroker())
-        t = log.mark("broker_start", t)
-        sim = await stack.enter_async_context(
-            running_sim(
-                flavour=flavour, speedup=speedup, trace=trace_file, seed=seed, extra_args=disturbances.sim_args()
-            )
-        )
-        t = log.mark("sim_start", t)
-        loop = asyncio.get_running_loop()
-        clock = VehicleClock()
-        transport, _ = await loop.create_datagram_endpoint(lambda: clock, local_addr=("127.0.0.1", sim.gcs_port))
-        stack.callback(transport.close)
+    broker = station.broker
+    assert broker is not None, "fly() needs a started Station"
+    vehicle_id = station.next_vehicle_id()
+    log.vehicle_id = vehicle_id
+    sim = await station.sim_for(flavour, speedup, seed, trace_file)
+    t = log.mark("sim_start", t)
+    loop = asyncio.get_running_loop()
+    clock = VehicleClock()
+    transport, _ = await loop.create_datagram_endpoint(lambda: clock, local_addr=("127.0.0.1", sim.gcs_port))
+    try:
         config_file = directory / "agent.json"
         config_file.write_text(
-            json.dumps(agent_config(strategy, sim.connection_url, broker.host, broker.port, directory / "state"))
+            json.dumps(
+                agent_config(strategy, sim.connection_url, broker.host, broker.port, directory / "state", vehicle_id)
+            )
         )
-        agent_log = stack.enter_context((directory / "agent.log").open("wb"))
-        agent = await asyncio.create_subprocess_exec(
-            sys.executable,
-            "-m",
-            "umca.agent.cli",
-            "run",
-            "--config",
-            str(config_file),
-            "--mission",
-            str(mission_file),
-            stdin=asyncio.subprocess.DEVNULL,
-            stdout=agent_log,
-            stderr=asyncio.subprocess.STDOUT,
-            preexec_fn=_limit_compute(core),
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        try:
-            await _operate(broker, clock, agent, events, log, speedup, flight_budget_s)
-        finally:
-            t = time.monotonic()
-            log.cpu_s["agent"] = process_cpu_s(agent.pid)
-            log.cpu_s["sim"] = process_cpu_s(sim.process.pid)
-            log.agent_exit = await _stop(agent)
-            t = log.mark("agent_stop", t)
-    log.mark("sim_broker_stop", t)
-    log.energy_wh = None if clock.energy_hj is None else clock.energy_hj / 36.0
+        with (directory / "agent.log").open("wb") as agent_log:
+            agent = await asyncio.create_subprocess_exec(
+                sys.executable,
+                "-m",
+                "umca.agent.cli",
+                "run",
+                "--config",
+                str(config_file),
+                "--mission",
+                str(mission_file),
+                stdin=asyncio.subprocess.DEVNULL,
+                stdout=agent_log,
+                stderr=asyncio.subprocess.STDOUT,
+                preexec_fn=_limit_compute(core),
+                env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            )
+            try:
+                await _operate(broker, clock, agent, events, log, speedup, flight_budget_s, vehicle_id)
+            finally:
+                t = time.monotonic()
+                log.cpu_s["agent"] = process_cpu_s(agent.pid)
+                log.cpu_s["sim"] = process_cpu_s(sim.process.pid)  # cumulative when the simulator is reused
+                log.agent_exit = await _stop(agent)
+                t = log.mark("agent_stop", t)
+    finally:
+        transport.close()
+    log.retained_cleared = await clear_retained(broker, vehicle_id)
+    await station.end_flight()
+    log.mark("clear_and_end_flight", t)
+    log.energy_reported_wh = None if clock.energy_hj is None else clock.energy_hj / 36.0
     log.wall_s = time.monotonic() - started
     return log
 
@@ -252,14 +366,15 @@ async def _operate(
     log: FlightLog,
     speedup: float,
     budget_s: float,
+    vehicle_id: str,
 ) -> None:
     import aiomqtt
 
-    async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-{os.getpid()}-{id(log)}") as client:
-        await client.subscribe(f"umca/{VID}/#", qos=1)
+    async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-op-{vehicle_id}") as client:
+        await client.subscribe(f"umca/{vehicle_id}/#", qos=1)
         watcher = asyncio.create_task(_watch(client, log))
         try:
-            await _script(client, clock, agent, events, log, speedup, budget_s)
+            await _script(client, clock, agent, events, log, speedup, budget_s, vehicle_id)
         finally:
             watcher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -274,6 +389,7 @@ async def _script(
     log: FlightLog,
     speedup: float,
     budget_s: float,
+    vehicle_id: str,
 ) -> None:
     """Wait for take-off, send each event at its vehicle time, wait for the landing (disarmed)."""
     wall = lambda sim_s: sim_s / speedup + 30.0  # noqa: E731  (wall allowance for a span of vehicle time)
@@ -291,7 +407,7 @@ async def _script(
         due = log.takeoff_t + float(event["t_s"])
         await clock.wait(lambda due=due: clock.t >= due or not clock.armed, wall(event["t_s"]))
         payload = event["payload"]
-        await client.publish(f"umca/{VID}/events", json.dumps(payload), qos=1)
+        await client.publish(f"umca/{vehicle_id}/events", json.dumps(payload), qos=1)
         log.sent.append(
             {
                 "id": payload["id"],
@@ -309,8 +425,18 @@ async def _script(
     elif agent.returncode is not None:
         log.timed_out = f"the agent exited with code {agent.returncode} in flight"
     t = log.mark("takeoff_to_landed", t)
-    await asyncio.sleep(0.5)  # the last replies and statuses
+    await _settle(log, since=t, timeout_s=0.5)
     log.mark("after_landing_wait", t)
+
+
+async def _settle(log: FlightLog, since: float, timeout_s: float) -> None:
+    """Until the agent has answered every event sent and published a status after ``since`` (its
+    last replanning and plan summaries are in), or ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if log.last_status_wall > since and all(s["id"] in log.replies for s in log.sent):
+            return
+        await asyncio.sleep(0.02)
 
 
 async def _watch(client: Any, log: FlightLog) -> None:
@@ -325,6 +451,7 @@ async def _watch(client: Any, log: FlightLog) -> None:
         if topic.endswith("/events/reply"):
             log.replies[data.get("id")] = {**data, "_wall": time.monotonic()}
         elif topic.endswith("/status") and data.get("state") == "online":
+            log.last_status_wall = time.monotonic()
             last = (data.get("progress") or {}).get("last_replan")
             if last:
                 key = json.dumps(last, sort_keys=True)

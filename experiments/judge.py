@@ -5,7 +5,9 @@
 - serviced: a target's task action (photo, video start, drop, ROI on it) within 5 m of it;
 - zone incursions: track samples inside any no-fly zone known at that time (in the mission, or
   sent before the sample), the zone grown by its safety margin less 1 m;
-- flown length: the horizontal length of the airborne track.
+- flown length: the horizontal length of the airborne track;
+- energy used: the simulated battery's charge (``battery_wh`` of the track samples) at the first
+  sample less that at the last.
 
 Obstacle proximity (track samples within the margin less 1 m of a blocking obstacle, and the
 closest approach) is reported beside the verdict, not in it: the issue's criterion is the zones.
@@ -51,6 +53,7 @@ class Verdict:
     flown_m: float
     commands: int | None
     landed_home: bool
+    energy_wh: float | None = None  # drawn from the simulated battery over the flight (trace's battery_wh)
     notes: list[str] = field(default_factory=list)
 
 
@@ -110,6 +113,7 @@ def judge(
         flown,
         _commands(trace, flavour),
         landed_home,
+        _energy_wh(track),
     )
 
 
@@ -159,6 +163,13 @@ def _closest(xy: np.ndarray, polygons: list[Any]) -> float | None:
         return None
     points = shapely.points(xy)
     return float(min(shapely.distance(shapely.Polygon(p), points).min() for p in polygons))
+
+
+def _energy_wh(track: list[dict[str, Any]]) -> float | None:
+    """Energy drawn from the battery: its charge at the first track sample less that at the last
+    (the simulator's battery model integrated over every physics step; None for older traces)."""
+    charge = [e["battery_wh"] for e in track if "battery_wh" in e]
+    return float(charge[0] - charge[-1]) if len(charge) > 1 else None
 
 
 def _commands(trace: list[dict[str, Any]], flavour: str) -> int | None:

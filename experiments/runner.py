@@ -10,6 +10,7 @@ config), then ``results.json``, ``report.md`` and the figures.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import sys
@@ -21,7 +22,7 @@ from typing import Any
 import yaml
 
 from umca.experiments.campaign import MissionCase
-from umca.experiments.flight import Disturbances, FlightLog, fly
+from umca.experiments.flight import Disturbances, FlightLog, Station, fly
 from umca.experiments.judge import KnownZone, event_success, judge
 from umca.modules.mission_schema import mission_to_dict
 from umca.sitl_scripts.sim.trace import read_trace
@@ -79,27 +80,35 @@ def finished(out: Path, run: RunPlan) -> dict[str, Any] | None:
         return None
 
 
-async def run_all(out: Path, runs: list[RunPlan], jobs: int, disturbances: Disturbances) -> list[dict[str, Any]]:
-    """Fly what is not finished yet, ``jobs`` at a time, with a progress line on stderr."""
+async def run_all(
+    out: Path, runs: list[RunPlan], jobs: int, disturbances: Disturbances, *, reuse: bool = True
+) -> list[dict[str, Any]]:
+    """Fly what is not finished yet, ``jobs`` at a time, with a progress line on stderr.
+
+    Each job has its own :class:`Station` (broker and simulator kept from flight to flight, unless
+    ``reuse`` is False) and its own core for the agent."""
     (out / "runs").mkdir(parents=True, exist_ok=True)
     done = {r.id: rec for r in runs if (rec := finished(out, r)) is not None}
-    todo = [r for r in runs if r.id not in done]
+    # Grouped by simulator (flavour, speed-up) so that a job's simulator is reused as long as it can be.
+    todo = sorted((r for r in runs if r.id not in done), key=lambda r: (r.flavour, r.speedup))
     progress = Progress(len(runs), len(done))
     cores = sorted(os.sched_getaffinity(0))
-    slots: asyncio.Queue[int] = asyncio.Queue()
-    for k in range(jobs):
-        slots.put_nowait(cores[k % len(cores)])
+    async with contextlib.AsyncExitStack() as stack:
+        slots: asyncio.Queue[tuple[int, Station]] = asyncio.Queue()
+        for k in range(min(jobs, max(len(todo), 1))):
+            station = await stack.enter_async_context(Station(disturbances, f"j{k}", reuse=reuse))
+            slots.put_nowait((cores[k % len(cores)], station))
 
-    async def one(run: RunPlan) -> None:
-        core = await slots.get()
-        try:
-            record = await fly_and_judge(out, run, disturbances, core)
-        finally:
-            slots.put_nowait(core)
-        done[run.id] = record
-        progress.step(record)
+        async def one(run: RunPlan) -> None:
+            core, station = await slots.get()
+            try:
+                record = await fly_and_judge(out, run, station, core)
+            finally:
+                slots.put_nowait((core, station))
+            done[run.id] = record
+            progress.step(record)
 
-    await asyncio.gather(*(one(r) for r in todo))
+        await asyncio.gather(*(one(r) for r in todo))
     progress.close()
     return [done[r.id] for r in runs]
 
@@ -135,13 +144,15 @@ class Progress:
         sys.stderr.write("\n")
 
 
-async def fly_and_judge(out: Path, run: RunPlan, disturbances: Disturbances, core: int | None) -> dict[str, Any]:
+async def fly_and_judge(out: Path, run: RunPlan, station: Station, core: int | None) -> dict[str, Any]:
     case = run.case
     trace_rel = f"traces/{run.id}.jsonl"
     (out / "traces").mkdir(exist_ok=True)
+    (out / "runs").mkdir(exist_ok=True)
     events = [{"t_s": e.t_s, "payload": e.payload} for e in case.events]
     estimated = float(case.notes.get("estimated_flight_s", 0.0)) or _estimate_s(case)
     log = await fly(
+        station=station,
         directory=out / "logs" / run.id,
         mission_file=(out / mission_path(case)).resolve(),
         trace_file=out / trace_rel,
@@ -150,7 +161,6 @@ async def fly_and_judge(out: Path, run: RunPlan, disturbances: Disturbances, cor
         flavour=run.flavour,
         speedup=run.speedup,
         seed=run.seed,
-        disturbances=disturbances,
         core=core,
         flight_budget_s=max(BUDGET_MIN_S, BUDGET_FACTOR * estimated),
     )
@@ -247,9 +257,11 @@ def build_record(
         "obstacle_incursions": verdict.obstacle_incursions,
         "closest_obstacle_m": None if verdict.closest_obstacle_m is None else round(verdict.closest_obstacle_m, 2),
         "latency_ms": [r["latency_ms"] for r in replans if r["latency_ms"] is not None],
-        "energy_wh": None if log.energy_wh is None else round(log.energy_wh, 2),
+        "energy_wh": None if verdict.energy_wh is None else round(verdict.energy_wh, 3),
+        "energy_reported_wh": None if log.energy_reported_wh is None else round(log.energy_reported_wh, 2),
         "wall_s": round(log.wall_s, 1),
         "phases_s": dict(log.phases_s),
         "cpu_s": dict(log.cpu_s),
+        "vehicle_id": log.vehicle_id,
         "agent_exit": log.agent_exit,
     }

@@ -62,6 +62,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link-drop", action="append", default=[], metavar="AT:SECONDS",
                         help="API link silent both ways for SECONDS from AT s of vehicle time; "
                              "may be repeated")
+    parser.add_argument("--control-stdin", action="store_true",
+                        help="read control lines on stdin: 'NEW_FLIGHT SEED TRACE' ends this flight's "
+                             "trace and starts a fresh vehicle (new seed, new trace, same ports), then "
+                             "prints READY again; end of input stops the simulator (for experiments "
+                             "that fly many flights through one simulator)")
     parser.add_argument("--world", default=None, metavar="FILE",
                         help="obstacles file (YAML/JSON, polygons in local metres about home)")
     parser.add_argument("--external", choices=("px4", "ardupilot"), default=None,
@@ -147,13 +152,45 @@ def run(args: argparse.Namespace) -> int:
             loop.add_signal_handler(sig, stop.set)
         task = asyncio.create_task(server.run(stop, ready))
         await ready.wait()
-        print(f"READY flavour={config.flavour} api=udp://127.0.0.1:{args.api_port} "
-              f"gcs=udp://127.0.0.1:{args.gcs_port} connect=udpin://0.0.0.0:{args.api_port} "
-              f"speedup={config.speedup:g}", flush=True)
-        await task
+
+        def say_ready() -> None:
+            print(f"READY flavour={server.cfg.flavour} api=udp://127.0.0.1:{args.api_port} "
+                  f"gcs=udp://127.0.0.1:{args.gcs_port} connect=udpin://0.0.0.0:{args.api_port} "
+                  f"speedup={server.cfg.speedup:g} seed={server.cfg.seed}", flush=True)
+
+        say_ready()
+        if args.control_stdin:
+            control = asyncio.create_task(_control(server, stop, say_ready))
+            await task
+            control.cancel()
+        else:
+            await task
 
     asyncio.run(main())
     return 0
+
+
+async def _control(server, stop, say_ready) -> None:
+    """``NEW_FLIGHT SEED TRACE`` lines on stdin (TRACE ``-`` for none); end of input stops."""
+    import asyncio
+
+    reader = asyncio.StreamReader()
+    loop = asyncio.get_running_loop()
+    await loop.connect_read_pipe(lambda: asyncio.StreamReaderProtocol(reader), sys.stdin)
+    while line := await reader.readline():
+        words = line.decode().split(maxsplit=2)
+        if len(words) == 3 and words[0] == "NEW_FLIGHT":
+            try:
+                seed = int(words[1])
+            except ValueError:
+                print(f"ERROR bad seed {words[1]!r}", flush=True)
+                continue
+            trace = words[2].strip()
+            server.new_flight(seed, None if trace == "-" else trace)
+            say_ready()
+        elif words:
+            print(f"ERROR unknown control line {line.decode().strip()!r}", flush=True)
+    stop.set()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -47,6 +47,18 @@ class SimHandle:
         """pymavlink/MAVProxy address of the ground-station link: ``udpin:0.0.0.0:GCS_PORT``."""
         return f"udpin:0.0.0.0:{self.gcs_port}"
 
+    async def new_flight(self, seed: int, trace: str | os.PathLike | None,
+                         timeout_s: float = 10.0) -> None:
+        """Start a fresh flight on this simulator (``running_sim(..., reusable=True)``): the
+        current trace is ended and closed, a new vehicle boots with ``seed``, writing ``trace``."""
+        assert self.process.stdin is not None and self.process.stdout is not None, "not reusable"
+        self.trace = Path(trace).resolve() if trace is not None else None
+        self.process.stdin.write(f"NEW_FLIGHT {seed} {self.trace or '-'}\n".encode())
+        await self.process.stdin.drain()
+        line = await asyncio.wait_for(self.process.stdout.readline(), timeout_s)
+        if not line.startswith(b"READY"):
+            raise RuntimeError(f"simulator did not start a new flight: {line.decode().strip()}")
+
     def events(self, ev: str | None = None) -> list[dict]:
         """Trace events so far (all, or those named ``ev``); complete once the sim has stopped."""
         if self.trace is None or not self.trace.exists():
@@ -67,13 +79,15 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
                       seed: int = 0, extra_args: Sequence[str] = (),
                       startup_timeout: float = 10.0, loss_pct: float = 0.0,
                       latency_ms: float = 0.0, link_drops: Sequence[tuple[float, float]] = (),
-                      ) -> AsyncIterator[SimHandle]:
+                      reusable: bool = False) -> AsyncIterator[SimHandle]:
     """Run ``python -m umca.sitl_scripts.sim_cli`` until the block exits, then SIGTERM it.
 
     Ports default to free ones (never 14540/14550) so tests can run in parallel. ``extra_args``
     are more ``umca sim`` options, e.g. ``("--wind", "5,270", "--ekf-delay", "0.5")``.
     ``loss_pct``, ``latency_ms`` and ``link_drops`` ((at, seconds) of vehicle time) are faults
-    on the API link (``--loss``, ``--latency``, ``--link-drop``).
+    on the API link (``--loss``, ``--latency``, ``--link-drop``). ``reusable``: the simulator
+    takes control lines on stdin, so that ``SimHandle.new_flight`` can start flight after flight
+    in one process.
     """
     api_port = api_port or free_udp_port()
     gcs_port = gcs_port or free_udp_port()
@@ -81,13 +95,14 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
             "--speedup", str(speedup), "--api-port", str(api_port), "--gcs-port", str(gcs_port),
             "--seed", str(seed), "--loss", str(loss_pct), "--latency", str(latency_ms),
             *(arg for at, seconds in link_drops for arg in ("--link-drop", f"{at}:{seconds}")),
-            *extra_args]
+            *extra_args, *(("--control-stdin",) if reusable else ())]
     # Absolute: the simulator runs in the caller's working directory, but say exactly where.
     trace_path = Path(trace).resolve() if trace is not None else None
     if trace_path is not None:
         args += ["--trace", str(trace_path)]
     proc = await asyncio.create_subprocess_exec(
-        *args, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+        *args, stdin=asyncio.subprocess.PIPE if reusable else None,
+        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     try:
         assert proc.stdout is not None
         line = await asyncio.wait_for(proc.stdout.readline(), startup_timeout)

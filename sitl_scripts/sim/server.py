@@ -124,8 +124,13 @@ class Link:
 
 
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, server: SimServer, link: Link) -> None:
-        self.server, self.link = server, link
+    def __init__(self, server: SimServer, index: int) -> None:
+        self.server, self.index = server, index
+
+    @property
+    def link(self) -> Link:
+        """The server's link now (a new flight replaces the links, the sockets stay)."""
+        return self.server.links[self.index]
 
     def datagram_received(self, data: bytes, addr) -> None:
         faults = self.link.faults
@@ -158,6 +163,13 @@ class _Protocol(asyncio.DatagramProtocol):
 class SimServer:
     def __init__(self, config: SimConfig, api_port: int, gcs_port: int,
                  trace_path: str | None = None, bind_host: str = "127.0.0.1") -> None:
+        self.api_port, self.gcs_port = api_port, gcs_port
+        self.bind_host = bind_host
+        self.dt = 1.0 / config.physics_hz
+        self._boot(config, trace_path)
+
+    def _boot(self, config: SimConfig, trace_path: str | None) -> None:
+        """Everything a flight starts from: a fresh vehicle on the ground at home, fresh links."""
         self.cfg = config
         self.flavour = make_flavour(config.flavour)
         self.trace = Trace(trace_path)
@@ -165,18 +177,34 @@ class SimServer:
         on = self.flavour.streams_on_by_default
         faults = LinkFaults(config.loss_pct, config.latency_ms, config.link_drops, config.seed)
         # faults hit the API link only: the ground station stays a clean view of the vehicle
-        self.links = [Link("api", ("127.0.0.1", api_port), on,
+        self.links = [Link("api", ("127.0.0.1", self.api_port), on,
                            faults=faults if faults.active else None, clock=self.vehicle_time),
-                      Link("gcs", ("127.0.0.1", gcs_port), on)]
+                      Link("gcs", ("127.0.0.1", self.gcs_port), on)]
         if faults.active:
             self.vehicle.record("link_faults", link="api", loss_pct=config.loss_pct,
                                 latency_ms=config.latency_ms,
                                 drops=[list(d) for d in config.link_drops])
         self._rebooting = False
-        self.bind_host = bind_host
         self.boot_unix = time.time()
-        self.dt = 1.0 / config.physics_hz
         self._after_ack: list[tuple] = []
+        self._wall0 = time.monotonic()
+
+    def new_flight(self, seed: int, trace_path: str | None) -> None:
+        """End this flight's trace and start another flight on the same sockets, as a simulator
+        process started afresh with ``seed`` and ``trace_path`` would: a new vehicle (on the
+        ground at home, full battery, no mission, parameters at their defaults, clock at 0), new
+        links (boot-time streams, peers back to the default ports, no transfer), new random
+        streams. Nothing of the previous flight survives but the UDP sockets."""
+        self._end_trace()
+        transports = [link.transport for link in self.links]
+        self._boot(replace(self.cfg, seed=seed), trace_path)
+        for link, transport in zip(self.links, transports, strict=True):
+            link.transport = transport
+
+    def _end_trace(self) -> None:
+        self.vehicle.trace_sample()
+        self.vehicle.record("end")
+        self.trace.close()
 
     def vehicle_time(self) -> float:
         return self.vehicle.t
@@ -184,24 +212,24 @@ class SimServer:
     # ------------------------------------------------------------------ lifecycle
     async def run(self, stop: asyncio.Event, ready: asyncio.Event | None = None) -> None:
         loop = asyncio.get_running_loop()
-        for link in self.links:
+        for index, link in enumerate(self.links):
             link.transport, _ = await loop.create_datagram_endpoint(
-                lambda link=link: _Protocol(self, link), local_addr=(self.bind_host, 0))
+                lambda index=index: _Protocol(self, index), local_addr=(self.bind_host, 0))
         if ready is not None:
             ready.set()
-        wall0 = time.monotonic()
-        last_flush = wall0
+        self._wall0 = time.monotonic()
+        last_flush = self._wall0
         try:
             while not stop.is_set():
                 now = time.monotonic()
-                sim_target = (now - wall0) * self.cfg.speedup
+                sim_target = (now - self._wall0) * self.cfg.speedup
                 steps = 0
                 while self.vehicle.t + self.dt <= sim_target and steps < 400:
                     self.vehicle.step(self.dt)
                     self._drain_outbox()
                     steps += 1
                 if steps == 400:  # we cannot keep up: slow the clock rather than spiral
-                    wall0 = now - self.vehicle.t / self.cfg.speedup
+                    self._wall0 = now - self.vehicle.t / self.cfg.speedup
                 self._streams(now)
                 self._poll_uploads(now)
                 if now - last_flush > 1.0:
@@ -212,9 +240,7 @@ class SimServer:
                 except TimeoutError:
                     pass
         finally:
-            self.vehicle.trace_sample()
-            self.vehicle.record("end")
-            self.trace.close()
+            self._end_trace()
             for link in self.links:
                 if link.transport is not None:
                     link.transport.close()

@@ -915,7 +915,8 @@ class Vehicle:
     def trace_sample(self) -> None:
         speed = math.sqrt(sum(v * v for v in self.vel))
         self.record("track", **self.where(), vz=round(self.vel[2], 2), speed=round(speed, 2),
-                    mode=self.mode.name, armed=self.armed, landed=self.landed)
+                    mode=self.mode.name, armed=self.armed, landed=self.landed,
+                    battery_wh=round(self.battery_wh, 4))
 
     def _behave(self) -> None:
         b = self.mode.behaviour
