@@ -54,7 +54,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-reuse",
         action="store_true",
-        help="a new broker and simulator for every flight (default: one of each per job, reused)",
+        help="a new simulator process for every flight (default: one per job, a fresh vehicle in it each flight; "
+        "the broker is one per job either way)",
     )
     parser.add_argument("--report-only", action="store_true", help="rebuild results.json and the report from runs/")
 
@@ -171,7 +172,7 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         "load_avg_at_end": [round(x, 2) for x in os.getloadavg()],
         "flown_this_invocation": 0 if args.report_only else sum(1 for p in plan if p.id not in before),
     }
-    meta["invocations"] = [*_previous_invocations(out), _invocation(meta)]
+    meta["invocations"] = [*_previous_invocations(out), *([] if args.report_only else [_invocation(meta)])]
     write_outputs(out, meta, records)
     ours = [r for r in records if r["strategy"] == "ours" and not r["tag"] and r["feasible"]]
     done = sum(r["completed"] for r in ours)

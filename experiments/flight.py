@@ -200,7 +200,7 @@ class Station:
     cleared once the agent has stopped. The simulator stays while the flavour and the speed-up do;
     each flight starts a fresh vehicle in it (``SimHandle.new_flight``: new seed, new trace, clock at
     0, on the ground at home, no mission, default parameters) on the same UDP ports. ``reuse=False``
-    starts a new simulator for every flight, as before.
+    starts a new simulator process for every flight, as before (the broker stays either way).
     """
 
     def __init__(self, disturbances: Disturbances, name: str = "s0", *, reuse: bool = True) -> None:
@@ -212,6 +212,7 @@ class Station:
         self.sim: SimHandle | None = None
         self._sim_key: tuple[str, float] | None = None
         self._sim_stack: contextlib.AsyncExitStack | None = None
+        self._cpu_mark: dict[int, float] = {}
 
     async def __aenter__(self) -> Station:
         self.broker = MosquittoBroker()
@@ -224,6 +225,13 @@ class Station:
             await self.broker.stop()
             self.broker.cleanup()
             self.broker = None
+
+    def sim_cpu_since_last(self, sim: SimHandle) -> float:
+        """The simulator's CPU seconds since the previous flight on it (all of it for a new one)."""
+        now = process_cpu_s(sim.process.pid)
+        used = now - self._cpu_mark.get(sim.process.pid, 0.0)
+        self._cpu_mark[sim.process.pid] = now
+        return round(used, 2)
 
     def next_vehicle_id(self) -> str:
         self.flights += 1
@@ -345,7 +353,7 @@ async def fly(
             finally:
                 t = time.monotonic()
                 log.cpu_s["agent"] = process_cpu_s(agent.pid)
-                log.cpu_s["sim"] = process_cpu_s(sim.process.pid)  # cumulative when the simulator is reused
+                log.cpu_s["sim"] = station.sim_cpu_since_last(sim)
                 log.agent_exit = await _stop(agent)
                 t = log.mark("agent_stop", t)
     finally:

@@ -141,7 +141,45 @@ def summarise(records: list[dict[str, Any]]) -> dict[str, Any]:
         for c in ("basic", "complex")
     }
     out["speedup_check"] = _speedup_check(records)
+    out["by_flavour"] = {
+        f: _rate([r for r in main if r["flavour"] == f and r["feasible"]], lambda r: r["completed"])
+        for f in sorted({r["flavour"] for r in main})
+    }
+    out["profile"] = _profile(main)
     return out
+
+
+PHASES = (
+    ("broker_start", "broker start (fresh processes only)"),
+    ("sim_start", "simulator start, or a fresh vehicle in the running one"),
+    ("agent_start_to_takeoff", "agent process start → connected, planned, uploaded, armed, 1 m up"),
+    ("takeoff_to_landed", "the flight itself, vehicle time / speed-up"),
+    ("after_landing_wait", "last replies and statuses after landing"),
+    ("agent_stop", "agent stop (SIGTERM → exit)"),
+    ("sim_broker_stop", "simulator and broker stop (fresh processes only)"),
+    ("clear_and_end_flight", "retained messages cleared, trace closed"),
+    ("judge", "judging from the trace, record written"),
+)
+
+
+def _profile(rs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Wall seconds per phase of a flight (one job's view) and CPU seconds per flight, by process."""
+    with_phases = [r for r in rs if r.get("phases_s")]
+    phases = {
+        k: {"mean": float(np.mean(v)), "median": float(np.median(v))}
+        for k, _ in PHASES
+        if (v := [r["phases_s"][k] for r in with_phases if k in r["phases_s"]])
+    }
+    cpu = {
+        k: float(np.mean(v)) for k in ("agent", "sim") if (v := [r["cpu_s"][k] for r in rs if k in r.get("cpu_s", {})])
+    }
+    return {
+        "flights": len(with_phases),
+        "phases_s": phases,
+        "flight_wall_s": _median(r["wall_s"] for r in with_phases),
+        "flight_wall_mean_s": float(np.mean([r["wall_s"] for r in with_phases])) if with_phases else math.nan,
+        "cpu_s": cpu,
+    }
 
 
 def _targets(rs: list[dict[str, Any]]) -> dict[str, int]:
@@ -179,6 +217,7 @@ def _speedup_check(records: list[dict[str, Any]]) -> dict[str, Any] | None:
         "incursion_runs": [sum(bool(r["zone_incursions"]) for r in a), sum(bool(r["zone_incursions"]) for r in b)],
         "flown_rel_diff": _median(rel),
         "flown_rel_diff_max": max(rel) if rel else math.nan,
+        "latency_ms": [_median(x for r in a for x in r["latency_ms"]), _median(x for r in b for x in r["latency_ms"])],
         "replan_success": [
             _rate([e for r in a for e in r["replans"]], lambda e: e["success"]),
             _rate([e for r in b for e in r["replans"]], lambda e: e["success"]),
@@ -212,6 +251,10 @@ def _ms(m: dict[str, float], digits: int = 2) -> str:
     return f"{m['median']:.{digits}f} ms [{m['lo']:.{digits}f}, {m['hi']:.{digits}f}]"
 
 
+def _wh(m: dict[str, float]) -> str:
+    return "—" if not math.isfinite(m["median"]) else f"{m['median']:.1f} [{m['lo']:.1f}, {m['hi']:.1f}]"
+
+
 def _ratio(m: dict[str, float]) -> str:
     return (
         "—"
@@ -224,6 +267,62 @@ def _span(s: dict[str, float]) -> str:
     return "—" if not math.isfinite(s["median"]) else f"{s['min']:.0f}-{s['max']:.0f} (median {s['median']:.0f})"
 
 
+def _profile_lines(meta: dict[str, Any], p: dict[str, Any], runs: int) -> list[str]:
+    if not p["flights"]:
+        return []
+    lines = [
+        "",
+        f"## Where the wall time goes ({p['flights']} flights; one job's view, {meta['jobs']} job(s) in parallel)",
+        "",
+        "| phase | median s | mean s |",
+        "|---|---|---|",
+    ]
+    for key, label in PHASES:
+        if key in p["phases_s"]:
+            ph = p["phases_s"][key]
+            lines.append(f"| {label} | {ph['median']:.2f} | {ph['mean']:.2f} |")
+    lines.append(f"| **one flight, all phases** | {p['flight_wall_s']['median']:.2f} | {p['flight_wall_mean_s']:.2f} |")
+    if p["cpu_s"]:
+        lines += [
+            "",
+            "CPU seconds per flight (user + system, mean): "
+            + ", ".join(f"{k} {v:.2f}" for k, v in p["cpu_s"].items())
+            + ".",
+        ]
+    invocations = [inv for inv in meta.get("invocations") or [] if inv["flown"]]
+    if invocations:
+        lines += [
+            "",
+            "| invocation finished (UTC) | flights flown | wall | wall per flight | CPU s (operator + children) "
+            "| jobs | speed-up | load average at the end |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for inv in invocations:
+            per = inv["wall_s"] / inv["flown"] if inv["flown"] else math.nan
+            cpu = inv.get("cpu_s") or {}
+            check = f" (+ check at {inv['check_speedup']:g}x)" if inv.get("check_speedup") else ""
+            lines.append(
+                f"| {inv['finished_utc']} | {inv['flown']} | {inv['wall_s'] / 60:.1f} min | "
+                f"{per:.2f} s | {cpu.get('self', 0) + cpu.get('children', 0):.0f} | {inv['jobs']} | "
+                f"{inv['speedup']:g}x{check} | {', '.join(f'{x:g}' for x in inv['load_avg_at_end'])} |"
+            )
+    return lines
+
+
+def _speedups(meta: dict[str, Any]) -> str:
+    per = meta.get("flavour_speedups") or {}
+    other = {f: x for f, x in per.items() if x != meta["speedup"]}
+    return f"{meta['speedup']:g}" + "".join(f" ({f} at {x:g})" for f, x in other.items())
+
+
+def _reuse(meta: dict[str, Any]) -> str:
+    if meta.get("reuse") is None:
+        return ""
+    if meta["reuse"]:
+        return ", one broker and one simulator per job kept from flight to flight (a fresh vehicle each flight)"
+    return ", a new broker and simulator for every flight"
+
+
 def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict[str, Any]) -> str:
     strategies = s["strategies"]
     by = s["by_strategy"]
@@ -233,11 +332,13 @@ def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict
         f"# UMCA evaluation: campaign `{meta['campaign']}`, seed {meta['seed']}",
         "",
         f"{len([r for r in records if not r.get('tag')])} flown runs ({meta['runs_requested']} missions x "
-        f"{', '.join(strategies)} x {', '.join(meta['flavours'])}) at speed-up {meta['speedup']:g}; wall time of "
-        f"this invocation {meta['wall_s_this_invocation'] / 60:.1f} min with {meta['jobs']} job(s). Disturbances: "
+        f"{', '.join(strategies)} x {', '.join(meta['flavours'])}) at speed-up {_speedups(meta)}; wall time of "
+        f"this invocation {meta['wall_s_this_invocation'] / 60:.1f} min with {meta['jobs']} job(s)"
+        f"{_reuse(meta)}. Disturbances: "
         f"wind {meta['disturbances']['wind_m_s']} m/s from {meta['disturbances']['wind_from_deg']}°, gusts "
         f"{meta['disturbances']['gusts_m_s']} m/s, GPS noise {meta['disturbances']['gps_noise_m']} m; the agent "
-        "pinned to one core at nice 10. Every verdict is from the simulator's trace; planning times and "
+        "pinned to one core at nice 10 (its threads too: the affinity is set before exec). "
+        "Every verdict is from the simulator's trace; planning times and "
         "latencies are the agent's own clock and the operator's. Intervals: 95 % Wilson (rates), 95 % bootstrap "
         "of the median (times, ratios).",
         "",
@@ -267,13 +368,17 @@ def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict
         + " | — |"
     )
     lines.append(
-        "| energy per mission (Wh, median) | "
-        + " | ".join(
-            "—" if not math.isfinite(by[x]["energy_wh"]["median"]) else f"{by[x]['energy_wh']['median']:.1f}"
-            for x in strategies
-        )
+        "| energy per mission (Wh, median; from the trace's battery) | "
+        + " | ".join(_wh(by[x]["energy_wh"]) for x in strategies)
         + " | — |"
     )
+    if len(s["by_flavour"]) > 1:
+        lines.append(
+            "| completed, feasible, by flavour (all strategies) | "
+            + "; ".join(f"{f}: {_pct(r)}" for f, r in s["by_flavour"].items())
+            + " |" * len(strategies)
+            + " — |"
+        )
     lines += [
         "",
         "## Table B — planning time of the initial plan, per module (paper: 1.8 s in all)",
@@ -373,11 +478,20 @@ def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict
             f"| completed | {_pct(check['completed'][0])} | {_pct(check['completed'][1])} |",
             f"| runs with a zone incursion | {check['incursion_runs'][0]} | {check['incursion_runs'][1]} |",
             f"| replanning success | {_pct(check['replan_success'][0])} | {_pct(check['replan_success'][1])} |",
+            f"| event → mission accepted, wall (median) | {_ms(check['latency_ms'][0], 0)} | "
+            f"{_ms(check['latency_ms'][1], 0)} |",
+            f"| ... in vehicle time (x speed-up) | {check['latency_ms'][0]['median'] * x0 / 1e3:.1f} s | "
+            f"{check['latency_ms'][1]['median'] * x1 / 1e3:.1f} s |",
             "",
             f"Same verdict in {check['same_verdict']}/{check['missions']} missions, the same targets "
             f"serviced in {check['same_targets']}/{check['missions']}; flown length differs by "
-            f"{_ratio(check['flown_rel_diff'])} (median, max {100 * check['flown_rel_diff_max']:.2f}%).",
+            f"{_ratio(check['flown_rel_diff'])} (median, max {100 * check['flown_rel_diff_max']:.2f}%). What does "
+            "change with the speed-up is time on the vehicle's clock for whatever the agent does in wall time: "
+            "the vehicle flies on for the event → accepted latency times the speed-up before its new mission "
+            "is in, and it sees telemetry at most 25 times a wall second (the simulator's cap), i.e. every "
+            f"{x0 / 25:.1f} s and {x1 / 25:.1f} s of vehicle time.",
         ]
+    lines += _profile_lines(meta, s["profile"], len([r for r in records if not r.get("tag")]))
     lines += ["", "## Every run not completed, named", ""]
     for x in strategies:
         fails = by[x]["failures"]
