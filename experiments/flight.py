@@ -241,8 +241,11 @@ class Station:
         """A simulator of ``flavour`` at ``speedup`` with a fresh vehicle seeded ``seed``, tracing to ``trace``."""
         key = (flavour, speedup)
         if self.reuse and self.sim is not None and self._sim_key == key and self.sim.process.returncode is None:
-            await self.sim.new_flight(seed, trace)
-            return self.sim
+            try:
+                await self.sim.new_flight(seed, trace)
+                return self.sim
+            except (RuntimeError, OSError, TimeoutError) as exc:  # a broken simulator: start another
+                print(f"\numca experiment: station {self.name}: {exc}; restarting the simulator", file=sys.stderr)
         await self._stop_sim()
         stack = contextlib.AsyncExitStack()
         self.sim = await stack.enter_async_context(
@@ -262,9 +265,12 @@ class Station:
         """After a flight: the trace closed and complete on disk (a reused simulator starts an idle
         vehicle with no trace; a throw-away one stops)."""
         if self.reuse and self.sim is not None and self.sim.process.returncode is None:
-            await self.sim.new_flight(0, None)
-        else:
-            await self._stop_sim()
+            try:
+                await self.sim.new_flight(0, None)
+                return
+            except (RuntimeError, OSError, TimeoutError) as exc:
+                print(f"\numca experiment: station {self.name}: {exc}; stopping the simulator", file=sys.stderr)
+        await self._stop_sim()
 
     async def _stop_sim(self) -> None:
         stack, self._sim_stack, self.sim, self._sim_key = self._sim_stack, None, None, None
@@ -358,7 +364,10 @@ async def fly(
                 t = log.mark("agent_stop", t)
     finally:
         transport.close()
-    log.retained_cleared = await clear_retained(broker, vehicle_id)
+    try:
+        log.retained_cleared = await clear_retained(broker, vehicle_id)
+    except Exception as exc:  # the next flight has its own topics: say so and go on
+        log.retained_cleared = [f"not cleared: {exc!r}"]
     await station.end_flight()
     log.mark("clear_and_end_flight", t)
     log.energy_reported_wh = None if clock.energy_hj is None else clock.energy_hj / 36.0

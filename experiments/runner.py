@@ -103,6 +103,9 @@ async def run_all(
             core, station = await slots.get()
             try:
                 record = await fly_and_judge(out, run, station, core)
+            except Exception as exc:  # one broken run must not end the campaign: it stays unfinished
+                sys.stderr.write(f"\numca experiment: {run.id} not finished ({exc!r}); a re-run flies it again\n")
+                return
             finally:
                 slots.put_nowait((core, station))
             done[run.id] = record
@@ -110,7 +113,7 @@ async def run_all(
 
         await asyncio.gather(*(one(r) for r in todo))
     progress.close()
-    return [done[r.id] for r in runs]
+    return [done[r.id] for r in runs if r.id in done]
 
 
 class Progress:

@@ -103,15 +103,26 @@ async def running_sim(flavour: str = "px4", speedup: float = 20.0, api_port: int
     proc = await asyncio.create_subprocess_exec(
         *args, stdin=asyncio.subprocess.PIPE if reusable else None,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+    drain: asyncio.Task[None] | None = None
     try:
         assert proc.stdout is not None
         line = await asyncio.wait_for(proc.stdout.readline(), startup_timeout)
         if not line.startswith(b"READY"):
             err = (await proc.stderr.read()).decode() if proc.stderr else ""
             raise RuntimeError(f"simulator did not start: {line.decode()}{err}".strip())
+        # A long-lived simulator's stderr must be read, or a full pipe would stall it.
+        if reusable and proc.stderr is not None:
+            drain = asyncio.create_task(_drain(proc.stderr))
         yield SimHandle(flavour, api_port, gcs_port, trace_path, proc)
     finally:
         await terminate(proc)
+        if drain is not None:
+            drain.cancel()
+
+
+async def _drain(stream: asyncio.StreamReader) -> None:
+    while await stream.read(65536):
+        pass
 
 
 @contextlib.asynccontextmanager
