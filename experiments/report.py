@@ -233,10 +233,23 @@ def write_outputs(out: Path, meta: dict[str, Any], records: list[dict[str, Any]]
     (out / "results.json").write_text(json.dumps(results, indent=1))
     summary = summarise(records)
     (out / "report.md").write_text(render_markdown(meta, records, summary))
+    compact = {"version": 1, "campaign": meta["campaign"], "seed": meta["seed"], "meta": meta, "summary": summary}
+    (out / "summary.json").write_text(json.dumps(_finite(compact), indent=1))
     from umca.experiments.figures import draw_figures
 
     draw_figures(out, records, summary, PAPER)
     return summary
+
+
+def _finite(x: Any) -> Any:
+    """NaN (no data) as null: strict JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    return x
 
 
 def _pct(r: dict[str, Any]) -> str:
@@ -309,6 +322,18 @@ def _profile_lines(meta: dict[str, Any], p: dict[str, Any], runs: int) -> list[s
     return lines
 
 
+def _wall(meta: dict[str, Any]) -> str:
+    flown = [inv for inv in meta.get("invocations") or [] if inv["flown"]]
+    if not flown:
+        return f"wall time of this invocation {meta['wall_s_this_invocation'] / 60:.1f} min with {meta['jobs']} job(s)"
+    n = sum(inv["flown"] for inv in flown)
+    wall = sum(inv["wall_s"] for inv in flown)
+    return (
+        f"{n} flights flown in {wall / 60:.1f} min of wall time over {len(flown)} invocation(s) "
+        f"({wall / n:.2f} s per flight) with {', '.join(sorted({str(inv['jobs']) for inv in flown}))} job(s)"
+    )
+
+
 def _speedups(meta: dict[str, Any]) -> str:
     per = meta.get("flavour_speedups") or {}
     other = {f: x for f, x in per.items() if x != meta["speedup"]}
@@ -332,9 +357,8 @@ def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict
         f"# UMCA evaluation: campaign `{meta['campaign']}`, seed {meta['seed']}",
         "",
         f"{len([r for r in records if not r.get('tag')])} flown runs ({meta['runs_requested']} missions x "
-        f"{', '.join(strategies)} x {', '.join(meta['flavours'])}) at speed-up {_speedups(meta)}; wall time of "
-        f"this invocation {meta['wall_s_this_invocation'] / 60:.1f} min with {meta['jobs']} job(s)"
-        f"{_reuse(meta)}. Disturbances: "
+        f"{', '.join(strategies)} x {', '.join(meta['flavours'])}) at speed-up {_speedups(meta)}; "
+        f"{_wall(meta)}{_reuse(meta)}. Disturbances: "
         f"wind {meta['disturbances']['wind_m_s']} m/s from {meta['disturbances']['wind_from_deg']}°, gusts "
         f"{meta['disturbances']['gusts_m_s']} m/s, GPS noise {meta['disturbances']['gps_noise_m']} m; the agent "
         "pinned to one core at nice 10 (its threads too: the affinity is set before exec). "
