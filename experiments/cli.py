@@ -49,6 +49,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="also fly the first 50 missions with 'ours' at this second speed-up and compare",
     )
     parser.add_argument(
+        "--check-missions",
+        choices=("paper", "dynamic", "all"),
+        default="paper",
+        help="which missions --check-speedup flies again: the paper's 50 (default), every dynamic one, or all",
+    )
+    parser.add_argument(
         "--missions", metavar="ID,ID", help="fly only these missions of the campaign (e.g. dynamic-0003)"
     )
     parser.add_argument(
@@ -146,7 +152,12 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
     if args.check_speedup is not None:
         tag = f"x{args.check_speedup:g}"
         check_x = flavour_speedup(flavours[0], args.check_speedup)
-        plan += [RunPlan(c, "ours", flavours[0], check_x, tag) for c in table1_subset(cases)]
+        again = {
+            "paper": table1_subset(cases),
+            "dynamic": [c for c in cases if c.category == "dynamic"],
+            "all": cases,
+        }[args.check_missions]
+        plan += [RunPlan(c, "ours", flavours[0], check_x, tag) for c in again]
     disturbances = Disturbances()
     before = {p.id for p in plan if finished(out, p) is not None}
     if args.report_only:
@@ -161,6 +172,7 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         "flavours": flavours,
         "speedup": args.speedup,
         "check_speedup": args.check_speedup,
+        "check_missions": args.check_missions,
         "flavour_speedups": speedups,
         "jobs": args.jobs,
         "reuse": not args.no_reuse,

@@ -323,7 +323,8 @@ def _profile_lines(meta: dict[str, Any], p: dict[str, Any], runs: int) -> list[s
 
 
 def _wall(meta: dict[str, Any]) -> str:
-    flown = [inv for inv in meta.get("invocations") or [] if inv["flown"]]
+    # The campaign's own invocations; a speed-up check flown afterwards is listed in the profile section.
+    flown = [inv for inv in meta.get("invocations") or [] if inv["flown"] and not inv.get("check_speedup")]
     if not flown:
         return f"wall time of this invocation {meta['wall_s_this_invocation'] / 60:.1f} min with {meta['jobs']} job(s)"
     n = sum(inv["flown"] for inv in flown)
