@@ -280,12 +280,18 @@ def _span(s: dict[str, float]) -> str:
     return "—" if not math.isfinite(s["median"]) else f"{s['min']:.0f}-{s['max']:.0f} (median {s['median']:.0f})"
 
 
+def _campaign_jobs(meta: dict[str, Any]) -> str:
+    own = {str(inv["jobs"]) for inv in meta.get("invocations") or [] if inv["flown"] and not inv.get("check_speedup")}
+    return ", ".join(sorted(own)) or str(meta["jobs"])
+
+
 def _profile_lines(meta: dict[str, Any], p: dict[str, Any], runs: int) -> list[str]:
     if not p["flights"]:
         return []
     lines = [
         "",
-        f"## Where the wall time goes ({p['flights']} flights; one job's view, {meta['jobs']} job(s) in parallel)",
+        f"## Where the wall time goes ({p['flights']} flights; one job's view, "
+        f"{_campaign_jobs(meta)} job(s) in parallel)",
         "",
         "| phase | median s | mean s |",
         "|---|---|---|",
