@@ -738,9 +738,10 @@ class VehicleLink:
                     await self.request_streams()
 
     async def _home(self, sink: Callable[[Sample], None]) -> None:
-        if self.dialect.needs_streams:
-            with contextlib.suppress(MavsdkError):
-                await self.telemetry.set_rate_home(1.0)
+        # HOME_POSITION is among the streams asked for at connect (REQUESTED_STREAMS). No
+        # telemetry.set_rate_home here: MAVSDK runs it as a blocking native call in a worker thread,
+        # and one still pending when the link closes never returns (seen in CI under load: the
+        # thread pool, and the process with it, could not shut down).
         async for home in self.telemetry.subscribe_home():
             if math.isfinite(home.latitude_deg) and math.isfinite(home.longitude_deg):
                 self.home = (home.latitude_deg, home.longitude_deg, home.absolute_altitude_m)
