@@ -21,6 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from umca.sitl_scripts.sim.harness import terminate
+
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync")
 VIEWPORT = {"width": 1400, "height": 900}
@@ -66,14 +68,7 @@ async def running_console(host: str, port: int, *extra: str, env: dict[str, str]
             raise AssertionError(f"umca console did not start: {line!r}; log: {log_file.read_text()}")
         yield Console(line.split()[1], process, log_file)
     finally:
-        if process.returncode is None:
-            process.terminate()
-            try:
-                async with asyncio.timeout(10):
-                    await process.wait()
-            except TimeoutError:
-                process.kill()
-                await process.wait()
+        await terminate(process)
         log.close()
 
 
