@@ -82,6 +82,7 @@ class FlightLog:
     wall_s: float = 0.0
     phases_s: dict[str, float] = field(default_factory=dict)  # wall seconds per phase of the run
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds (user + system) per process
+    plans_file: Path | None = None  # every plan the agent published (its legs' paths), one per line
 
     def mark(self, phase: str, since: float) -> float:
         """Add the wall time from ``since`` to now to ``phase``; returns now (the next phase's start)."""
@@ -333,6 +334,7 @@ async def fly(
     transport, _ = await loop.create_datagram_endpoint(lambda: clock, local_addr=("127.0.0.1", sim.gcs_port))
     try:
         config_file = directory / "agent.json"
+        log.plans_file = directory / "plans.jsonl"
         config_file.write_text(
             json.dumps(
                 agent_config(strategy, sim.connection_url, broker.host, broker.port, directory / "state", vehicle_id)
@@ -389,7 +391,7 @@ async def _operate(
 
     async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-op-{vehicle_id}") as client:
         await client.subscribe(f"umca/{vehicle_id}/#", qos=1)
-        watcher = asyncio.create_task(_watch(client, log))
+        watcher = asyncio.create_task(_watch(client, log, clock))
         try:
             await _script(client, clock, agent, events, log, speedup, budget_s, vehicle_id)
         finally:
@@ -456,7 +458,7 @@ async def _settle(log: FlightLog, since: float, timeout_s: float) -> None:
         await asyncio.sleep(0.02)
 
 
-async def _watch(client: Any, log: FlightLog) -> None:
+async def _watch(client: Any, log: FlightLog, clock: VehicleClock) -> None:
     seen: set[str] = set()
     generations: set[Any] = set()
     async for message in client.messages:
@@ -465,7 +467,11 @@ async def _watch(client: Any, log: FlightLog) -> None:
         except ValueError:
             continue
         topic = str(message.topic)
-        if topic.endswith("/events/reply"):
+        if topic.endswith("/plan") and log.plans_file is not None:
+            # For the post-mortem of a run: the route the agent planned, beside what was flown.
+            with log.plans_file.open("a") as f:
+                f.write(json.dumps({"wall": time.monotonic(), "vehicle_t": clock.t, "plan": data}) + "\n")
+        elif topic.endswith("/events/reply"):
             log.replies[data.get("id")] = {**data, "_wall": time.monotonic()}
         elif topic.endswith("/status") and data.get("state") == "online":
             log.last_status_wall = time.monotonic()

@@ -54,6 +54,11 @@ LOSS_TARGETS = [
     {"id": "T3", "at": [380, 40], "task": "photo"},
 ]
 LOSS_NEW = {"id": "TN", "at": [120, 520], "task": "photo"}
+# What an integrator sets for a link this bad: at 20 % loss each way one transfer of ~30 messages
+# (upload and read-back) fails now and then (MAVSDK gives each message 250 ms and 5 retries, and a
+# loaded CI machine adds its own delays); three failed attempts in a row did happen in CI, and
+# then the mission never started. The replan's behaviour under test is the same with 6 attempts.
+LOSS_AGENT_CONFIG = AGENT_CONFIG.replace("agent:\n", "agent:\n  upload_retries: 6\n")
 
 
 @pytest.mark.timeout(200)
@@ -62,6 +67,7 @@ async def test_replan_over_a_lossy_link_flies_a_whole_mission(flavour, tmp_path,
     """20 % loss each way (seeded): an add_target in flight is uploaded (retried as needed) and
     the vehicle holds and flies a whole mission, the old or the new one, never a torn one."""
     async with flight(tmp_path, flavour, mission("e2e-loss", LOSS_TARGETS), registry=flights, speedup=LOSS_SPEEDUP,
+                      agent_config=LOSS_AGENT_CONFIG,
                       sim_args=("--loss", str(LOSS_PCT), "--seed", str(LOSS_SEED))) as f:
         await f.wait_airborne(timeout=90)
         before = f.current_plan()["route"]["order"]
