@@ -488,11 +488,12 @@ class Agent:
         """The obstacle graph, reused while the keep-outs stay the same (``agent.replan_mode:
         full`` rebuilds it for every plan: the full-regeneration baseline)."""
         if self.config.agent.replan_mode == "full":
-            return world_of(spec)
-        key = (spec.safety_margin_m, spec.cruise_altitude_m, tuple(spec.blocking_obstacles()), spec.no_fly_zones)
+            return world_of(spec, tracking=True)
+        key = (spec.safety_margin_m, spec.vehicle.tracking_error_m, spec.cruise_altitude_m,
+               tuple(spec.blocking_obstacles()), spec.no_fly_zones)
         if self._space_cache is not None and self._space_cache[0] == key:
             return self._space_cache[1]
-        space = world_of(spec)
+        space = world_of(spec, tracking=True)
         self._space_cache = (key, space)
         return space
 

@@ -98,6 +98,10 @@ class VehicleLimits:
     drop_servo_pwm: int = 1900
     endurance_s: float = 1500.0  # flight time on a full pack (25 min: a typical mini-UAV)
     max_range_m: float | None = None  # a hard cap on one plan's distance, if the operator sets one
+    # How far off its planned line the autopilot may fly: the overshoot of a turn (PX4 pursues the
+    # next item once within 10 degrees of it, so the overshoot decays only along the leg), wind and
+    # GPS. Routes keep this much clearance beyond the safety margin wherever that costs no stop.
+    tracking_error_m: float = 3.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -46,7 +46,7 @@ from umca.modules.situation import Finding, Situation, assess
 from umca.modules.state_estimation import VehicleState
 from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
 from umca.modules.trajectory import MissionItem, renumber
-from umca.modules.validation import ValidationError, validate_items
+from umca.modules.validation import GEO_ROUNDING_M, LegClearance, ValidationError, leg_clearances, validate_items
 
 REPLAN_COOLDOWN_S = 3.0
 SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
@@ -116,6 +116,7 @@ class MissionState:
     last_replan_t: float = -math.inf
     withheld_fence: frozenset[str] = frozenset()  # zones kept out of the geofence until the vehicle left them
     last_decision: str = ""
+    first_leg_replans: int = 0  # replans in a row because the vehicle had moved on (not persisted)
 
     @property
     def phase(self) -> Phase:
@@ -850,7 +851,38 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     if passed and in_flight:
         out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
                 UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
-    return new, out
+        return new, out
+    blocked = _first_leg_blocked(plan, u.vehicle, escaping) if in_flight and not new.authority.pilot_has_control else None
+    if blocked is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
+        if blocked is not None:
+            out.append(Log("error", f"the first leg still passes {blocked.distance_m:.1f} m from {blocked.keepout} "
+                                    f"after {FIRST_LEG_REPLANS} replans: flying it (the geofence stays armed)"))
+        return replace(new, first_leg_replans=0), out
+    # The plan's first leg was checked from where the vehicle was when it was planned; the autopilot
+    # flies it from where the vehicle is when the mission is in (PX4 and ArduPilot both go straight
+    # to the current item). Moved on meanwhile (a slow upload, a fast vehicle), that leg may cut
+    # into a zone's margin: plan again from here at once.
+    out += [Log("warning", f"the vehicle moved on during the upload: its first leg from here passes "
+                           f"{blocked.distance_m:.1f} m from {blocked.keepout} (margin {plan.spec.safety_margin_m:g} m); "
+                           f"replanning from where it is"),
+            UnderLock(Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle))]
+    return replace(new, first_leg_replans=state.first_leg_replans + 1), out
+
+
+FIRST_LEG_REPLANS = 3  # at most this many in a row: each one starts from where the vehicle is then
+
+
+def _first_leg_blocked(plan: Plan, vehicle: VehicleState | None, escaping: set[str]) -> LegClearance | None:
+    """The keep-out whose margin the leg from the vehicle's position now to the plan's first item
+    cuts, if any (keep-outs the plan leaves by the shortest way excepted)."""
+    if vehicle is None or vehicle.position is None or vehicle.position_stale:
+        return None
+    first = [c for c in leg_clearances(plan.spec, plan.flight.items, vehicle.position)
+             if c.from_seq is None and c.keepout not in escaping]
+    worst = min(first, key=lambda c: c.distance_m, default=None)
+    if worst is None or worst.distance_m >= plan.spec.safety_margin_m - GEO_ROUNDING_M:
+        return None
+    return worst
 
 
 def _fly_the_new_plan(state: MissionState, plan: Plan, in_flight: bool) -> tuple[MissionState, Out]:

@@ -62,7 +62,7 @@ _TOP_KEYS = {
 }
 _VEHICLE_KEYS = {
     "max_speed", "min_altitude", "max_altitude", "max_items", "camera", "gripper",
-    "drop_servo", "drop_servo_pwm", "endurance", "max_range",
+    "drop_servo", "drop_servo_pwm", "endurance", "max_range", "tracking_error",
 }
 
 
@@ -318,6 +318,8 @@ def parse_vehicle(value: Any, field: str = "vehicle") -> VehicleLimits:
                             high=86400),
         max_range_m=None if max_range is None else _number(max_range, f"{field}.max_range", low=0, low_open=True,
                                                            high=10_000_000),
+        tracking_error_m=_number(data.get("tracking_error", defaults.tracking_error_m), f"{field}.tracking_error",
+                                 low=0, high=100),
     )
 
 
@@ -447,6 +449,7 @@ def mission_to_dict(spec: MissionSpec) -> dict[str, Any]:
     if v.drop_servo is not None:
         vehicle["drop_servo"] = v.drop_servo
     vehicle["endurance"] = v.endurance_s
+    vehicle["tracking_error"] = v.tracking_error_m
     if v.max_range_m is not None:
         vehicle["max_range"] = v.max_range_m
     return {

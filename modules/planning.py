@@ -74,8 +74,7 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
     """
     start = situation.position if situation.position is not None else spec.home
     with stage("world"):
-        space = space if space is not None else world_of(spec)
-        reach = reachability(spec, space, start, situation.done_stops)
+        space, reach = _world_and_reach(spec, space, start, situation.done_stops)
     with stage("decision"):
         ctx = DecisionContext(spec, reach.unreachable, reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
                               situation.airborne, situation.done_stops)
@@ -102,6 +101,33 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
         except ValueError as exc:
             raise PlanningFailure(f"plan failed validation: {exc}", stage="validation", tree=tree) from exc
     return Plan(spec, situation, space, reach, tree, tasks, route, flight)
+
+
+def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
+                     done: frozenset[str]) -> tuple[FreeSpace, Reachability]:
+    """The keep-outs grown by the margin and the vehicle's tracking error (``space``, if given, is
+    that world), unless that costs something: a stop or home out of reach, or the vehicle inside
+    the extra band. Then the margin alone: the tracking error is clearance to spare, not a rule."""
+    padded = space if space is not None else world_of(spec, tracking=True)
+    reach = reachability(spec, padded, start, done)
+    if spec.vehicle.tracking_error_m <= 0 or not (reach.unreachable or reach.home_unreachable or reach.escape):
+        return padded, reach
+    plain = world_of(spec)
+    plain_reach = reachability(spec, plain, start, done)
+    same_misses = (set(plain_reach.unreachable) == set(reach.unreachable)
+                   and (plain_reach.home_unreachable is None) == (reach.home_unreachable is None))
+    if same_misses and reach.escape is None:
+        # The same stops out of reach either way: route with the clearance, but say why each is
+        # missed in terms of the margin the operator set.
+        return padded, replace(reach, unreachable=plain_reach.unreachable, home_unreachable=plain_reach.home_unreachable)
+    # Fewer misses, or out of a keep-out by the shortest way (to the margin, not the band beyond).
+    if _misses(plain_reach) <= _misses(reach):
+        return plain, plain_reach
+    return padded, reach
+
+
+def _misses(reach: Reachability) -> tuple[int, bool, bool]:
+    return len(reach.unreachable), reach.home_unreachable is not None, reach.escape is not None
 
 
 def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,

@@ -31,10 +31,12 @@ def keepouts_of(obstacles: tuple[Obstacle, ...], zones: tuple[NoFlyZone, ...]) -
         tuple(Keepout(z.id, "no-fly zone", z.polygon) for z in zones)
 
 
-def world_of(spec: MissionSpec) -> FreeSpace:
-    """The free space of a mission: blocking obstacles and every no-fly zone, inflated."""
+def world_of(spec: MissionSpec, tracking: bool = False) -> FreeSpace:
+    """The free space of a mission: blocking obstacles and every no-fly zone, inflated by the
+    safety margin (and with ``tracking``, also by the vehicle's tracking error)."""
+    extra = spec.vehicle.tracking_error_m if tracking else 0.0
     return build_free_space(keepouts_of(spec.blocking_obstacles(), spec.no_fly_zones),
-                            spec.safety_margin_m + CORNER_ALLOWANCE_M)
+                            spec.safety_margin_m + CORNER_ALLOWANCE_M + extra)
 
 
 @dataclass(frozen=True, slots=True)

@@ -56,6 +56,7 @@ class Active:
     arrived_at: float | None = None
     phase: str = ""  # RTL/land/takeoff phases
     implicit: bool = False  # PX4's climb before a mission that starts on the ground
+    origin: tuple[float, float] | None = None  # where the leg to it starts (see _crossing_point)
 
 
 @dataclass
@@ -114,6 +115,9 @@ class Vehicle:
         self.jump_counts: dict[int, int] = {}
         self.speed_override: float | None = None
         self.setpoint: tuple[float, float, float] | None = None
+        # Mission guidance: the point the vehicle heads for on a leg (None: the setpoint itself).
+        self.aim: tuple[float, float] | None = None
+        self._leg_origin: tuple[float, float] | None = None  # the nav item just reached
         self.guided_target: tuple[float, float, float] | None = None
         self.rtl: Active | None = None  # RTL / LAND state for the rtl and land behaviours
         self.roi: tuple[float, float, float] | None = None
@@ -717,7 +721,13 @@ class Vehicle:
         self._begin_item(self.cur)
 
     def _begin_item(self, seq: int) -> None:
-        """Make ``seq`` current; DO items run at once, a nav item becomes :attr:`active`."""
+        """Make ``seq`` current; DO items run at once, a nav item becomes :attr:`active`.
+
+        The leg to it starts at the nav item just reached (the autopilot goes on along the mission),
+        else where the vehicle is: after a start, a new current item or an upload in flight both
+        autopilots fly to the item from their position (PX4: the triplet's previous setpoint is
+        invalid; ArduPilot AC_WPNav: the origin is the stopping point)."""
+        origin, self._leg_origin = self._leg_origin, None
         plan = self.store.items(M.MISSION)
         for _ in range(len(plan) + 1):
             if seq >= len(plan):
@@ -728,6 +738,7 @@ class Vehicle:
             item = plan[seq]
             if item.command in M.NAV_COMMANDS:
                 self.active = self._make_active(item)
+                self.active.origin = origin or (self.pos[0], self.pos[1])
                 if not self.airborne and item.command != M.NAV_TAKEOFF and \
                         self.fl.name == "px4":
                     alt = max(self.param("MIS_TAKEOFF_ALT"), self.active.target[2])
@@ -839,6 +850,7 @@ class Vehicle:
                 self._item_done(a)
             return
         self.setpoint = a.target
+        self.aim = self._crossing_point(a)
         if a.command == M.NAV_LOITER_UNLIM:
             return
         dxy = math.hypot(self.pos[0] - a.target[0], self.pos[1] - a.target[1])
@@ -849,6 +861,44 @@ class Vehicle:
                 return
         if self.t - a.arrived_at >= a.hold_s:
             self._item_done(a)
+
+    def _crossing_point(self, a: Active) -> tuple[float, float] | None:
+        """Where the vehicle heads on the leg to ``a`` (its speed still comes from the distance to
+        the item): a point on the line from the leg's origin to the item, 5 m (or the acceptance
+        radius) ahead, so that after a turn or a gust the vehicle comes back to the line it was
+        planned on instead of pursuing the item from wherever it drifted to.
+
+        PX4 (PositionSmoothing::_getCrossingPoint/_getL1Point, multicopter AUTO.MISSION) does this
+        only while "turning": speed > 0.2 m/s, more than 10 degrees (cos 0.98) between the velocity
+        and the direction to the item, outside its acceptance radius; else it aims at the item.
+        ArduPilot (AC_WPNav's S-curve) moves its position target along the origin-destination line
+        all the way: modelled as the same look-ahead point at all times.
+        """
+        if a.origin is None:
+            return None
+        px, py = self.pos[0], self.pos[1]
+        tx, ty = a.target[0], a.target[1]
+        to_x, to_y = tx - px, ty - py
+        dist = math.hypot(to_x, to_y)
+        if dist <= a.radius:
+            return None
+        if self.fl.name == "px4":
+            speed = math.hypot(self.vel[0], self.vel[1])
+            if speed <= 0.2 or (self.vel[0] * to_x + self.vel[1] * to_y) / (speed * dist) >= 0.98:
+                return None
+        ox, oy = a.origin
+        length = math.hypot(tx - ox, ty - oy)
+        if length < 1e-6:
+            return None
+        ux, uy = (tx - ox) / length, (ty - oy) / length
+        along = (px - ox) * ux + (py - oy) * uy
+        if along >= length:
+            return None  # past the item: straight at it
+        cx, cy = ox + ux * along, oy + uy * along
+        crosstrack = math.hypot(cx - px, cy - py)
+        l1 = max(a.radius, 5.0)
+        ahead = math.sqrt(l1 * l1 - crosstrack * crosstrack) if l1 > crosstrack else 0.0
+        return (cx + ux * ahead, cy + uy * ahead)
 
     def _item_done(self, a: Active) -> None:
         self._reached(a.seq)
@@ -861,6 +911,7 @@ class Vehicle:
             self._mission_complete()
             return
         self.active = None
+        self._leg_origin = (a.target[0], a.target[1])
         self._begin_item(a.seq + 1)
 
     def _fly_return_or_land(self, a: Active) -> bool:
@@ -919,6 +970,7 @@ class Vehicle:
                     battery_wh=round(self.battery_wh, 4))
 
     def _behave(self) -> None:
+        self.aim = None  # set again below while a mission leg is flown
         b = self.mode.behaviour
         if not self.armed:
             self.setpoint = None
@@ -964,6 +1016,11 @@ class Vehicle:
                 vmax = self.speed_override or vmax
             vdes = min(vmax, math.sqrt(2 * acc_max * dist * 0.8), 1.5 * dist)
             vdx, vdy = (dx / dist * vdes, dy / dist * vdes) if dist > 1e-6 else (0.0, 0.0)
+            if self.aim is not None:  # the direction from mission guidance, the speed as above
+                hx, hy = self.aim[0] - self.pos[0], self.aim[1] - self.pos[1]
+                heading = math.hypot(hx, hy)
+                if heading > 1e-6:
+                    vdx, vdy = hx / heading * vdes, hy / heading * vdes
             dz = sz - self.pos[2]
             if sz < 0:  # landing: descend to the ground
                 vdz = -descent if self.pos[2] > LAND_ALT_LOW else -land_speed

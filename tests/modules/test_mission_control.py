@@ -6,6 +6,8 @@ commands (values) the shell would carry out. No simulator, no broker, no clock.
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import replace
 from typing import Any
 
@@ -697,3 +699,45 @@ def test_a_stop_passed_during_the_upload_is_done_and_replanned_away() -> None:
     # ... and the follow-up plans without it.
     _, out = mc.step(new, follow[0].input, NOW)
     assert "W1" in only(out, mc.MakePlan).job.situation.done_stops
+
+
+# --- the first leg, flown from where the vehicle is when the mission is in -----------------------
+
+WALL = NoFlyZone("ZW", ((60.0, 20.0), (140.0, 20.0), (140.0, 30.0), (60.0, 30.0)))
+
+
+def _uploaded_at(at: tuple[float, float], state: mc.MissionState | None = None) -> tuple[mc.MissionState, list[mc.Command]]:
+    """A plan made with the vehicle at (50, 0), confirmed when the vehicle is at ``at``."""
+    spec = dataclasses.replace(SPEC, no_fly_zones=(WALL,))
+    state = state or flying(world=World(spec))
+    state, job, plan = replan(state)
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    return mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=vehicle(at=at)), NOW)
+
+
+def test_a_first_leg_cut_into_a_margin_by_the_vehicle_moving_on_is_replanned_from_where_it_is() -> None:
+    # Planned from (50, 0); the vehicle is at (60, 15) when the mission is in: the leg from there to
+    # the first item (W1 at (100, 0) or a corner of the wall) runs within 5 m of the wall.
+    new, out = _uploaded_at((62.0, 17.0))
+    (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert isinstance(again.input, mc.Replan) and again.input.vehicle.position == (62.0, 17.0)
+    assert new.first_leg_replans == 1
+    assert replies(out)[-1].result is mc.Result.REPLANNED  # the event's answer stands: its plan is in
+
+
+def test_a_first_leg_still_clear_from_where_the_vehicle_is_is_flown() -> None:
+    new, out = _uploaded_at((52.0, 0.0))
+    assert not any(isinstance(c, mc.UnderLock) for c in out) and new.first_leg_replans == 0
+
+
+def test_first_leg_replans_stop_after_a_few_in_a_row() -> None:
+    spec = dataclasses.replace(SPEC, no_fly_zones=(WALL,))
+    new, out = _uploaded_at((62.0, 17.0), flying(world=World(spec), first_leg_replans=mc.FIRST_LEG_REPLANS))
+    assert not any(isinstance(c, mc.UnderLock) for c in out) and new.first_leg_replans == 0
+    assert any(isinstance(c, mc.Log) and c.level == "error" and "first leg" in c.message for c in out)
+
+
+def test_no_first_leg_replan_while_a_pilot_has_control() -> None:
+    spec = dataclasses.replace(SPEC, no_fly_zones=(WALL,))
+    _, out = _uploaded_at((62.0, 17.0), flying(world=World(spec), authority=pilot()))
+    assert not any(isinstance(c, mc.UnderLock) for c in out)

@@ -25,7 +25,7 @@ from umca.sitl_scripts.sim.flavour import (
 from umca.sitl_scripts.sim.faults import DOWN, UP, LinkFaults
 from umca.sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
 from umca.sitl_scripts.sim.trace import Trace, read_trace
-from umca.sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Vehicle
+from umca.sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Active, Vehicle
 from umca.sitl_scripts.sim.world import WorldError, load_world, parse_world
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -524,3 +524,50 @@ def test_link_faults_are_seeded_per_direction_with_silent_windows():
     assert not any(a.passes(UP, t) for t in (10.0, 12.0, 14.99))
     assert LinkFaults(drops=((10.0, 5.0),)).passes(DOWN, 15.0)
     assert not LinkFaults().active and LinkFaults(latency_ms=5).delay_s == 0.005
+
+
+# --------------------------------------------------------------------------- mission guidance
+def _crosstrack(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    (ax, ay), (bx, by) = a, b
+    length = math.hypot(bx - ax, by - ay)
+    return abs((bx - ax) * (ay - p[1]) - (by - ay) * (ax - p[0])) / length
+
+
+def test_after_a_sharp_turn_ardupilot_comes_back_to_the_planned_line():
+    """A 110-degree turn at a waypoint, then a 200 m leg: ArduPilot (AC_WPNav's S-curve along the
+    origin-destination line) flies the overshoot of the turn back onto the leg instead of carrying
+    it to the far waypoint by flying straight at it from wherever the turn ended (~4 m off the
+    line for 100 m)."""
+    v = make("ardupilot", ekf_delay_s=0.5)
+    run(v, 1.5)
+    v.change_speed(8.0)
+    corner, far = (0.0, 150.0), (-209.0, 210.0)
+    points = [(0.0, 0.0, M.NAV_TAKEOFF), (*corner, M.NAV_WAYPOINT), (*far, M.NAV_WAYPOINT)]
+    items = [local_item(v, 0, 0, 0, 0, frame=M.FRAME_GLOBAL_INT)]
+    for e, n, c in points:
+        items.append(local_item(v, len(items), e, n, alt=20.0, command=c))
+    upload(v, items)
+    v.params["AUTO_OPTIONS"][0] = 3  # arm in AUTO and take off without throttle
+    assert v.mission_start() == ACCEPTED and v.arm() == ACCEPTED
+    run(v, 200.0, until=lambda v: v.cur == len(items) - 1)
+    worst = 0.0
+    for _ in range(int(40 * 50)):
+        v.step(0.02)
+        along = math.hypot(v.pos[0] - corner[0], v.pos[1] - corner[1])
+        if 40.0 < along < 180.0:  # past the turn, short of the far waypoint
+            worst = max(worst, _crosstrack((v.pos[0], v.pos[1]), corner, far))
+    assert worst < 0.5, f"{worst:.2f} m off the planned line after the turn"
+
+
+def test_px4_aims_at_the_line_only_while_turning():
+    """PX4 (PositionSmoothing::_getCrossingPoint): turning (over 10 degrees between the velocity and
+    the item) it heads for the point 5 m ahead on the leg; aligned, straight at the item."""
+    v = make("px4")
+    v.pos = [0.0, 100.0, 20.0]
+    a = Active(1, M.NAV_WAYPOINT, (0.0, 200.0, 20.0), radius=2.0, origin=(0.0, 0.0))
+    v.pos[0] = 3.0  # 3 m east of the leg
+    v.vel = [4.0, 0.0, 0.0]  # flying east: turning
+    aim = v._crossing_point(a)
+    assert aim is not None and aim[0] == pytest.approx(0.0) and aim[1] == pytest.approx(104.0)
+    v.vel = [0.0, 8.0, 0.0]  # flying north, within 10 degrees of the item: no line capture
+    assert v._crossing_point(a) is None
