@@ -852,7 +852,8 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
                 UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
         return new, out
-    blocked = _first_leg_blocked(plan, u.vehicle, escaping) if in_flight and not new.authority.pilot_has_control else None
+    watching = in_flight and not new.authority.pilot_has_control
+    blocked = _first_leg_blocked(plan, u.vehicle, escaping) if watching else None
     if blocked is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
         if blocked is not None:
             out.append(Log("error", f"the first leg still passes {blocked.distance_m:.1f} m from {blocked.keepout} "
@@ -863,7 +864,8 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     # to the current item). Moved on meanwhile (a slow upload, a fast vehicle), that leg may cut
     # into a zone's margin: plan again from here at once.
     out += [Log("warning", f"the vehicle moved on during the upload: its first leg from here passes "
-                           f"{blocked.distance_m:.1f} m from {blocked.keepout} (margin {plan.spec.safety_margin_m:g} m); "
+                           f"{blocked.distance_m:.1f} m from {blocked.keepout} "
+                           f"(margin {plan.spec.safety_margin_m:g} m); "
                            f"replanning from where it is"),
             UnderLock(Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle))]
     return replace(new, first_leg_replans=state.first_leg_replans + 1), out

@@ -119,7 +119,8 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
     if same_misses and reach.escape is None:
         # The same stops out of reach either way: route with the clearance, but say why each is
         # missed in terms of the margin the operator set.
-        return padded, replace(reach, unreachable=plain_reach.unreachable, home_unreachable=plain_reach.home_unreachable)
+        return padded, replace(reach, unreachable=plain_reach.unreachable,
+                               home_unreachable=plain_reach.home_unreachable)
     # Fewer misses, or out of a keep-out by the shortest way (to the margin, not the band beyond).
     if _misses(plain_reach) <= _misses(reach):
         return plain, plain_reach

@@ -10,7 +10,6 @@ import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, VehicleLimits
 from umca.modules.mission_schema import mission_to_dict, parse_mission
 from umca.modules.planning import VehicleSituation, plan_mission
@@ -60,7 +59,7 @@ def test_unreachable_reasons_name_the_operators_margin(domain) -> None:
         ((-20.0, 180.0), (-14.0, 180.0), (-14.0, 220.0), (-20.0, 220.0)),
         ((14.0, 180.0), (20.0, 180.0), (20.0, 220.0), (14.0, 220.0))]))
     spec = replace(corridor(gap_m=60.0), no_fly_zones=ring)
-    with pytest.raises(Exception, match="5 m safety margin|enclosed") as info:
+    with pytest.raises(Exception, match=r"5 m safety margin|enclosed") as info:
         plan_mission(spec, domain)
     assert "8.5 m" not in str(info.value)
 
