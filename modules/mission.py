@@ -102,6 +102,9 @@ class VehicleLimits:
     # next item once within 10 degrees of it, so the overshoot decays only along the leg), wind and
     # GPS. Routes keep this much clearance beyond the safety margin wherever that costs no stop.
     tracking_error_m: float = 3.0
+    # The horizontal acceleration it brakes and turns with (ArduPilot WPNAV_ACCEL 2.5 m/s², PX4
+    # MPC_ACC_HOR 3 m/s²): how far ahead a plan made in flight starts (its lead-in).
+    accel_m_s2: float = 2.5
 
 
 @dataclass(frozen=True, slots=True)

@@ -117,6 +117,7 @@ class MissionState:
     withheld_fence: frozenset[str] = frozenset()  # zones kept out of the geofence until the vehicle left them
     last_decision: str = ""
     first_leg_replans: int = 0  # replans in a row because the vehicle had moved on (not persisted)
+    upload_travel_m: float = 0.0  # how far the vehicle moved during the last in-flight plan and upload
 
     @property
     def phase(self) -> Phase:
@@ -686,8 +687,7 @@ def _go_home(state: MissionState, reason: str, event_id: str | None, vehicle: Ve
     new = replace(state, returning=True, world=world)
     job = PlanJob(reason=f"return home: {reason}", event_id=event_id, event_type="return_home", received=now,
                   world=world, spec=home_only(world.spec),
-                  situation=VehicleSituation(position=vehicle.position, airborne=True), vehicle=vehicle, home=True,
-                  home_reply=reply)
+                  situation=_flying_from(state, vehicle), vehicle=vehicle, home=True, home_reply=reply)
     return new, [Persist(), MakePlan(job)]
 
 
@@ -734,15 +734,23 @@ def _begin(state: MissionState, target: World | Change | None, *, reason: str, e
     if not new_mission and state.world is not None:
         # Stops the old plan has passed while this waited its turn are done.
         world = replace(world, done=world.done | state.world.done)
-    airborne = vehicle.in_air
-    situation = VehicleSituation(position=vehicle.position if airborne else None, airborne=airborne,
-                                 done_stops=world.done)
+    situation = replace(_flying_from(state, vehicle), done_stops=world.done) if vehicle.in_air \
+        else VehicleSituation(done_stops=world.done)
     # Returning home, every replan (a new zone, supervision, a restart) replans the way home.
     spec = home_only(world.spec) if state.returning else world.spec
     job = PlanJob(reason=reason, event_id=event_id, event_type=event_type, received=received, world=world,
                   spec=spec, situation=situation, vehicle=vehicle, geometry_changed=geometry_changed,
                   new_mission=new_mission)
     return state, [MakePlan(job)]
+
+
+def _flying_from(state: MissionState, vehicle: VehicleState) -> VehicleSituation:
+    """Planning in flight starts from the vehicle's position, ahead of it when it is moving
+    (see :func:`umca.modules.planning.lead_in_distance`)."""
+    moving = vehicle.position is not None and not vehicle.position_stale
+    return VehicleSituation(position=vehicle.position, airborne=True,
+                            velocity=vehicle.velocity if moving else (0.0, 0.0),
+                            upload_travel_m=state.upload_travel_m)
 
 
 def _on_planned(state: MissionState, p: Planned, now: float) -> tuple[MissionState, Out]:
@@ -808,6 +816,8 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
                   supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
     in_flight = job.situation.airborne
+    if in_flight:
+        new = replace(new, upload_travel_m=_travel(job.vehicle, u.vehicle))
     new, vehicle_commands = _fly_the_new_plan(new, plan, in_flight)
     if job.home:
         out: Out = [PublishPlan()]
@@ -853,25 +863,54 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
                 UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
         return new, out
     watching = in_flight and not new.authority.pilot_has_control
-    blocked = _first_leg_blocked(plan, u.vehicle, escaping) if watching else None
-    if blocked is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
-        if blocked is not None:
-            out.append(Log("error", f"the first leg still passes {blocked.distance_m:.1f} m from {blocked.keepout} "
-                                    f"after {FIRST_LEG_REPLANS} replans: flying it (the geofence stays armed)"))
+    problem = _first_leg_problem(plan, u.vehicle, escaping) if watching else None
+    if problem is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
+        if problem is not None:
+            out.append(Log("error", f"{problem} after {FIRST_LEG_REPLANS} replans: flying it "
+                                    f"(the geofence stays armed)"))
         return replace(new, first_leg_replans=0), out
     # The plan's first leg was checked from where the vehicle was when it was planned; the autopilot
     # flies it from where the vehicle is when the mission is in (PX4 and ArduPilot both go straight
     # to the current item). Moved on meanwhile (a slow upload, a fast vehicle), that leg may cut
-    # into a zone's margin: plan again from here at once.
-    out += [Log("warning", f"the vehicle moved on during the upload: its first leg from here passes "
-                           f"{blocked.distance_m:.1f} m from {blocked.keepout} "
-                           f"(margin {plan.spec.safety_margin_m:g} m); "
-                           f"replanning from where it is"),
+    # into a zone's margin, or lie behind it: plan again from here at once.
+    out += [Log("warning", f"the vehicle moved on during the upload: {problem}; replanning from where it is"),
             UnderLock(Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle))]
     return replace(new, first_leg_replans=state.first_leg_replans + 1), out
 
 
 FIRST_LEG_REPLANS = 3  # at most this many in a row: each one starts from where the vehicle is then
+LEAD_IN_OVERRUN_M = 2.0  # past its lead-in by more, the vehicle would turn back for it
+
+
+def _travel(before: VehicleState, after: VehicleState | None) -> float:
+    if after is None or before.position is None or after.position is None or after.position_stale:
+        return 0.0
+    return math.dist(before.position, after.position)
+
+
+def _first_leg_problem(plan: Plan, vehicle: VehicleState | None, escaping: set[str]) -> str | None:
+    """What is wrong with the plan's first leg flown from where the vehicle is now, if anything."""
+    blocked = _first_leg_blocked(plan, vehicle, escaping)
+    if blocked is not None:
+        return (f"its first leg from here passes {blocked.distance_m:.1f} m from {blocked.keepout} "
+                f"(margin {plan.spec.safety_margin_m:g} m)")
+    overrun = _lead_in_overrun(plan, vehicle)
+    if overrun is not None:
+        return f"it is {overrun:.0f} m past the plan's lead-in (it would turn back for it)"
+    return None
+
+
+def _lead_in_overrun(plan: Plan, vehicle: VehicleState | None) -> float | None:
+    """How far the vehicle has flown past the plan's lead-in, if by more than LEAD_IN_OVERRUN_M."""
+    lead, start = plan.route.lead_in, plan.route.start
+    if lead is None or vehicle is None or vehicle.position is None or vehicle.position_stale:
+        return None
+    length = math.dist(start, lead)
+    if length <= 0:
+        return None
+    along = ((vehicle.position[0] - start[0]) * (lead[0] - start[0])
+             + (vehicle.position[1] - start[1]) * (lead[1] - start[1])) / length
+    return along - length if along - length > LEAD_IN_OVERRUN_M else None
 
 
 def _first_leg_blocked(plan: Plan, vehicle: VehicleState | None, escaping: set[str]) -> LegClearance | None:

@@ -62,7 +62,7 @@ _TOP_KEYS = {
 }
 _VEHICLE_KEYS = {
     "max_speed", "min_altitude", "max_altitude", "max_items", "camera", "gripper",
-    "drop_servo", "drop_servo_pwm", "endurance", "max_range", "tracking_error",
+    "drop_servo", "drop_servo_pwm", "endurance", "max_range", "tracking_error", "accel",
 }
 
 
@@ -320,6 +320,7 @@ def parse_vehicle(value: Any, field: str = "vehicle") -> VehicleLimits:
                                                            high=10_000_000),
         tracking_error_m=_number(data.get("tracking_error", defaults.tracking_error_m), f"{field}.tracking_error",
                                  low=0, high=100),
+        accel_m_s2=_number(data.get("accel", defaults.accel_m_s2), f"{field}.accel", low=0, low_open=True, high=50),
     )
 
 
@@ -450,6 +451,7 @@ def mission_to_dict(spec: MissionSpec) -> dict[str, Any]:
         vehicle["drop_servo"] = v.drop_servo
     vehicle["endurance"] = v.endurance_s
     vehicle["tracking_error"] = v.tracking_error_m
+    vehicle["accel"] = v.accel_m_s2
     if v.max_range_m is not None:
         vehicle["max_range"] = v.max_range_m
     return {

@@ -10,15 +10,26 @@ targets or priorities changed.
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
+
+import numpy as np
 
 from umca.modules.decision import DecisionContext, GoalTree, build_goal_tree
 from umca.modules.domain import Domain
 from umca.modules.mission import Finish, MissionSpec, Point
 from umca.modules.path_planning import FreeSpace
-from umca.modules.routing import Reachability, Route, RoutingError, plan_route, reachability, world_of
+from umca.modules.routing import (
+    Reachability,
+    Route,
+    RoutingError,
+    crowded_keepouts,
+    plan_route,
+    reachability,
+    world_of,
+)
 from umca.modules.task_planning import TaskPlan, plan_tasks
 from umca.modules.trajectory import FlightPlan, generate_items
 from umca.modules.validation import validate_items
@@ -37,6 +48,47 @@ class VehicleSituation:
     position: Point | None = None  # None: home
     airborne: bool = False
     done_stops: frozenset[str] = frozenset()
+    velocity: Point = (0.0, 0.0)  # east, north m/s
+    # How far the vehicle moved between the last in-flight plan and its upload's confirmation.
+    upload_travel_m: float = 0.0
+
+
+LEAD_IN_MIN_SPEED_M_S = 2.0  # slower, a turn on the spot overshoots less than the tracking error
+LEAD_IN_REACTION_S = 1.0  # the link and the autopilot taking up a new current item
+LEAD_IN_MAX_M = 80.0
+
+
+def lead_in_distance(spec: MissionSpec, situation: VehicleSituation) -> float:
+    """How far straight ahead a plan made in flight starts (0: from the vehicle's position).
+
+    Given a new current item mid-leg, PX4 and ArduPilot both turn towards it at once, at cruise
+    speed: at 8 m/s a 65-degree turn swings ~15 m wide, far beyond any tracking error, and a leg
+    planned 8.6 m from a zone then crosses it (dynamic-0148 at 30x). A lead-in item first makes
+    the turn come at an item, where the autopilot slows for it like at any other: its braking
+    distance, plus the way covered before the upload is in (the last one measured, with a half
+    to spare).
+    """
+    speed = math.hypot(*situation.velocity)
+    if not situation.airborne or situation.position is None or speed < LEAD_IN_MIN_SPEED_M_S:
+        return 0.0
+    braking = speed * speed / (2.0 * spec.vehicle.accel_m_s2)
+    travel = max(speed * LEAD_IN_REACTION_S, 1.5 * situation.upload_travel_m)
+    return min(braking + travel, LEAD_IN_MAX_M)
+
+
+def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> Point | None:
+    """The lead-in for ``situation`` in ``space``, if the straight way to it is clear."""
+    distance = lead_in_distance(spec, situation)
+    if distance <= 0 or situation.position is None:
+        return None
+    (x, y), (vx, vy) = situation.position, situation.velocity
+    speed = math.hypot(vx, vy)
+    lead = (x + vx / speed * distance, y + vy / speed * distance)
+    if not space.points_clear(np.array([(x, y), lead])).all():
+        return None
+    if space.blocked(np.array([[(x, y), lead]]))[0]:
+        return None
+    return lead
 
 
 class PlanningFailure(ValueError):
@@ -74,7 +126,7 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
     """
     start = situation.position if situation.position is not None else spec.home
     with stage("world"):
-        space, reach = _world_and_reach(spec, space, start, situation.done_stops)
+        space, reach = _world_and_reach(spec, space, start, situation)
     with stage("decision"):
         ctx = DecisionContext(spec, reach.unreachable, reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
                               situation.airborne, situation.done_stops)
@@ -104,16 +156,24 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
 
 
 def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
-                     done: frozenset[str]) -> tuple[FreeSpace, Reachability]:
+                     situation: VehicleSituation) -> tuple[FreeSpace, Reachability]:
     """The keep-outs grown by the margin and the vehicle's tracking error (``space``, if given, is
-    that world), unless that costs something: a stop or home out of reach, or the vehicle inside
-    the extra band. Then the margin alone: the tracking error is clearance to spare, not a rule."""
-    padded = space if space is not None else world_of(spec, tracking=True)
-    reach = reachability(spec, padded, start, done)
+    that world) except where that costs something: around a keep-out with a stop, home or the
+    vehicle inside the extra band, the margin alone; and if even then a stop or home is out of
+    reach (the band closed a passage), the margin alone everywhere. The tracking error is
+    clearance to spare, not a rule. In either world, routes begin at the lead-in when its way is
+    clear there."""
+    done = situation.done_stops
+    crowded = crowded_keepouts(spec, [start, spec.home, *_pending_stops(spec, done)])
+    if crowded:
+        padded = world_of(spec, tracking=True, unpadded=crowded)
+    else:
+        padded = space if space is not None else world_of(spec, tracking=True)
+    reach = reachability(spec, padded, start, done, lead_in_point(spec, padded, situation))
     if spec.vehicle.tracking_error_m <= 0 or not (reach.unreachable or reach.home_unreachable or reach.escape):
         return padded, reach
     plain = world_of(spec)
-    plain_reach = reachability(spec, plain, start, done)
+    plain_reach = reachability(spec, plain, start, done, lead_in_point(spec, plain, situation))
     same_misses = (set(plain_reach.unreachable) == set(reach.unreachable)
                    and (plain_reach.home_unreachable is None) == (reach.home_unreachable is None))
     if same_misses and reach.escape is None:
@@ -125,6 +185,10 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
     if _misses(plain_reach) <= _misses(reach):
         return plain, plain_reach
     return padded, reach
+
+
+def _pending_stops(spec: MissionSpec, done: frozenset[str]) -> list[Point]:
+    return [w.at for w in spec.waypoints if w.id not in done] + [t.at for t in spec.targets if t.id not in done]
 
 
 def _misses(reach: Reachability) -> tuple[int, bool, bool]:

@@ -10,15 +10,23 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
 
-from umca.modules.mission import MissionSpec, NoFlyZone, Obstacle, Point
+from umca.modules.mission import MissionSpec, NoFlyZone, Obstacle, Point, Polygon
 from umca.modules.ordering import order_stops
-from umca.modules.path_planning import FreeSpace, Keepout, StopGraph, build_free_space, connect_stops, why_unreachable
+from umca.modules.path_planning import (
+    FreeSpace,
+    Keepout,
+    StopGraph,
+    build_free_space,
+    connect_stops,
+    slack_for,
+    why_unreachable,
+)
 
 CORNER_ALLOWANCE_M = 0.5
 """Added to the safety margin for routing: a vehicle may turn up to this early at a corner."""
@@ -31,12 +39,40 @@ def keepouts_of(obstacles: tuple[Obstacle, ...], zones: tuple[NoFlyZone, ...]) -
         tuple(Keepout(z.id, "no-fly zone", z.polygon) for z in zones)
 
 
-def world_of(spec: MissionSpec, tracking: bool = False) -> FreeSpace:
+def world_of(spec: MissionSpec, tracking: bool = False, unpadded: frozenset[str] = frozenset()) -> FreeSpace:
     """The free space of a mission: blocking obstacles and every no-fly zone, inflated by the
-    safety margin (and with ``tracking``, also by the vehicle's tracking error)."""
+    safety margin (and with ``tracking``, also by the vehicle's tracking error, except around
+    the keep-outs named in ``unpadded``)."""
+    keepouts = keepouts_of(spec.blocking_obstacles(), spec.no_fly_zones)
+    margin = spec.safety_margin_m + CORNER_ALLOWANCE_M
     extra = spec.vehicle.tracking_error_m if tracking else 0.0
-    return build_free_space(keepouts_of(spec.blocking_obstacles(), spec.no_fly_zones),
-                            spec.safety_margin_m + CORNER_ALLOWANCE_M + extra)
+    if extra <= 0 or not unpadded & {k.id for k in keepouts}:
+        return build_free_space(keepouts, margin + extra)
+    # Mixed: a padded keep-out is grown by the tracking error first (mitred, so it holds the round
+    # buffer with no more than two vertices per corner), then every keep-out gets the margin.
+    grown = tuple(k if k.id in unpadded else Keepout(k.id, k.kind, _grown(k.polygon, extra)) for k in keepouts)
+    return build_free_space(grown, margin)
+
+
+def _grown(polygon: Polygon, by_m: float) -> Polygon:
+    ring = shapely.buffer(shapely.Polygon(polygon), by_m, join_style="mitre", mitre_limit=2.0).exterior
+    return tuple((float(x), float(y)) for x, y in ring.coords[:-1])
+
+
+def crowded_keepouts(spec: MissionSpec, points: Sequence[Point]) -> frozenset[str]:
+    """The keep-outs with one of ``points`` (stops, home, the vehicle) inside the band the tracking
+    error adds beyond the margin: around those, routes keep the margin alone."""
+    keepouts = keepouts_of(spec.blocking_obstacles(), spec.no_fly_zones)
+    if not keepouts or not points or spec.vehicle.tracking_error_m <= 0:
+        return frozenset()
+    band = spec.safety_margin_m + CORNER_ALLOWANCE_M + spec.vehicle.tracking_error_m
+    band += slack_for(band) + CROWDED_SLACK_M
+    polygons = shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts])
+    near = shapely.distance(polygons[:, None], shapely.points(np.asarray(points, dtype=float))[None, :]) < band
+    return frozenset(k.id for k, row in zip(keepouts, near, strict=True) if row.any())
+
+
+CROWDED_SLACK_M = 0.5  # a point just outside the band would be routed past at a hair's breadth
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,6 +93,7 @@ class Reachability:
     home_unreachable: str | None
     start: Point
     escape: Escape | None = None
+    lead_in: Point | None = None  # where routes begin, straight ahead of a moving vehicle
 
     def index(self, stop_id: str) -> int:
         if stop_id == HOME:
@@ -78,10 +115,15 @@ def escape_point(space: FreeSpace, point: Point) -> Escape | None:
 
 
 def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
-                 done_stops: frozenset[str] = frozenset()) -> Reachability:
-    """Connect start, pending stops and home; say which cannot be reached, and why."""
+                 done_stops: frozenset[str] = frozenset(), lead_in: Point | None = None) -> Reachability:
+    """Connect start, pending stops and home; say which cannot be reached, and why.
+
+    ``lead_in``: routes begin there instead (the caller has checked the straight way to it); a
+    vehicle inside a keep-out's margin leaves by the shortest way instead."""
     escape = escape_point(space, start)
-    origin = escape.to if escape else start
+    if escape is not None:
+        lead_in = None
+    origin = escape.to if escape else lead_in or start
     stops = [(w.id, w.at) for w in spec.waypoints if w.id not in done_stops]
     stops += [(t.id, t.at) for t in spec.targets if t.id not in done_stops]
     points = [origin] + [p for _, p in stops] + [spec.home]
@@ -91,7 +133,7 @@ def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
                    for k, sid in enumerate(ids) if not math.isfinite(graph.distance[0, k + 1])}
     home_k = len(points) - 1
     home = None if math.isfinite(graph.distance[0, home_k]) else why_unreachable(space, graph, home_k)
-    return Reachability(ids, graph, unreachable, home, start, escape)
+    return Reachability(ids, graph, unreachable, home, start, escape, lead_in)
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,6 +154,7 @@ class Route:
     exact: bool
     escape: Escape | None = None
     distances: Mapping[str, float] = field(default_factory=dict)  # stop -> along-route distance
+    lead_in: Point | None = None  # the first leg's first point after the start (see Reachability)
 
 
 class RoutingError(ValueError):
@@ -140,7 +183,7 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
     distances: dict[str, float] = {}
     for k in [*chosen.order, *([end] if end is not None else [])]:
         path = tuple(g.path(previous, k))
-        if previous == 0 and reach.escape is not None:
+        if previous == 0 and (reach.escape is not None or reach.lead_in is not None):
             path = (reach.start, *path)
         length = float(sum(math.dist(a, b) for a, b in itertools.pairwise(path)))
         along += length
@@ -148,4 +191,4 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
         distances[name] = along
         legs.append(Leg(name, path, length))
         previous = k
-    return Route(reach.start, order, tuple(legs), along, chosen.exact, reach.escape, distances)
+    return Route(reach.start, order, tuple(legs), along, chosen.exact, reach.escape, distances, reach.lead_in)

@@ -24,7 +24,7 @@ from umca.modules.mavlink_commands import (
     POSITIONAL,
 )
 from umca.modules.mission import MissionSpec, Point
-from umca.modules.routing import HOME, Route
+from umca.modules.routing import HOME, Leg, Route
 from umca.modules.task_planning import Command, TaskPlan
 
 CLIMB_RATE_M_S = 2.5
@@ -42,6 +42,7 @@ class ItemRole(enum.StrEnum):
     TAKEOFF = "takeoff"
     SPEED = "speed"
     ESCAPE = "escape"  # the way out of a zone the vehicle is in
+    LEAD_IN = "lead-in"  # straight ahead of a vehicle planned for in flight: the turn comes at an item
     CORNER = "corner"  # a corner on the way to ``subject``
     STOP = "stop"  # the arrival at stop ``subject``
     TASK = "task"  # a task command of stop ``subject`` (``finish``: the mission's own end)
@@ -167,10 +168,7 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
     for leg in legs:
         if leg.to == HOME:
             break
-        for k, corner in enumerate(leg.path[1:-1]):
-            escape = route.escape is not None and leg is legs[0] and k == 0
-            b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M,
-                       role=ItemRole.ESCAPE if escape else ItemRole.CORNER, subject="" if escape else leg.to)
+        _corners(b, route, leg, leg.to)
         target = targets.get(leg.to)
         hold = target.duration_s if target is not None and target.task in ("photo", "drop") else 0.0
         if target is not None and target.task == "photo":
@@ -187,9 +185,7 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
     if plan.finish is not None:
         last_stop = route.order[-1] if route.order else None
         if legs and legs[-1].to == HOME:
-            for corner in legs[-1].path[1:-1]:
-                b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M, role=ItemRole.CORNER,
-                           subject="home")
+            _corners(b, route, legs[-1], "home")
             b.waypoint(spec.home, hold_s=0.0, acceptance_m=spec.acceptance_radius_m, role=ItemRole.HOME)
         for cmd in plan.finish.commands:
             where = positions[last_stop] if last_stop else route.start
@@ -197,6 +193,20 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
         time_s += spec.cruise_altitude_m / DESCENT_RATE_M_S
     fence = geofence_items(spec)
     return FlightPlan(b.build(), fence, route.length_m, time_s, stop_items)
+
+
+def _corners(b: _Builder, route: Route, leg: Leg, subject: str) -> None:
+    """The waypoints between a leg's ends; the first leg's first may be the way out of a zone or
+    the lead-in ahead of the vehicle."""
+    for k, corner in enumerate(leg.path[1:-1]):
+        first = k == 0 and bool(route.legs) and leg is route.legs[0]
+        if first and route.escape is not None:
+            role, about = ItemRole.ESCAPE, ""
+        elif first and route.lead_in is not None:
+            role, about = ItemRole.LEAD_IN, subject
+        else:
+            role, about = ItemRole.CORNER, subject
+        b.waypoint(corner, hold_s=0.0, acceptance_m=CORNER_ACCEPTANCE_M, role=role, subject=about)
 
 
 def _add_command(b: _Builder, cmd: Command, stop: Point, target: Point, subject: str) -> None:

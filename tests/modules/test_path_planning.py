@@ -111,7 +111,10 @@ def test_paths_are_clear_and_shortest(world) -> None:
     # optimality against the independent reference, for the first pair
     if math.isfinite(graph.distance[0, 1]) and graph.clear[0] and graph.clear[1]:
         exact = reference_length(keepouts, space.clearance_m, stops[0], stops[1])
-        assert graph.distance[0, 1] <= exact * 1.01 + 0.1
+        if graph.distance[0, 1] > exact * 1.01 + 0.1:
+            # A gap the round margin leaves open may be shut by the corners (up to 8% further out):
+            # then the way round it, which a 10% larger round margin also takes, and no longer.
+            assert graph.distance[0, 1] <= reference_length(keepouts, space.clearance_m * 1.1, stops[0], stops[1]) + 1e-6
 
 
 def test_stop_inside_or_near_a_keepout_is_explained() -> None:

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, VehicleLimits
 from umca.modules.mission_schema import mission_to_dict, parse_mission
 from umca.modules.planning import VehicleSituation, plan_mission
+from umca.modules.routing import crowded_keepouts
 from umca.modules.validation import leg_clearances
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
@@ -87,3 +88,28 @@ def test_the_margin_always_holds_and_the_extra_clearance_wherever_the_stops_allo
     stops_clear = min(zone.distance(shapely.Point(p)) for p in (spec.home, (x, 200.0)))
     if stops_clear >= 5.0 + 3.0 + 0.6:
         assert c >= 5.0 + 3.0 - 0.05
+
+
+def test_a_stop_in_one_keepouts_band_costs_the_clearance_around_that_one_only(domain) -> None:
+    # T2 6.5 m from Z2: reachable with the margin, not with margin + 3 m. Z1 6 m from the way to T1
+    # keeps its full clearance all the same (complex-0037: a stop by one obstacle took the
+    # clearance from every keep-out, and the route passed 1.3 m inside the margin of another).
+    z2 = NoFlyZone("Z2", ((-100.0, 150.0), (-80.0, 150.0), (-80.0, 170.0), (-100.0, 170.0)))
+    base = corridor(gap_m=6.0)
+    spec = replace(base, no_fly_zones=(*base.no_fly_zones, z2),
+                   targets=(*base.targets, Target("T2", (-73.5, 160.0), "photo")))
+    assert crowded_keepouts(spec, [spec.home, (0.0, 200.0), (-73.5, 160.0)]) == {"Z2"}
+    plan = plan_mission(spec, domain)
+    assert not plan.dropped and set(plan.route.order) == {"T1", "T2"}
+    near = {c.keepout: c.distance_m for c in leg_clearances(spec, plan.flight.items, spec.home)}
+    for c in leg_clearances(spec, plan.flight.items, spec.home):
+        near[c.keepout] = min(near[c.keepout], c.distance_m)
+    assert near["Z1"] >= 5.0 + 3.0 - 0.05
+    assert 5.0 - 0.05 <= near["Z2"] < 8.0
+
+
+def test_the_crowded_keepouts_are_those_with_a_point_in_the_band() -> None:
+    spec = corridor(gap_m=6.0)  # Z1: x 6..26, y 90..110; band 5 + 0.5 + 3 (+ slack)
+    assert crowded_keepouts(spec, [(-2.0, 100.0)]) == {"Z1"}  # 8 m off
+    assert crowded_keepouts(spec, [(-4.5, 100.0)]) == frozenset()  # 10.5 m off
+    assert crowded_keepouts(replace(spec, vehicle=VehicleLimits(tracking_error_m=0.0)), [(-2.0, 100.0)]) == frozenset()

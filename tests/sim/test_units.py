@@ -571,3 +571,51 @@ def test_px4_aims_at_the_line_only_while_turning():
     assert aim is not None and aim[0] == pytest.approx(0.0) and aim[1] == pytest.approx(104.0)
     v.vel = [0.0, 8.0, 0.0]  # flying north, within 10 degrees of the item: no line capture
     assert v._crossing_point(a) is None
+
+
+# dynamic-0148 at 30x (issue 9): PX4 at 8 m/s, heading south-south-east, gets an in-flight plan
+# whose first leg turns 65 degrees towards W5 and passes 5.5 m (the margin alone: the campaign's
+# mission had a stop in another keep-out's band) from the corner of Z1.
+Z1_0148 = ((526.23, 166.86), (529.42, 151.18), (568.62, 159.17), (565.43, 174.85))
+
+
+def _fly_the_0148_turn(lead_in: bool) -> float:
+    """How close the vehicle comes to Z1 flying the planner's in-flight plan towards W5."""
+    import shapely
+    from umca.agent.mission_io import load_domain
+    from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, VehicleLimits, Waypoint
+    from umca.modules.planning import VehicleSituation, plan_mission
+
+    at, heading = (559.844, 217.059), (0.35, -0.937)
+    back = (at[0] - 250 * heading[0], at[1] - 250 * heading[1])
+    ahead = (at[0] + 250 * heading[0], at[1] + 250 * heading[1])
+    v = make("px4", ekf_delay_s=0.5)
+    run(v, 1.5)
+    v.change_speed(8.0)
+    old = [local_item(v, k, e, n, alt=30.0, command=c)
+           for k, (e, n, c) in enumerate([(0, 0, M.NAV_TAKEOFF), (*back, M.NAV_WAYPOINT), (*ahead, M.NAV_WAYPOINT)])]
+    upload(v, old)
+    assert v.arm() == ACCEPTED and v.mission_start() == ACCEPTED
+    run(v, 400.0, until=lambda v: v.cur == 2 and (v.pos[0] - at[0]) * heading[0] + (v.pos[1] - at[1]) * heading[1] >= 0)
+    spec = MissionSpec(origin=GeoPoint(*HOME), waypoints=(Waypoint("W5", (325.1, -44.0)),), cruise_altitude_m=30.0,
+                       no_fly_zones=(NoFlyZone("Z1", Z1_0148),), vehicle=VehicleLimits(tracking_error_m=0.0))
+    situation = VehicleSituation(position=(v.pos[0], v.pos[1]), airborne=True,
+                                 velocity=(v.vel[0], v.vel[1]) if lead_in else (0.0, 0.0))
+    plan = plan_mission(spec, load_domain(), situation)
+    assert (plan.route.lead_in is not None) == lead_in
+    new = [M.MissionItem(i.seq, i.frame, i.command, param1=i.param1, param2=i.param2, param3=i.param3,
+                         param4=i.param4, x=i.x, y=i.y, z=i.z) for i in plan.flight.items]
+    upload(v, new)
+    assert v.set_current(next(k for k, i in enumerate(plan.flight.items) if i.is_navigation)) == ACCEPTED
+    zone, closest = shapely.Polygon(Z1_0148), math.inf
+    for _ in range(60 * 50):
+        v.step(0.02)
+        closest = min(closest, zone.distance(shapely.Point(v.pos[0], v.pos[1])))
+    assert math.hypot(v.pos[0] - 325.1, v.pos[1] + 44.0) < 150  # well on the way to W5 by now
+    return closest
+
+
+def test_a_plan_made_at_cruise_speed_turns_at_its_lead_in_and_keeps_the_margin():
+    assert _fly_the_0148_turn(lead_in=True) >= 5.0 - 1.0  # the campaign's incursion test: margin less 1 m
+    # ...where turning at once, as the campaign flew it, swung into the margin (0.03 m from the zone)
+    assert _fly_the_0148_turn(lead_in=False) < 5.0 - 1.0
