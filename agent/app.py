@@ -871,7 +871,8 @@ class Agent:
         if detail:
             summary["route"] = {"order": report["route"]["order"], "length_m": report["route"]["length_m"],
                                 "legs": [{"to": leg["to"], "path": leg["path"], "path_geo": leg["path_geo"]}
-                                         for leg in report["route"]["legs"]]}
+                                         for leg in report["route"]["legs"]],
+                                "lead_in": report["route"]["lead_in"]}
             summary["stop_items"] = self.plan.flight.stop_items
             summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]}
                                 for z in self.plan.spec.no_fly_zones]

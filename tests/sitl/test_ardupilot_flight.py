@@ -5,8 +5,9 @@ on the way home. Ground truth is the SITL's own GLOBAL_POSITION_INT and HEARTBEA
 second MAVLink link (its serial1, a pilot's ground station), not the agent's view.
 
 1. ``test_zone_and_target_in_flight``: when T1 is done, a no-fly zone across the leg being flown
-   (T1 -> T2) and then a new target T4: both replanned; the vehicle never enters the zone, passes
-   within 5 m of T4 (the agent reports it done) and of T1-T3, one take-off, lands at home.
+   (T1 -> T2) and then, at cruise speed, a new target T4: both replanned, the second with a lead-in
+   straight ahead, which the SITL flies; the vehicle never enters the zone, passes within 5 m of T4
+   (the agent reports it done) and of T1-T3, one take-off, lands at home.
 2. ``test_pilot_hold_keeps_control``: when T1 is done the pilot switches to LOITER from the ground
    station; a new target sent meanwhile is answered "pilot has control" and the vehicle STAYS in
    LOITER (the agent never puts it back into AUTO); the status says who has control. The pilot
@@ -101,18 +102,25 @@ async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path
         leg = next(leg["path"] for leg in f.current_plan()["route"]["legs"] if leg["to"] == "T2")
         assert not LineString(leg).intersects(Polygon(za))
 
-        # (b) a new target.
+        # (b) a new target, sent at cruise speed: the plan begins with a lead-in straight ahead.
+        await f.wait_status(lambda s: (s.get("position") or {}).get("ground_speed_m_s", 0) > 5.0, timeout=30,
+                            what="cruising again")
         reply = await f.send({"type": "add_target", "target": T4})
         assert reply["result"] == "replanned", reply
         assert "T4" in f.current_plan()["route"]["order"]
+        lead_in = f.current_plan()["route"]["lead_in"]
+        assert lead_in is not None, "planned at cruise speed without a lead-in"
+        lead_sent = time.monotonic()
 
         final = await f.wait_finished(timeout=150)
         assert sorted(final["progress"]["done"]) == ["T1", "T2", "T3", "T4"], final["progress"]
-    print(f"\nSITL timings {json.dumps(timings(f, gcs))}")
+    print(f"\nSITL timings {json.dumps(timings(f, gcs))}, lead-in {lead_in}")
 
     inside = [fix for fix in gcs.fixes if fix.t >= sent and Polygon(za).contains(Point(fix.x, fix.y))]
     assert not inside, f"the SITL's own position entered ZA: {inside[:3]}"
     assert gcs.first_within(tuple(T4["at"]), 5.0, since=sent) is not None, "never within 5 m of T4"
+    # ArduPilot flies the lead-in item like any waypoint, and turns there
+    assert gcs.first_within(tuple(lead_in), 3.0, since=lead_sent) is not None, f"never within 3 m of {lead_in}"
     assert_flown_home(f, gcs, [*T.values(), T4])
 
 
