@@ -22,7 +22,7 @@ demo: install
 test: install
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
 	@command -v chromium >/dev/null || ( apt-get update -qq && apt-get install -y -qq chromium chromium-driver )
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 	$(MAKE) --no-print-directory wheel-check
 
 # As a stranger would: the built wheel (not editable) in a fresh venv, run from an empty directory.
