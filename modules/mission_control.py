@@ -747,7 +747,8 @@ def _begin(state: MissionState, target: World | Change | None, *, reason: str, e
 def _flying_from(state: MissionState, vehicle: VehicleState) -> VehicleSituation:
     """Planning in flight starts from the vehicle's position, ahead of it when it is moving
     (see :func:`umca.modules.planning.lead_in_distance`)."""
-    moving = vehicle.position is not None and not vehicle.position_stale
+    # A pilot's plan is uploaded, not started: it must not lead in along where the pilot flew.
+    moving = vehicle.position is not None and not vehicle.position_stale and not state.authority.pilot_has_control
     return VehicleSituation(position=vehicle.position, airborne=True,
                             velocity=vehicle.velocity if moving else (0.0, 0.0),
                             upload_travel_m=state.upload_travel_m)
@@ -816,14 +817,21 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
                   supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
     in_flight = job.situation.airborne
-    if in_flight:
-        new = replace(new, upload_travel_m=_travel(job.vehicle, u.vehicle))
+    new = replace(new, upload_travel_m=_travel(job.vehicle, u.vehicle) if in_flight else 0.0)
     new, vehicle_commands = _fly_the_new_plan(new, plan, in_flight)
     if job.home:
         out: Out = [PublishPlan()]
         if job.event_id is not None and job.home_reply is not None:
             out.append(_home_reply(new, job.event_id, job.home_reply, "returning home by a zone-free route"))
-        return new, [*out, *vehicle_commands]
+        overrun = _lead_in_overrun(plan, u.vehicle) if in_flight and not new.authority.pilot_has_control else None
+        if overrun is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
+            return replace(new, first_leg_replans=0), [*out, *vehicle_commands]
+        # Past the lead-in of the way home: plan that way again from here rather than turn back.
+        return replace(new, first_leg_replans=state.first_leg_replans + 1), [
+            *out, *vehicle_commands,
+            Log("warning", f"the vehicle moved on during the upload: it is {overrun:.0f} m past the lead-in "
+                           f"of the way home; replanning it from where it is"),
+            UnderLock(GoHome(None, job.reason.removeprefix("return home: "), u.vehicle or job.vehicle))]
     # Stops the old mission passed while this one was uploaded are done, and must not be flown again.
     during = state.world.done - job.world.done if state.world is not None else frozenset()
     world = replace(job.world, done=job.world.done | during) if during else job.world
@@ -883,7 +891,8 @@ LEAD_IN_OVERRUN_M = 2.0  # past its lead-in by more, the vehicle would turn back
 
 
 def _travel(before: VehicleState, after: VehicleState | None) -> float:
-    if after is None or before.position is None or after.position is None or after.position_stale:
+    if after is None or before.position is None or after.position is None or before.position_stale \
+            or after.position_stale:
         return 0.0
     return math.dist(before.position, after.position)
 

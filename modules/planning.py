@@ -10,6 +10,7 @@ targets or priorities changed.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 from collections.abc import Callable
 from contextlib import AbstractContextManager
@@ -22,6 +23,7 @@ from umca.modules.domain import Domain
 from umca.modules.mission import Finish, MissionSpec, Point
 from umca.modules.path_planning import FreeSpace
 from umca.modules.routing import (
+    Leg,
     Reachability,
     Route,
     RoutingError,
@@ -77,9 +79,14 @@ def lead_in_distance(spec: MissionSpec, situation: VehicleSituation) -> float:
 
 
 def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> Point | None:
-    """The lead-in for ``situation`` in ``space``, if the straight way to it is clear."""
+    """The lead-in for ``situation`` in ``space``, if the straight way to it is clear and no stop
+    (or home) is nearer than it: the vehicle would fly past that stop and come back."""
     distance = lead_in_distance(spec, situation)
     if distance <= 0 or situation.position is None:
+        return None
+    near = distance + spec.acceptance_radius_m
+    if any(math.dist(situation.position, p) <= near
+           for p in [spec.home, *_pending_stops(spec, situation.done_stops)]):
         return None
     (x, y), (vx, vy) = situation.position, situation.velocity
     speed = math.hypot(vx, vy)
@@ -142,6 +149,7 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
                                ordering=ordering)
         except (RoutingError, ValueError) as exc:
             raise PlanningFailure(str(exc), stage="path_planning", tree=tree) from exc
+        route = _without_needless_lead_in(route, space)
     with stage("trajectory"):
         flight = generate_items(spec, tasks, route)
     with stage("validation"):
@@ -158,33 +166,67 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
 def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
                      situation: VehicleSituation) -> tuple[FreeSpace, Reachability]:
     """The keep-outs grown by the margin and the vehicle's tracking error (``space``, if given, is
-    that world) except where that costs something: around a keep-out with a stop, home or the
-    vehicle inside the extra band, the margin alone; and if even then a stop or home is out of
-    reach (the band closed a passage), the margin alone everywhere. The tracking error is
-    clearance to spare, not a rule. In either world, routes begin at the lead-in when its way is
-    clear there."""
+    that world), unless that costs something: a stop or home out of reach, or the vehicle inside
+    the extra band. Then the margin alone around the keep-outs with a stop, home or the vehicle in
+    their band, the clearance around the others; and if even that costs a stop (the band shut a
+    passage), the margin alone everywhere. The tracking error is clearance to spare, not a rule.
+    In each world, routes begin at the lead-in when its way is clear there."""
     done = situation.done_stops
-    crowded = crowded_keepouts(spec, [start, spec.home, *_pending_stops(spec, done)])
-    if crowded:
-        padded = world_of(spec, tracking=True, unpadded=crowded)
-    else:
-        padded = space if space is not None else world_of(spec, tracking=True)
+    padded = space if space is not None else world_of(spec, tracking=True)
     reach = reachability(spec, padded, start, done, lead_in_point(spec, padded, situation))
     if spec.vehicle.tracking_error_m <= 0 or not (reach.unreachable or reach.home_unreachable or reach.escape):
         return padded, reach
     plain = world_of(spec)
     plain_reach = reachability(spec, plain, start, done, lead_in_point(spec, plain, situation))
-    same_misses = (set(plain_reach.unreachable) == set(reach.unreachable)
-                   and (plain_reach.home_unreachable is None) == (reach.home_unreachable is None))
-    if same_misses and reach.escape is None:
+    if _same_misses(reach, plain_reach) and reach.escape is None:
         # The same stops out of reach either way: route with the clearance, but say why each is
         # missed in terms of the margin the operator set.
-        return padded, replace(reach, unreachable=plain_reach.unreachable,
-                               home_unreachable=plain_reach.home_unreachable)
+        return padded, _reasons_of(reach, plain_reach)
+    crowded = crowded_keepouts(spec, [start, spec.home, *_pending_stops(spec, done)])
+    if crowded:
+        mixed = world_of(spec, tracking=True, unpadded=crowded)
+        mixed_reach = reachability(spec, mixed, start, done, lead_in_point(spec, mixed, situation))
+        # An escape here is out of a keep-out with the margin alone (the vehicle crowds it): the
+        # same way out as in the plain world.
+        if _same_misses(mixed_reach, plain_reach):
+            return mixed, _reasons_of(mixed_reach, plain_reach)
     # Fewer misses, or out of a keep-out by the shortest way (to the margin, not the band beyond).
     if _misses(plain_reach) <= _misses(reach):
         return plain, plain_reach
     return padded, reach
+
+
+def _same_misses(a: Reachability, b: Reachability) -> bool:
+    return set(a.unreachable) == set(b.unreachable) and (a.home_unreachable is None) == (b.home_unreachable is None)
+
+
+def _reasons_of(reach: Reachability, plain: Reachability) -> Reachability:
+    return replace(reach, unreachable=plain.unreachable, home_unreachable=plain.home_unreachable)
+
+
+LEAD_IN_STRAIGHT_DEG = 20.0  # a route that turns less than this at its lead-in does not need one
+
+
+def _without_needless_lead_in(route: Route, space: FreeSpace) -> Route:
+    """The route without its lead-in if nothing turns there (the route goes on straight ahead) and
+    the straight way past it is clear, or if there is no leg to lead into (landing where it is)."""
+    if route.lead_in is None:
+        return route
+    if not route.legs:
+        return replace(route, lead_in=None)
+    first = route.legs[0]
+    start, lead, after = first.path[0], first.path[1], first.path[2]
+    heading = math.atan2(lead[1] - start[1], lead[0] - start[0])
+    onwards = math.atan2(after[1] - lead[1], after[0] - lead[0])
+    turn = abs((math.degrees(onwards - heading) + 180.0) % 360.0 - 180.0)
+    if turn >= LEAD_IN_STRAIGHT_DEG or space.blocked(np.array([[start, after]]))[0]:
+        return route
+    path = (start, *first.path[2:])
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+    saved = first.length_m - length
+    legs = (Leg(first.to, path, length), *route.legs[1:])
+    return replace(route, legs=legs, length_m=route.length_m - saved, lead_in=None,
+                   distances={k: v - saved for k, v in route.distances.items()})
 
 
 def _pending_stops(spec: MissionSpec, done: frozenset[str]) -> list[Point]:

@@ -48,31 +48,34 @@ def world_of(spec: MissionSpec, tracking: bool = False, unpadded: frozenset[str]
     extra = spec.vehicle.tracking_error_m if tracking else 0.0
     if extra <= 0 or not unpadded & {k.id for k in keepouts}:
         return build_free_space(keepouts, margin + extra)
-    # Mixed: a padded keep-out is grown by the tracking error first (mitred, so it holds the round
-    # buffer with no more than two vertices per corner), then every keep-out gets the margin.
+    # Mixed: a padded keep-out is grown by the tracking error first (bevelled where the round buffer
+    # is tangent, so it holds that buffer with two vertices per corner at most, none further than
+    # sqrt(2) x the tracking error: see crowded_keepouts), then every keep-out gets the margin.
     grown = tuple(k if k.id in unpadded else Keepout(k.id, k.kind, _grown(k.polygon, extra)) for k in keepouts)
     return build_free_space(grown, margin)
 
 
 def _grown(polygon: Polygon, by_m: float) -> Polygon:
-    ring = shapely.buffer(shapely.Polygon(polygon), by_m, join_style="mitre", mitre_limit=2.0).exterior
+    ring = shapely.buffer(shapely.Polygon(polygon), by_m, join_style="mitre", mitre_limit=1.0).exterior
     return tuple((float(x), float(y)) for x, y in ring.coords[:-1])
 
 
 def crowded_keepouts(spec: MissionSpec, points: Sequence[Point]) -> frozenset[str]:
     """The keep-outs with one of ``points`` (stops, home, the vehicle) inside the band the tracking
-    error adds beyond the margin: around those, routes keep the margin alone."""
+    error adds beyond the margin: around those, routes keep the margin alone. The band reaches as
+    far as a grown keep-out's bevelled corners (sqrt(2) x the tracking error), so every other point
+    is clear in the mixed world of :func:`world_of`."""
     keepouts = keepouts_of(spec.blocking_obstacles(), spec.no_fly_zones)
     if not keepouts or not points or spec.vehicle.tracking_error_m <= 0:
         return frozenset()
-    band = spec.safety_margin_m + CORNER_ALLOWANCE_M + spec.vehicle.tracking_error_m
+    band = spec.safety_margin_m + CORNER_ALLOWANCE_M + math.sqrt(2.0) * spec.vehicle.tracking_error_m
     band += slack_for(band) + CROWDED_SLACK_M
     polygons = shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts])
     near = shapely.distance(polygons[:, None], shapely.points(np.asarray(points, dtype=float))[None, :]) < band
     return frozenset(k.id for k, row in zip(keepouts, near, strict=True) if row.any())
 
 
-CROWDED_SLACK_M = 0.5  # a point just outside the band would be routed past at a hair's breadth
+CROWDED_SLACK_M = 0.1  # beyond the graph's own slack: floating point at the band's edge
 
 
 @dataclass(frozen=True, slots=True)

@@ -12,10 +12,11 @@ import pytest
 from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 from umca.modules.geodesy import LocalFrame
-from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, VehicleLimits, Waypoint
+from umca.modules.mission import Finish, GeoPoint, MissionSpec, NoFlyZone, VehicleLimits, Waypoint
 from umca.modules.mission_schema import mission_to_dict, parse_mission
 from umca.modules.planning import (
     LEAD_IN_MAX_M,
+    LEAD_IN_STRAIGHT_DEG,
     PlanningFailure,
     VehicleSituation,
     lead_in_distance,
@@ -109,7 +110,15 @@ def test_lead_ins_are_straight_ahead_and_clear(domain, x, y, heading, speed, box
     except PlanningFailure:
         assume(False)
         return
-    assert plan.route.lead_in == lead_in_point(spec, plan.space, situation)
+    expected = lead_in_point(spec, plan.space, situation)
+    if expected is not None and plan.route.lead_in is None:
+        # left out: the route goes on straight ahead from the vehicle anyway
+        (ax, ay), (bx, by) = plan.route.legs[0].path[:2]
+        turn = math.degrees(math.atan2(by - ay, bx - ax) - math.atan2(situation.velocity[1], situation.velocity[0]))
+        assert abs((turn + 180.0) % 360.0 - 180.0) < LEAD_IN_STRAIGHT_DEG + 1e-6
+        event("lead-in left out: straight on")
+        return
+    assert plan.route.lead_in == expected
     event("lead-in" if plan.route.lead_in else "escape" if plan.route.escape else "no lead-in")
     if plan.route.lead_in is None:
         return
@@ -119,3 +128,26 @@ def test_lead_ins_are_straight_ahead_and_clear(domain, x, y, heading, speed, box
     first = [c for c in leg_clearances(spec, plan.flight.items, (x, y)) if c.from_seq is None]
     assert all(c.distance_m >= spec.safety_margin_m - GEO_ROUNDING_M for c in first)
     assert first_nav(plan).role is ItemRole.LEAD_IN
+
+
+def test_no_lead_in_past_a_stop_nearer_than_it(domain) -> None:
+    # W1 10 m ahead: a lead-in 20.8 m ahead would fly past it, turn back, and turn again.
+    spec = replace(SPEC, waypoints=(Waypoint("W1", (0.0, 110.0)), Waypoint("W2", (0.0, 300.0))))
+    plan = plan_mission(spec, domain, moving())
+    assert plan.route.lead_in is None
+    assert plan.route.length_m == pytest.approx(10.0 + 190.0 + 300.0)
+
+
+def test_a_route_that_goes_on_straight_ahead_needs_no_lead_in(domain) -> None:
+    spec = replace(SPEC, waypoints=(Waypoint("W1", (5.0, 300.0)),))  # 1.4 degrees off the heading
+    plan = plan_mission(spec, domain, moving())
+    assert plan.route.lead_in is None and plan.route.legs[0].path == ((0.0, 100.0), (5.0, 300.0))
+    assert all(i.role is not ItemRole.LEAD_IN for i in plan.flight.items)
+    assert plan.route.length_m == pytest.approx(math.hypot(5.0, 200.0) + math.hypot(5.0, 300.0))
+
+
+def test_landing_where_it_is_needs_no_lead_in(domain) -> None:
+    spec = replace(SPEC, finish=Finish.LAND)
+    situation = replace(moving(), done_stops=frozenset({"W1"}))
+    plan = plan_mission(spec, domain, situation)
+    assert plan.route.lead_in is None and not plan.route.legs

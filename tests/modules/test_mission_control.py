@@ -745,7 +745,7 @@ def test_no_first_leg_replan_while_a_pilot_has_control() -> None:
 
 # --- the lead-in: planning in flight from a moving vehicle ---------------------------------------
 
-def moving_vehicle(at: tuple[float, float] = (50.0, 0.0), velocity: tuple[float, float] = (8.0, 0.0),
+def moving_vehicle(at: tuple[float, float] = (50.0, 0.0), velocity: tuple[float, float] = (0.0, 8.0),
                    **kw: Any) -> VehicleState:
     return dataclasses.replace(vehicle(at=at, **kw), velocity=velocity)
 
@@ -753,27 +753,29 @@ def moving_vehicle(at: tuple[float, float] = (50.0, 0.0), velocity: tuple[float,
 def test_a_replan_in_flight_starts_from_the_vehicles_velocity_and_the_last_uploads_travel() -> None:
     _, out = mc.step(flying(upload_travel_m=12.0), change(v=moving_vehicle()), NOW)
     situation = only(out, mc.MakePlan).job.situation
-    assert situation.velocity == (8.0, 0.0) and situation.upload_travel_m == 12.0
+    assert situation.velocity == (0.0, 8.0) and situation.upload_travel_m == 12.0
     _, out = mc.step(flying(), change(v=moving_vehicle(stale=True)), NOW)
     assert only(out, mc.MakePlan).job.situation.velocity == (0.0, 0.0)  # a stale fix: no lead-in from it
     _, out = mc.step(flying(), mc.GoHome("h1", "operator request", moving_vehicle()), NOW)
-    assert only(out, mc.MakePlan).job.situation.velocity == (8.0, 0.0)  # the way home too
+    assert only(out, mc.MakePlan).job.situation.velocity == (0.0, 8.0)  # the way home too
+    _, out = mc.step(flying(authority=pilot()), change(v=moving_vehicle()), NOW)
+    assert only(out, mc.MakePlan).job.situation.velocity == (0.0, 0.0)  # a pilot's: uploaded, not started
 
 
 def _uploaded_moving(at: tuple[float, float],
                      state: mc.MissionState | None = None) -> tuple[mc.MissionState, list[mc.Command]]:
-    """Planned with the vehicle at (50, 0) flying east at 8 m/s (lead-in 20.8 m ahead), confirmed at ``at``."""
+    """Planned with the vehicle at (50, 0) flying north at 8 m/s (lead-in 20.8 m ahead), confirmed at ``at``."""
     state = state or flying()
     state, out = mc.step(state, change(v=moving_vehicle()), NOW)
     job = only(out, mc.MakePlan).job
     plan = plan_mission(job.spec, DOMAIN, job.situation)
-    assert plan.route.lead_in == pytest.approx((70.8, 0.0))
+    assert plan.route.lead_in == pytest.approx((50.0, 20.8))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     return mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=moving_vehicle(at=at)), NOW)
 
 
 def test_the_travel_during_an_in_flight_upload_is_measured() -> None:
-    new, out = _uploaded_moving((58.0, 0.0))
+    new, out = _uploaded_moving((50.0, 8.0))
     assert new.upload_travel_m == pytest.approx(8.0)
     assert not any(isinstance(c, mc.UnderLock) for c in out)  # short of the lead-in: flown
 
@@ -781,10 +783,33 @@ def test_the_travel_during_an_in_flight_upload_is_measured() -> None:
 def test_a_lead_in_passed_during_the_upload_is_replanned_from_where_the_vehicle_is() -> None:
     # The autopilot would turn back for the lead-in: plan again from here (with the lead-in now
     # sized for the 30 m the vehicle went during this upload).
-    new, out = _uploaded_moving((80.0, 0.0))
+    new, out = _uploaded_moving((50.0, 30.0))
     (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
-    assert isinstance(again.input, mc.Replan) and again.input.vehicle.position == (80.0, 0.0)
+    assert isinstance(again.input, mc.Replan) and again.input.vehicle.position == (50.0, 30.0)
     assert any(isinstance(c, mc.Log) and "past the plan's lead-in" in c.message for c in out)
     assert new.first_leg_replans == 1 and new.upload_travel_m == pytest.approx(30.0)
     _, out = mc.step(new, again.input, NOW)
     assert only(out, mc.MakePlan).job.situation.upload_travel_m == pytest.approx(30.0)
+
+
+def test_a_lead_in_of_the_way_home_passed_during_the_upload_plans_that_way_again() -> None:
+    state, out = mc.step(flying(), mc.GoHome("h1", "operator request", moving_vehicle()), NOW)
+    job = only(out, mc.MakePlan).job
+    plan = plan_mission(job.spec, DOMAIN, job.situation)
+    assert plan.route.lead_in == pytest.approx((50.0, 20.8))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=moving_vehicle(at=(50.0, 30.0))), NOW)
+    (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert isinstance(again.input, mc.GoHome) and again.input.reason == "operator request"
+    assert again.input.event_id is None and new.first_leg_replans == 1
+    assert replies(out)[-1].event_id == "h1"  # the operator's answer stands
+
+
+def test_the_upload_travel_counts_only_in_flight_and_from_a_fresh_fix() -> None:
+    assert mc._travel(vehicle(stale=True), vehicle(at=(80.0, 0.0))) == 0.0
+    assert mc._travel(vehicle(), vehicle(at=(80.0, 0.0))) == pytest.approx(30.0)
+    state, job, plan = replan(on_ground(world=World(SPEC), flight=mc.Flight.PLANNED, upload_travel_m=40.0),
+                              change(v=vehicle(in_air=False)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, _ = mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=vehicle(in_air=False)), NOW)
+    assert new.upload_travel_m == 0.0  # a new flight starts from the default
