@@ -78,24 +78,30 @@ def lead_in_distance(spec: MissionSpec, situation: VehicleSituation) -> float:
     return min(braking + travel, LEAD_IN_MAX_M)
 
 
+LEAD_IN_TRIES = 8  # lengths tried between the braking distance and the full lead-in
+
+
 def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> Point | None:
-    """The lead-in for ``situation`` in ``space``, if the straight way to it is clear and no stop
-    (or home) is nearer than it: the vehicle would fly past that stop and come back."""
+    """The lead-in for ``situation`` in ``space``: the farthest point straight ahead, up to
+    :func:`lead_in_distance` and no nearer than the braking distance, whose straight way is clear;
+    none if no stop (or home) is nearer than it (the vehicle would fly past that stop and back)."""
     distance = lead_in_distance(spec, situation)
     if distance <= 0 or situation.position is None:
         return None
-    near = distance + spec.acceptance_radius_m
-    if any(math.dist(situation.position, p) <= near
-           for p in [spec.home, *_pending_stops(spec, situation.done_stops)]):
-        return None
     (x, y), (vx, vy) = situation.position, situation.velocity
     speed = math.hypot(vx, vy)
-    lead = (x + vx / speed * distance, y + vy / speed * distance)
-    if not space.points_clear(np.array([(x, y), lead])).all():
+    braking = min(speed * speed / (2.0 * spec.vehicle.accel_m_s2), distance)
+    lengths = np.linspace(distance, braking, LEAD_IN_TRIES) if distance > braking else np.array([distance])
+    ends = np.column_stack([x + vx / speed * lengths, y + vy / speed * lengths])
+    starts = np.broadcast_to(np.array([x, y]), ends.shape)
+    usable = space.points_clear(ends) & ~space.blocked(np.stack([starts, ends], axis=1))
+    if not space.points_clear(np.array([(x, y)]))[0] or not usable.any():
         return None
-    if space.blocked(np.array([[(x, y), lead]]))[0]:
+    k = int(np.argmax(usable))  # the longest clear one (a shorter way along the same ray is clear too)
+    near = float(lengths[k]) + spec.acceptance_radius_m
+    if any(math.dist((x, y), p) <= near for p in [spec.home, *_pending_stops(spec, situation.done_stops)]):
         return None
-    return lead
+    return (float(ends[k, 0]), float(ends[k, 1]))
 
 
 class PlanningFailure(ValueError):

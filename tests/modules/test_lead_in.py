@@ -83,6 +83,19 @@ def test_no_lead_in_when_its_straight_way_cuts_a_margin(domain) -> None:
                for c in leg_clearances(spec, plan.flight.items, (0.0, 100.0)))
 
 
+def test_a_lead_in_cut_short_by_a_margin_ahead_keeps_to_the_clear_way(domain) -> None:
+    # A wall 25 m ahead: the full lead-in (20.8 m) would end 4.2 m from it; the braking distance
+    # (12.8 m) still fits. The vehicle turns at the farthest point whose way keeps the clearance.
+    wall = NoFlyZone("Z1", ((-50.0, 125.0), (50.0, 125.0), (50.0, 135.0), (-50.0, 135.0)))
+    spec = replace(SPEC, no_fly_zones=(wall,))
+    plan = plan_mission(spec, domain, moving())
+    assert plan.route.lead_in is not None
+    lx, ly = plan.route.lead_in
+    assert lx == pytest.approx(0.0) and 100.0 + 12.8 <= ly < 100.0 + 20.8
+    assert 125.0 - ly >= spec.safety_margin_m + spec.vehicle.tracking_error_m
+    assert first_nav(plan).role is ItemRole.LEAD_IN
+
+
 def test_a_vehicle_inside_a_margin_leaves_by_the_shortest_way_not_the_lead_in(domain) -> None:
     zone = NoFlyZone("Z1", ((2.0, 90.0), (30.0, 90.0), (30.0, 130.0), (2.0, 130.0)))
     plan = plan_mission(replace(SPEC, no_fly_zones=(zone,)), domain, moving())
@@ -123,7 +136,8 @@ def test_lead_ins_are_straight_ahead_and_clear(domain, x, y, heading, speed, box
     if plan.route.lead_in is None:
         return
     lx, ly = plan.route.lead_in
-    d = lead_in_distance(spec, situation)
+    d = math.dist((x, y), (lx, ly))  # straight ahead, from the braking distance to the full lead-in
+    assert speed * speed / 5.0 - 1e-6 <= d <= lead_in_distance(spec, situation) + 1e-6
     assert (lx - x, ly - y) == pytest.approx((d * math.sin(heading), d * math.cos(heading)), abs=1e-6)
     first = [c for c in leg_clearances(spec, plan.flight.items, (x, y)) if c.from_seq is None]
     assert all(c.distance_m >= spec.safety_margin_m - GEO_ROUNDING_M for c in first)
