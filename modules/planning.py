@@ -73,9 +73,12 @@ def lead_in_distance(spec: MissionSpec, situation: VehicleSituation) -> float:
     speed = math.hypot(*situation.velocity)
     if not situation.airborne or situation.position is None or speed < LEAD_IN_MIN_SPEED_M_S:
         return 0.0
-    braking = speed * speed / (2.0 * spec.vehicle.accel_m_s2)
     travel = max(speed * LEAD_IN_REACTION_S, 1.5 * situation.upload_travel_m)
-    return min(braking + travel, LEAD_IN_MAX_M)
+    return min(_braking_m(spec, speed) + travel, LEAD_IN_MAX_M)
+
+
+def _braking_m(spec: MissionSpec, speed_m_s: float) -> float:
+    return speed_m_s * speed_m_s / (2.0 * spec.vehicle.accel_m_s2)
 
 
 LEAD_IN_TRIES = 8  # lengths tried between the braking distance and the full lead-in
@@ -90,7 +93,7 @@ def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituati
         return None
     (x, y), (vx, vy) = situation.position, situation.velocity
     speed = math.hypot(vx, vy)
-    braking = min(speed * speed / (2.0 * spec.vehicle.accel_m_s2), distance)
+    braking = min(_braking_m(spec, speed), distance)
     lengths = np.linspace(distance, braking, LEAD_IN_TRIES) if distance > braking else np.array([distance])
     ends = np.column_stack([x + vx / speed * lengths, y + vy / speed * lengths])
     starts = np.broadcast_to(np.array([x, y]), ends.shape)
