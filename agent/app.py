@@ -315,6 +315,8 @@ class Agent:
             self._launch(command.altitude_m)
         elif isinstance(command, mc.SetSpeed):
             await self._set_speed(command.m_s)
+        elif isinstance(command, mc.SetCurrent):
+            await self._set_current(command)
         elif isinstance(command, mc.CancelReplan):
             await self._preempt(command.by, restore=command.restore)
         elif isinstance(command, mc.UnderLock):
@@ -602,6 +604,16 @@ class Agent:
             # Not fatal: ArduPilot refuses it outside AUTO/GUIDED, and the mission keeps its own.
             self.log.warning("upload: speed command refused (%s); the mission keeps its own", exc)
 
+    async def _set_current(self, command: mc.SetCurrent) -> None:
+        if self.vehicle is None or self.control.generation != command.generation:
+            return  # another plan is flown by now: its own resume item stands
+        try:
+            await self.vehicle.set_current(command.index)
+        except (LinkError, CommandRejected) as exc:
+            # The autopilot turns back for the lead-in's first item: mission control replans.
+            async with self._locked():
+                await self._feed(mc.SetCurrentFailed(command.generation, str(exc), self._estimate()))
+
     def _launch(self, altitude_m: float) -> None:
         """Take off in the background: a climb (ArduPilot: GUIDED, then AUTO) may take a while,
         and a pause or return home sent meanwhile must be handled at once, not after it."""
@@ -872,7 +884,7 @@ class Agent:
             summary["route"] = {"order": report["route"]["order"], "length_m": report["route"]["length_m"],
                                 "legs": [{"to": leg["to"], "path": leg["path"], "path_geo": leg["path_geo"]}
                                          for leg in report["route"]["legs"]],
-                                "lead_in": report["route"]["lead_in"]}
+                                "lead_in": report["route"]["lead_in"], "lead_in_via": report["route"]["lead_in_via"]}
             summary["stop_items"] = self.plan.flight.stop_items
             summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]}
                                 for z in self.plan.spec.no_fly_zones]

@@ -45,8 +45,15 @@ from umca.modules.planning import Plan, VehicleSituation
 from umca.modules.situation import Finding, Situation, assess
 from umca.modules.state_estimation import VehicleState
 from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
-from umca.modules.trajectory import MissionItem, renumber
-from umca.modules.validation import GEO_ROUNDING_M, LegClearance, ValidationError, leg_clearances, validate_items
+from umca.modules.trajectory import ItemRole, MissionItem, renumber
+from umca.modules.validation import (
+    GEO_ROUNDING_M,
+    LegClearance,
+    ValidationError,
+    flown_legs,
+    leg_clearances,
+    validate_items,
+)
 
 REPLAN_COOLDOWN_S = 3.0
 SUPERVISED_MODES = frozenset({"mission", "hold", "unknown"})  # modes in which the agent steers
@@ -335,9 +342,18 @@ class FenceRestored:
     error: str | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class SetCurrentFailed:
+    """The autopilot did not take the lead-in item ahead (:class:`SetCurrent`) of plan ``generation``."""
+
+    generation: int
+    error: str
+    vehicle: VehicleState
+
+
 Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | Ready | StartMission | ChangeGoals | Pause
          | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet | TakeOffEnded
-         | FenceRestored)
+         | FenceRestored | SetCurrentFailed)
 
 
 # -- commands --------------------------------------------------------------------------------------
@@ -398,6 +414,14 @@ class SetSpeed:
 
 
 @dataclass(frozen=True, slots=True)
+class SetCurrent:
+    """Make ``index`` the autopilot's current item, if plan ``generation`` is still the one flown."""
+
+    index: int
+    generation: int
+
+
+@dataclass(frozen=True, slots=True)
 class CancelReplan:
     """Cancel the ordinary event being planned or uploaded, and its MAVLink transfer. ``restore``:
     a torn mission is put back afterwards (a pilot's takeover); a pause or a return home sets
@@ -443,7 +467,8 @@ class Log:
     message: str
 
 
-Command = (Reply | MakePlan | Upload | SelectMode | TakeOff | SetSpeed | CancelReplan | UnderLock | UploadFence
+Command = (Reply | MakePlan | Upload | SelectMode | TakeOff | SetSpeed | SetCurrent | CancelReplan | UnderLock
+           | UploadFence
            | PublishPlan | Persist | Record | Log)
 Out = list[Command]
 
@@ -751,7 +776,42 @@ def _flying_from(state: MissionState, vehicle: VehicleState) -> VehicleSituation
     moving = vehicle.position is not None and not vehicle.position_stale and not state.authority.pilot_has_control
     return VehicleSituation(position=vehicle.position, airborne=True,
                             velocity=vehicle.velocity if moving else (0.0, 0.0),
-                            upload_travel_m=state.upload_travel_m)
+                            upload_travel_m=state.upload_travel_m,
+                            path_ahead=_path_ahead(state, vehicle) if moving else ())
+
+
+PATH_AHEAD_OFFSET_M = 10.0  # farther off the confirmed plan's legs, the vehicle is not following them
+PATH_AHEAD_ON = 2  # the legs the vehicle may be on: to the current item, and the next (MISSION_CURRENT lags)
+PATH_AHEAD_POINTS = 6  # enough for any lead-in (at most LEAD_IN_MAX_M) but round the tightest corners
+
+
+def _path_ahead(state: MissionState, vehicle: VehicleState) -> tuple[Point, ...]:
+    """Where the confirmed plan takes the vehicle next if nothing changes: the end of the leg it
+    is on (the one to the autopilot's current item, or the next if it is already flying that),
+    then the following legs' ends. Nothing while an upload is under way (the current item may then
+    number the new plan) or when the vehicle is off those legs."""
+    plan, current = state.plan, state.current_index
+    if state.uploading or plan is None or not state.items or current is None or vehicle.position is None:
+        return ()
+    legs = [leg for leg in flown_legs(plan.spec, state.items, plan.route.start) if leg[1] >= current]
+    offsets = [_segment_offset(vehicle.position, a, b) for _, _, a, b in legs[:PATH_AHEAD_ON]]
+    if not offsets or min(offsets) > PATH_AHEAD_OFFSET_M:
+        return ()
+    on = offsets.index(min(offsets))  # the earlier of equals: at a corner, the leg that ends there
+    return tuple(b for _, _, _, b in legs[on:on + PATH_AHEAD_POINTS])
+
+
+def _segment_offset(p: Point, a: Point, b: Point) -> float:
+    return math.dist(p, _segment_point(p, a, b, 0.0, 1.0))
+
+
+def _segment_point(p: Point, a: Point, b: Point, lo: float, hi: float) -> Point:
+    """The point of the line a-b nearest ``p``, its parameter held to [lo, hi] (0 at a, 1 at b)."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    span = dx * dx + dy * dy
+    t = 0.0 if span == 0 else ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / span
+    t = min(max(t, lo), hi)
+    return (a[0] + t * dx, a[1] + t * dy)
 
 
 def _on_planned(state: MissionState, p: Planned, now: float) -> tuple[MissionState, Out]:
@@ -793,14 +853,19 @@ def _on_planned(state: MissionState, p: Planned, now: float) -> tuple[MissionSta
 def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState, Out]:
     items = plan.flight.items
     in_flight = job.situation.airborne
-    # Resume at the first navigation item: a DO_ item made current is executed and left at once, so
-    # MISSION_CURRENT would never confirm it (and MAVSDK's set_current never returns).
-    resume = next((k for k, item in enumerate(items) if item.is_navigation), 0)
+    resume = _resume_item(items)
     # A zone the vehicle is inside stays out of the geofence until it has left: the autopilot's
     # breach action (hold) would otherwise pin it inside, fighting the way out.
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
     fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
     return replace(state, uploading=True), [Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
+
+
+def _resume_item(items: Sequence[MissionItem]) -> int:
+    """Where an in-flight upload resumes: the first navigation item. A DO_ item made current is
+    executed and left at once, so MISSION_CURRENT would never confirm it (and MAVSDK's set_current
+    never returns)."""
+    return next((k for k, item in enumerate(items) if item.is_navigation), 0)
 
 
 def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionState, Out]:
@@ -818,12 +883,23 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
     in_flight = job.situation.airborne
     new = replace(new, upload_travel_m=_travel(job.vehicle, u.vehicle) if in_flight else 0.0)
+    if in_flight:
+        # Confirmed in flight at its resume item (the agent waits for MISSION_CURRENT to name it):
+        # the old plan's current item must not number the new plan's items.
+        new = replace(new, current_index=_resume_item(plan.flight.items))
     new, vehicle_commands = _fly_the_new_plan(new, plan, in_flight)
     if job.home:
         out: Out = [PublishPlan()]
         if job.event_id is not None and job.home_reply is not None:
             out.append(_home_reply(new, job.event_id, job.home_reply, "returning home by a zone-free route"))
-        overrun = _lead_in_overrun(plan, u.vehicle) if in_flight and not new.authority.pilot_has_control else None
+        watching = in_flight and not new.authority.pilot_has_control
+        ahead = _lead_in_item_ahead(plan, u.vehicle, escaping) if watching else None
+        if ahead is not None:
+            return replace(new, first_leg_replans=0, current_index=ahead), [
+                *out, Log("info", f"the vehicle moved on along the lead-in of the way home during the upload: "
+                                  f"resuming at item {ahead}, ahead of it"),
+                SetCurrent(ahead, new.generation), *vehicle_commands]
+        overrun = _lead_in_overrun(plan, u.vehicle) if watching else None
         if overrun is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
             return replace(new, first_leg_replans=0), [*out, *vehicle_commands]
         # Past the lead-in of the way home: plan that way again from here rather than turn back.
@@ -865,12 +941,22 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     elif job.event_id is not None:
         out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
                          dropped=dropped))
+    watching = in_flight and not new.authority.pilot_has_control
+    ahead = _lead_in_item_ahead(plan, u.vehicle, escaping) if watching else None
+    if ahead is not None:
+        # Passed the lead-in's first item along the way the old plan flew: go on to the next one
+        # rather than turn back (its way is the lead-in's own, checked when planned).
+        out += [Log("info", f"the vehicle moved on along the lead-in during the upload: "
+                            f"resuming at item {ahead}, ahead of it"),
+                SetCurrent(ahead, new.generation)]
+        new = replace(new, current_index=ahead)
     out += vehicle_commands
     if passed and in_flight:
         out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
                 UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
         return new, out
-    watching = in_flight and not new.authority.pilot_has_control
+    if ahead is not None:
+        return replace(new, first_leg_replans=0), out
     problem = _first_leg_problem(plan, u.vehicle, escaping) if watching else None
     if problem is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
         if problem is not None:
@@ -910,26 +996,80 @@ def _first_leg_problem(plan: Plan, vehicle: VehicleState | None, escaping: set[s
 
 
 def _lead_in_overrun(plan: Plan, vehicle: VehicleState | None) -> float | None:
-    """How far the vehicle has flown past the plan's lead-in, if by more than LEAD_IN_OVERRUN_M."""
+    """How far the vehicle has flown past the plan's first lead-in item, if by more than
+    LEAD_IN_OVERRUN_M: the autopilot would turn back for it."""
     lead, start = plan.route.lead_in, plan.route.start
     if lead is None or vehicle is None or vehicle.position is None or vehicle.position_stale:
         return None
-    length = math.dist(start, lead)
-    if length <= 0:
+    path = [start, *plan.route.lead_in_via, lead]
+    first = math.dist(path[0], path[1])
+    if first <= 0:
         return None
-    along = ((vehicle.position[0] - start[0]) * (lead[0] - start[0])
-             + (vehicle.position[1] - start[1]) * (lead[1] - start[1])) / length
-    return along - length if along - length > LEAD_IN_OVERRUN_M else None
+    past = _along(path, vehicle.position) - first
+    return past if past > LEAD_IN_OVERRUN_M else None
 
 
-def _first_leg_blocked(plan: Plan, vehicle: VehicleState | None, escaping: set[str]) -> LegClearance | None:
+def _on_set_current_failed(state: MissionState, e: SetCurrentFailed, now: float) -> tuple[MissionState, Out]:
+    """The autopilot turns back for the lead-in's first item: plan again from where the vehicle is."""
+    if e.generation != state.generation or not state.in_air or state.authority.pilot_has_control:
+        return state, []  # another plan (or the pilot) flies by now
+    return state, [Log("warning", f"the autopilot did not resume at the lead-in item ahead ({e.error}); "
+                                  f"replanning from where the vehicle is"),
+                   UnderLock(Replan("first leg from the vehicle's position", None, now, e.vehicle))]
+
+
+def _lead_in_item_ahead(plan: Plan, vehicle: VehicleState | None, escaping: set[str]) -> int | None:
+    """The lead-in item to resume at when the vehicle has passed the first one (by more than
+    LEAD_IN_OVERRUN_M) along the lead-in's way: the first one still ahead of it (the last up to
+    LEAD_IN_OVERRUN_M behind: the autopilot takes it as reached), if the way there keeps the margin."""
+    if not plan.route.lead_in_via or _lead_in_overrun(plan, vehicle) is None:
+        return None
+    assert vehicle is not None and vehicle.position is not None
+    path = [plan.route.start, *plan.route.lead_in_via, plan.route.lead_in]
+    along, offset = _along_and_offset(path, vehicle.position)
+    items = [k for k, item in enumerate(plan.flight.items) if item.role is ItemRole.LEAD_IN]
+    if offset > PATH_AHEAD_OFFSET_M or len(items) != len(path) - 1:
+        return None  # off its way, or not the items this lead-in made: the first-leg check decides
+    reach = math.dist(path[0], path[1])
+    for n, k in enumerate(items[1:], start=1):
+        reach += math.dist(path[n], path[n + 1])
+        last = n == len(items) - 1
+        if reach - along > (-LEAD_IN_OVERRUN_M if last else 0.0):
+            return None if _first_leg_blocked(plan, vehicle, escaping, first=k) is not None else k
+    return None
+
+
+def _along(path: Sequence[Point], p: Point) -> float:
+    """How far along ``path`` the point of it nearest ``p`` lies (the path extended at both ends)."""
+    return _along_and_offset(path, p)[0]
+
+
+def _along_and_offset(path: Sequence[Point], p: Point) -> tuple[float, float]:
+    """:func:`_along`, and how far ``p`` is from that point."""
+    best: tuple[float, float] | None = None  # (offset, along)
+    done = 0.0
+    last = len(path) - 2
+    for k, (a, b) in enumerate(itertools.pairwise(path)):
+        length = math.dist(a, b)
+        q = _segment_point(p, a, b, -math.inf if k == 0 else 0.0, math.inf if k == last else 1.0)
+        offset = math.dist(p, q)
+        toward = (q[0] - a[0]) * (b[0] - a[0]) + (q[1] - a[1]) * (b[1] - a[1])
+        along = done + math.copysign(math.dist(a, q), toward)
+        if best is None or offset < best[0] - 1e-9:
+            best = (offset, along)
+        done += length
+    return (best[1], best[0]) if best is not None else (0.0, math.inf)
+
+
+def _first_leg_blocked(plan: Plan, vehicle: VehicleState | None, escaping: set[str],
+                       first: int = 0) -> LegClearance | None:
     """The keep-out whose margin the leg from the vehicle's position now to the plan's first item
-    cuts, if any (keep-outs the plan leaves by the shortest way excepted)."""
+    (from item ``first`` on) cuts, if any (keep-outs the plan leaves by the shortest way excepted)."""
     if vehicle is None or vehicle.position is None or vehicle.position_stale:
         return None
-    first = [c for c in leg_clearances(plan.spec, plan.flight.items, vehicle.position)
-             if c.from_seq is None and c.keepout not in escaping]
-    worst = min(first, key=lambda c: c.distance_m, default=None)
+    first_leg = [c for c in leg_clearances(plan.spec, plan.flight.items[first:], vehicle.position)
+                 if c.from_seq is None and c.keepout not in escaping]
+    worst = min(first_leg, key=lambda c: c.distance_m, default=None)
     if worst is None or worst.distance_m >= plan.spec.safety_margin_m - GEO_ROUNDING_M:
         return None
     return worst
@@ -1121,7 +1261,7 @@ _HANDLERS: dict[type, Any] = {
     Progress: _on_progress, Ready: _on_ready, StartMission: _on_start, ChangeGoals: _on_change, Pause: _on_pause,
     Resume: _on_resume, ReturnHome: _on_return_home, GoHome: _on_go_home, Replan: _on_replan,
     Supervise: _on_supervise, Planned: _on_planned, Uploaded: _on_uploaded, ModeSet: _on_mode_set,
-    TakeOffEnded: _on_take_off_ended, FenceRestored: _on_fence_restored,
+    TakeOffEnded: _on_take_off_ended, FenceRestored: _on_fence_restored, SetCurrentFailed: _on_set_current_failed,
 }
 
 

@@ -123,7 +123,8 @@ def plan_report(plan: Plan, timings_ms: Mapping[str, float] | None = None) -> di
                   "length_m": round(plan.route.length_m, 3), "legs": legs,
                   "escape": None if plan.route.escape is None else
                   {"inside": list(plan.route.escape.inside), "to": _xy(plan.route.escape.to)},
-                  "lead_in": None if plan.route.lead_in is None else _xy(plan.route.lead_in)},
+                  "lead_in": None if plan.route.lead_in is None else _xy(plan.route.lead_in),
+                  "lead_in_via": [_xy(p) for p in plan.route.lead_in_via]},
         "items": [dict(i.to_dict(), name=COMMAND_NAMES.get(i.command, str(i.command))) for i in plan.flight.items],
         "fence": [i.to_dict() for i in plan.flight.fence],
     }

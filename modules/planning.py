@@ -53,6 +53,9 @@ class VehicleSituation:
     velocity: Point = (0.0, 0.0)  # east, north m/s
     # How far the vehicle moved between the last in-flight plan and its upload's confirmation.
     upload_travel_m: float = 0.0
+    # Where the plan being flown takes the vehicle next if nothing changes (the autopilot keeps
+    # flying it until a new upload is in): the points after the vehicle's position, in order.
+    path_ahead: tuple[Point, ...] = ()
 
 
 LEAD_IN_MIN_SPEED_M_S = 2.0  # slower, a turn on the spot overshoots less than the tracking error
@@ -101,10 +104,89 @@ def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituati
     if not space.points_clear(np.array([(x, y)]))[0] or not usable.any():
         return None
     k = int(np.argmax(usable))  # the longest clear one (a shorter way along the same ray is clear too)
-    near = float(lengths[k]) + spec.acceptance_radius_m
-    if any(math.dist((x, y), p) <= near for p in [spec.home, *_pending_stops(spec, situation.done_stops)]):
+    end = (float(ends[k, 0]), float(ends[k, 1]))
+    return None if _stop_nearer(spec, situation, float(lengths[k])) else end
+
+
+def _stop_nearer(spec: MissionSpec, situation: VehicleSituation, length_m: float) -> bool:
+    """Whether home or a pending stop is nearer the vehicle than a lead-in ``length_m`` long."""
+    assert situation.position is not None
+    near = length_m + spec.acceptance_radius_m
+    return any(math.dist(situation.position, p) <= near
+               for p in [spec.home, *_pending_stops(spec, situation.done_stops)])
+
+
+LEAD_IN_PATH_HEADING_DEG = 45.0  # heading farther off the flown path's next point: not following it
+
+
+def lead_in_path(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> tuple[Point, ...] | None:
+    """The lead-in's items (its end last), or none.
+
+    Along the path being flown when the vehicle follows one (:attr:`VehicleSituation.path_ahead`),
+    else straight ahead (:func:`lead_in_point`). Until the upload is in, the autopilot goes on
+    flying the old plan, corners and all: a lead-in straight ahead of a vehicle about to turn at a
+    corner beside a zone is cut short there, the vehicle passes it during a slow upload and turns
+    back for it across the zone's corner (dynamic-0136 at 30x: 2.1 m from a zone with a 5 m
+    margin). Along the old path, the new plan begins where the vehicle is anyway.
+    """
+    along = _lead_in_along_path(spec, space, situation)
+    if along is not None:
+        return along
+    point = lead_in_point(spec, space, situation)
+    return None if point is None else (point,)
+
+
+def _lead_in_along_path(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> tuple[Point, ...] | None:
+    """The farthest way along the flown path, up to :func:`lead_in_distance` and no shorter than the
+    braking distance, whose legs are clear in ``space``; none if the vehicle is not following the
+    path, no such way exists, or a stop (or home) is nearer than it."""
+    distance = lead_in_distance(spec, situation)
+    if distance <= 0 or situation.position is None or not situation.path_ahead:
         return None
-    return (float(ends[k, 0]), float(ends[k, 1]))
+    here = situation.position
+    ahead = [p for p in situation.path_ahead]
+    while ahead and math.dist(here, ahead[0]) < 1e-6:
+        ahead.pop(0)
+    if not ahead or _heading_off_deg(situation.velocity, here, ahead[0]) > LEAD_IN_PATH_HEADING_DEG:
+        return None
+    path = [here, *ahead]
+    total = sum(math.dist(a, b) for a, b in itertools.pairwise(path))
+    braking = _braking_m(spec, math.hypot(*situation.velocity))
+    top = min(distance, total)
+    if top < braking or not space.points_clear(np.array([here]))[0]:
+        return None
+    for length in np.linspace(top, braking, LEAD_IN_TRIES) if top > braking else [top]:
+        points = _along(path, float(length))
+        legs = np.array(list(itertools.pairwise([here, *points])))
+        if space.points_clear(np.array([points[-1]]))[0] and not space.blocked(legs).any():
+            return None if _stop_nearer(spec, situation, float(length)) else points
+    return None
+
+
+def _heading_off_deg(velocity: Point, here: Point, towards: Point) -> float:
+    heading = math.atan2(velocity[1], velocity[0])
+    bearing = math.atan2(towards[1] - here[1], towards[0] - here[0])
+    return abs((math.degrees(bearing - heading) + 180.0) % 360.0 - 180.0)
+
+
+LEAD_IN_CORNER_SNAP_M = 1.0  # an end this close past a corner ends at the corner (no twin items)
+
+
+def _along(path: list[Point], length: float) -> tuple[Point, ...]:
+    """The points after ``path[0]`` of the way ``length`` metres along ``path``: its corners on
+    the way, then the point where it ends."""
+    points: list[Point] = []
+    left = length
+    for a, b in itertools.pairwise(path):
+        step = math.dist(a, b)
+        if left <= step:
+            if left < LEAD_IN_CORNER_SNAP_M and points:
+                return tuple(points)
+            f = left / step if step > 0 else 0.0
+            return (*points, (a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f))
+        points.append(b)
+        left -= step
+    return tuple(points)
 
 
 class PlanningFailure(ValueError):
@@ -182,11 +264,11 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
     In each world, routes begin at the lead-in when its way is clear there."""
     done = situation.done_stops
     padded = space if space is not None else world_of(spec, tracking=True)
-    reach = reachability(spec, padded, start, done, lead_in_point(spec, padded, situation))
+    reach = reachability(spec, padded, start, done, lead_in_path(spec, padded, situation))
     if spec.vehicle.tracking_error_m <= 0 or not (reach.unreachable or reach.home_unreachable or reach.escape):
         return padded, reach
     plain = world_of(spec)
-    plain_reach = reachability(spec, plain, start, done, lead_in_point(spec, plain, situation))
+    plain_reach = reachability(spec, plain, start, done, lead_in_path(spec, plain, situation))
     if _same_misses(reach, plain_reach) and reach.escape is None:
         # The same stops out of reach either way: route with the clearance, but say why each is
         # missed in terms of the margin the operator set.
@@ -194,7 +276,7 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
     crowded = crowded_keepouts(spec, [start, spec.home, *_pending_stops(spec, done)])
     if crowded:
         mixed = world_of(spec, tracking=True, unpadded=crowded)
-        mixed_reach = reachability(spec, mixed, start, done, lead_in_point(spec, mixed, situation))
+        mixed_reach = reachability(spec, mixed, start, done, lead_in_path(spec, mixed, situation))
         # An escape here is out of a keep-out with the margin alone (the vehicle crowds it): the
         # same way out as in the plain world.
         if _same_misses(mixed_reach, plain_reach):
@@ -222,7 +304,9 @@ def _without_needless_lead_in(route: Route, space: FreeSpace) -> Route:
     if route.lead_in is None:
         return route
     if not route.legs:
-        return replace(route, lead_in=None)
+        return replace(route, lead_in=None, lead_in_via=())
+    if route.lead_in_via:
+        return route  # along the flown path: the way the vehicle goes anyway
     first = route.legs[0]
     start, lead, after = first.path[0], first.path[1], first.path[2]
     heading = math.atan2(lead[1] - start[1], lead[0] - start[0])

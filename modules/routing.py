@@ -96,7 +96,8 @@ class Reachability:
     home_unreachable: str | None
     start: Point
     escape: Escape | None = None
-    lead_in: Point | None = None  # where routes begin, straight ahead of a moving vehicle
+    lead_in: Point | None = None  # where routes begin, ahead of a moving vehicle
+    lead_in_via: tuple[Point, ...] = ()  # the flown path's corners on the way there
 
     def index(self, stop_id: str) -> int:
         if stop_id == HOME:
@@ -118,15 +119,16 @@ def escape_point(space: FreeSpace, point: Point) -> Escape | None:
 
 
 def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
-                 done_stops: frozenset[str] = frozenset(), lead_in: Point | None = None) -> Reachability:
+                 done_stops: frozenset[str] = frozenset(), lead_in: tuple[Point, ...] | None = None) -> Reachability:
     """Connect start, pending stops and home; say which cannot be reached, and why.
 
-    ``lead_in``: routes begin there instead (the caller has checked the straight way to it); a
-    vehicle inside a keep-out's margin leaves by the shortest way instead."""
+    ``lead_in``: routes begin at its last point instead, by way of the others (the caller has
+    checked those legs); a vehicle inside a keep-out's margin leaves by the shortest way instead."""
     escape = escape_point(space, start)
-    if escape is not None:
+    if escape is not None or not lead_in:
         lead_in = None
-    origin = escape.to if escape else lead_in or start
+    end, via = (lead_in[-1], tuple(lead_in[:-1])) if lead_in else (None, ())
+    origin = escape.to if escape else end or start
     stops = [(w.id, w.at) for w in spec.waypoints if w.id not in done_stops]
     stops += [(t.id, t.at) for t in spec.targets if t.id not in done_stops]
     points = [origin] + [p for _, p in stops] + [spec.home]
@@ -136,7 +138,7 @@ def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
                    for k, sid in enumerate(ids) if not math.isfinite(graph.distance[0, k + 1])}
     home_k = len(points) - 1
     home = None if math.isfinite(graph.distance[0, home_k]) else why_unreachable(space, graph, home_k)
-    return Reachability(ids, graph, unreachable, home, start, escape, lead_in)
+    return Reachability(ids, graph, unreachable, home, start, escape, end, via)
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +159,8 @@ class Route:
     exact: bool
     escape: Escape | None = None
     distances: Mapping[str, float] = field(default_factory=dict)  # stop -> along-route distance
-    lead_in: Point | None = None  # the first leg's first point after the start (see Reachability)
+    lead_in: Point | None = None  # where the first leg leaves the lead-in (see Reachability)
+    lead_in_via: tuple[Point, ...] = ()  # the lead-in's points before it
 
 
 class RoutingError(ValueError):
@@ -186,12 +189,15 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
     distances: dict[str, float] = {}
     for k in [*chosen.order, *([end] if end is not None else [])]:
         path = tuple(g.path(previous, k))
-        if previous == 0 and (reach.escape is not None or reach.lead_in is not None):
+        if previous == 0 and reach.escape is not None:
             path = (reach.start, *path)
+        elif previous == 0 and reach.lead_in is not None:
+            path = (reach.start, *reach.lead_in_via, *path)
         length = float(sum(math.dist(a, b) for a, b in itertools.pairwise(path)))
         along += length
         name = names.get(k, HOME)
         distances[name] = along
         legs.append(Leg(name, path, length))
         previous = k
-    return Route(reach.start, order, tuple(legs), along, chosen.exact, reach.escape, distances, reach.lead_in)
+    return Route(reach.start, order, tuple(legs), along, chosen.exact, reach.escape, distances, reach.lead_in,
+                 reach.lead_in_via)

@@ -196,13 +196,13 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
 
 
 def _corners(b: _Builder, route: Route, leg: Leg, subject: str) -> None:
-    """The waypoints between a leg's ends; the first leg's first may be the way out of a zone or
-    the lead-in ahead of the vehicle."""
+    """The waypoints between a leg's ends; the first leg's first may be the way out of a zone, or
+    the first ones the lead-in ahead of the vehicle."""
     for k, corner in enumerate(leg.path[1:-1]):
-        first = k == 0 and bool(route.legs) and leg is route.legs[0]
-        if first and route.escape is not None:
+        first_leg = bool(route.legs) and leg is route.legs[0]
+        if first_leg and k == 0 and route.escape is not None:
             role, about = ItemRole.ESCAPE, ""
-        elif first and route.lead_in is not None:
+        elif first_leg and k <= len(route.lead_in_via) and route.lead_in is not None:
             role, about = ItemRole.LEAD_IN, subject
         else:
             role, about = ItemRole.CORNER, subject

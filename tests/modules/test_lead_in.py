@@ -5,24 +5,29 @@ speed wherever the upload finds the vehicle (dynamic-0148 at 30x: a 65-degree tu
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import Finish, GeoPoint, MissionSpec, NoFlyZone, VehicleLimits, Waypoint
 from umca.modules.mission_schema import mission_to_dict, parse_mission
+from umca.modules.plan_export import plan_report
 from umca.modules.planning import (
     LEAD_IN_MAX_M,
     LEAD_IN_STRAIGHT_DEG,
     PlanningFailure,
     VehicleSituation,
     lead_in_distance,
+    lead_in_path,
     lead_in_point,
     plan_mission,
 )
+from umca.modules.routing import world_of
 from umca.modules.trajectory import ItemRole
 from umca.modules.validation import GEO_ROUNDING_M, leg_clearances
 
@@ -165,3 +170,97 @@ def test_landing_where_it_is_needs_no_lead_in(domain) -> None:
     situation = replace(moving(), done_stops=frozenset({"W1"}))
     plan = plan_mission(spec, domain, situation)
     assert plan.route.lead_in is None and not plan.route.legs
+
+
+# --- along the flown path: the autopilot flies the old plan until the new one is in ---------------
+
+# The vehicle at (0, 100) flies north towards a corner of its plan at (0, 108), then east; straight
+# ahead of the corner lies a zone (y >= 118): no lead-in straight ahead fits before it.
+NORTH_WALL = NoFlyZone("Z1", ((-50.0, 118.0), (50.0, 118.0), (50.0, 130.0), (-50.0, 130.0)))
+EAST_PATH = ((0.0, 108.0), (100.0, 108.0), (100.0, 0.0))
+
+
+def flying_path(path=EAST_PATH, **kw) -> VehicleSituation:
+    return replace(moving(**kw), path_ahead=path)
+
+
+def test_a_lead_in_follows_the_flown_path_round_its_corner(domain) -> None:
+    spec = replace(SPEC, no_fly_zones=(NORTH_WALL,))
+    plan = plan_mission(spec, domain, flying_path())
+    # 20.8 m along the way the vehicle goes anyway: 8 m to the corner, 12.8 m on east of it
+    assert plan.route.lead_in_via == ((0.0, 108.0),)
+    assert plan.route.lead_in == pytest.approx((12.8, 108.0))
+    assert plan.route.legs[0].path[:3] == ((0.0, 100.0), (0.0, 108.0), plan.route.lead_in)
+    nav = [i for i in plan.flight.items if i.is_navigation]
+    assert [i.role for i in nav[:3]] == [ItemRole.LEAD_IN, ItemRole.LEAD_IN, ItemRole.STOP]
+    assert local(spec, nav[0]) == pytest.approx((0.0, 108.0), abs=0.02)
+    assert all(c.distance_m >= spec.safety_margin_m - GEO_ROUNDING_M
+               for c in leg_clearances(spec, plan.flight.items, (0.0, 100.0)))
+    route = plan_report(plan)["route"]  # the plan as published (umca/VID/plan)
+    assert route["lead_in"] == [12.8, 108.0] and route["lead_in_via"] == [[0.0, 108.0]]
+    # ...where straight ahead, the same situation without the path has no room before the zone
+    assert plan_mission(spec, domain, moving()).route.lead_in is None
+
+
+def test_off_the_flown_path_the_lead_in_is_straight_ahead(domain) -> None:
+    # Heading 90 degrees off the path's next point: the vehicle is not following it.
+    away = flying_path(path=((100.0, 100.0), (100.0, 0.0)))
+    plan = plan_mission(SPEC, domain, away)
+    assert plan.route.lead_in_via == () and plan.route.lead_in == pytest.approx((0.0, 120.8))
+
+
+def test_a_path_ahead_with_a_new_zone_across_it_is_cut_short_before_the_zone(domain) -> None:
+    # The zone just east of the corner: the way along the path keeps clear of it only to the corner.
+    zone = NoFlyZone("Z2", ((18.0, 95.0), (40.0, 95.0), (40.0, 140.0), (18.0, 140.0)))
+    spec = replace(SPEC, no_fly_zones=(zone,))
+    situation = flying_path()
+    points = lead_in_path(spec, world_of(spec, tracking=True), situation)
+    assert points is not None
+    walk = [(0.0, 100.0), *points]
+    along = sum(math.dist(a, b) for a, b in itertools.pairwise(walk))
+    assert points[0] == (0.0, 108.0) and 12.8 - 1.0 <= along < 20.8  # no shorter than the braking distance
+    assert points[-1][1] == pytest.approx(108.0) and 18.0 - points[-1][0] >= 8.0  # clear of the zone
+
+
+def test_no_lead_in_along_the_path_past_a_stop_nearer_than_it(domain) -> None:
+    spec = replace(SPEC, waypoints=(Waypoint("W1", (5.0, 112.0)), Waypoint("W2", (0.0, 300.0))))
+    assert lead_in_path(spec, world_of(spec, tracking=True), flying_path()) is None
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(2.5, 14.0), st.floats(0.0, 60.0),
+       st.lists(st.tuples(st.floats(-30, 30), st.floats(0, 60)), min_size=1, max_size=4),
+       st.lists(st.tuples(st.floats(-150, 150), st.floats(-150, 250), st.floats(5, 40)), max_size=3))
+def test_lead_ins_along_the_flown_path_keep_to_it_and_are_clear(domain, speed, travel, turns, boxes) -> None:
+    zones = tuple(NoFlyZone(f"Z{k}", ((cx, cy), (cx + s, cy), (cx + s, cy + s), (cx, cy + s)))
+                  for k, (cx, cy, s) in enumerate(boxes))
+    spec = replace(SPEC, no_fly_zones=zones, waypoints=(Waypoint("W1", (200.0, 200.0)),))
+    path, (x, y) = [], (0.0, 100.0)
+    for dx, dy in turns:  # onwards, roughly north first: the vehicle follows it
+        x, y = x + dx, y + dy + 1.0
+        path.append((x, y))
+    situation = replace(moving(velocity=(0.0, speed), travel=travel), path_ahead=tuple(path))
+    space = world_of(spec, tracking=True)
+    points = lead_in_path(spec, space, situation)
+    if points is None:
+        event("none")
+        return
+    walk = [(0.0, 100.0), *points]
+    length = sum(math.dist(a, b) for a, b in itertools.pairwise(walk))
+    assert length <= lead_in_distance(spec, situation) + 1e-6
+    assert length >= min(speed * speed / 5.0, lead_in_distance(spec, situation)) - 1.0 - 1e-6
+    assert space.points_clear(np.array([points[-1]]))[0]
+    assert not space.blocked(np.array(list(itertools.pairwise(walk)))).any()
+    flown = [(0.0, 100.0), *path]
+    if all(min(_off_segment(p, a, b) for a, b in itertools.pairwise(flown)) < 1e-6 for p in points):
+        event("along the path")
+    else:  # not followed (heading off it), or no clear way along it: straight ahead, as without a path
+        assert points == (lead_in_point(spec, space, situation),)
+        event("straight ahead")
+
+
+def _off_segment(p, a, b) -> float:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    span = dx * dx + dy * dy
+    t = 0.0 if span == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / span))
+    return math.dist(p, (a[0] + t * dx, a[1] + t * dy))

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 from dataclasses import replace
+from collections.abc import Sequence
 from typing import Any
 
 import pytest
@@ -20,6 +21,7 @@ from umca.modules.perception import AddTarget, AddZone, RemoveTarget, World
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority, Control
 from umca.modules.planning import Plan, VehicleSituation, plan_mission
 from umca.modules.state_estimation import VehicleState
+from umca.modules.trajectory import ItemRole
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
 SPEC = MissionSpec(origin=ORIGIN, waypoints=(Waypoint("W1", (100.0, 0.0)), Waypoint("W2", (100.0, 100.0))),
@@ -813,3 +815,124 @@ def test_the_upload_travel_counts_only_in_flight_and_from_a_fresh_fix() -> None:
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     new, _ = mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=vehicle(in_air=False)), NOW)
     assert new.upload_travel_m == 0.0  # a new flight starts from the default
+
+
+# --- along the flown path: the autopilot flies the confirmed plan until the new one is in -------
+
+def _flat(points: Sequence[tuple[float, float]]) -> list[float]:
+    return [c for p in points for c in p]
+
+
+def test_a_replan_in_flight_knows_where_the_confirmed_plan_goes_next() -> None:
+    # AIR_PLAN: from (50, 0) east to W1 (100, 0), north to W2 (100, 100), west to T1 (0, 100), home.
+    _, out = mc.step(flying(), change(v=moving_vehicle(at=(70.0, 0.5), velocity=(8.0, 0.0))), NOW)
+    ahead = only(out, mc.MakePlan).job.situation.path_ahead
+    assert _flat(ahead[:3]) == pytest.approx(_flat([(100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]), abs=0.05)
+    # Already on the next leg (its MISSION_CURRENT not in yet): from there on.
+    _, out = mc.step(flying(), change(v=moving_vehicle(at=(100.5, 50.0), velocity=(0.0, 8.0))), NOW)
+    ahead = only(out, mc.MakePlan).job.situation.path_ahead
+    assert _flat(ahead[:2]) == pytest.approx(_flat([(100.0, 100.0), (0.0, 100.0)]), abs=0.05)
+
+
+@pytest.mark.parametrize(("state", "at"), [
+    (flying(), (60.0, 40.0)),  # off the plan's legs
+    (flying(uploading=True), (70.0, 0.5)),  # the current item may number the new plan
+    (flying(current_index=None), (70.0, 0.5)),  # no MISSION_CURRENT yet
+    (flying(plan=None, items=()), (70.0, 0.5)),  # nothing confirmed
+], ids=["off", "uploading", "no-current", "no-plan"])
+def test_no_path_ahead_where_the_vehicle_does_not_follow_a_confirmed_plan(state, at) -> None:
+    assert mc._path_ahead(state, moving_vehicle(at=at, velocity=(8.0, 0.0))) == ()
+
+
+def test_a_pilots_flight_has_no_path_ahead() -> None:
+    _, out = mc.step(flying(authority=pilot()), change(v=moving_vehicle(at=(70.0, 0.5), velocity=(8.0, 0.0))), NOW)
+    assert only(out, mc.MakePlan).job.situation.path_ahead == ()
+
+
+def _uploaded_along(at: tuple[float, float], spec: MissionSpec = SPEC,
+                    home: bool = False) -> tuple[mc.MissionState, list[mc.Command], Plan]:
+    """A plan made at (50, 0) flying east at 8 m/s along a path turning south at (60, 0): its
+    lead-in goes by way of that corner to (60, -17.8); confirmed with the vehicle at ``at``."""
+    situation = VehicleSituation(position=(50.0, 0.0), airborne=True, velocity=(8.0, 0.0), upload_travel_m=10.0,
+                                 path_ahead=((60.0, 0.0), (60.0, -40.0)))
+    plan = plan_mission(spec, DOMAIN, situation)
+    assert plan.route.lead_in_via == ((60.0, 0.0),) and plan.route.lead_in == pytest.approx((60.0, -17.8))
+    if home:
+        state, out = mc.step(flying(world=World(spec)), mc.GoHome("h1", "operator request", moving_vehicle()), NOW)
+        job = only(out, mc.MakePlan).job
+    else:
+        state, job, _ = replan(flying(world=World(spec), current_index=3))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=moving_vehicle(at=at, velocity=(0.0, -8.0))),
+                       NOW)
+    return new, out, plan
+
+
+def test_a_vehicle_past_the_lead_ins_first_item_resumes_at_the_next_not_back() -> None:
+    new, out, plan = _uploaded_along((60.3, -8.0))
+    second = [k for k, i in enumerate(plan.flight.items) if i.role is ItemRole.LEAD_IN][1]
+    assert [c for c in out if isinstance(c, mc.SetCurrent)] == [mc.SetCurrent(second, new.generation)]
+    assert not any(isinstance(c, mc.UnderLock) for c in out) and new.current_index == second
+    assert out.index(only(out, mc.SetCurrent)) < out.index(only(out, mc.SetSpeed))  # before it turns back
+    assert replies(out)[-1].result is mc.Result.REPLANNED
+
+
+def test_a_vehicle_short_of_the_lead_ins_first_item_flies_it_as_uploaded() -> None:
+    new, out, plan = _uploaded_along((57.0, 0.0))
+    assert not any(isinstance(c, (mc.SetCurrent, mc.UnderLock)) for c in out)
+    assert new.current_index == next(k for k, i in enumerate(plan.flight.items) if i.is_navigation)
+
+
+def test_a_vehicle_past_the_whole_lead_in_is_replanned_from_where_it_is() -> None:
+    _, out, _ = _uploaded_along((60.0, -22.0))
+    assert not any(isinstance(c, mc.SetCurrent) for c in out)
+    (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert isinstance(again.input, mc.Replan) and again.input.vehicle.position == (60.0, -22.0)
+
+
+def _set_current(out: list[mc.Command]) -> list[int]:
+    return [c.index for c in out if isinstance(c, mc.SetCurrent)]
+
+
+def _second_lead_in(plan: Plan) -> int:
+    return [k for k, i in enumerate(plan.flight.items) if i.role is ItemRole.LEAD_IN][1]
+
+
+@pytest.mark.parametrize("at", [(60.0, -16.5), (60.0, -18.8)], ids=["just short of its end", "just past it"])
+def test_a_vehicle_at_the_lead_ins_end_resumes_there(at) -> None:
+    # Within LEAD_IN_OVERRUN_M of the last item, the autopilot takes it as reached: no replan.
+    _, out, plan = _uploaded_along(at)
+    assert _set_current(out) == [_second_lead_in(plan)]
+    assert not any(isinstance(c, mc.UnderLock) for c in out)
+
+
+def test_a_vehicle_off_the_lead_ins_way_is_left_to_the_first_leg_check() -> None:
+    _, out, _ = _uploaded_along((90.0, -8.0))  # 30 m off it
+    assert _set_current(out) == [] and any(isinstance(c, mc.UnderLock) for c in out)
+
+
+def test_no_resuming_ahead_where_the_way_there_cuts_a_margin() -> None:
+    # The vehicle 8 m east of the lead-in's way: from there to its end the leg passes 3 m from Z1.
+    zone = NoFlyZone("Z1", ((71.0, -40.0), (90.0, -40.0), (90.0, -5.0), (71.0, -5.0)))
+    spec = dataclasses.replace(SPEC, no_fly_zones=(zone,))
+    _, out, _ = _uploaded_along((68.0, -8.0), spec)
+    assert _set_current(out) == []
+    (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert isinstance(again.input, mc.Replan)
+
+
+def test_the_way_home_resumes_ahead_on_its_lead_in_too() -> None:
+    _, out, plan = _uploaded_along((60.3, -8.0), home=True)
+    assert _set_current(out) == [_second_lead_in(plan)]
+    assert out.index(only(out, mc.SetCurrent)) < out.index(only(out, mc.SetSpeed))
+    assert not any(isinstance(c, mc.UnderLock) for c in out) and replies(out)[-1].event_id == "h1"
+
+
+def test_a_resume_ahead_the_autopilot_refused_is_replanned_from_where_the_vehicle_is() -> None:
+    new, out, _ = _uploaded_along((60.3, -8.0))
+    _, out = mc.step(new, mc.SetCurrentFailed(new.generation, "timeout", moving_vehicle(at=(60.0, -12.0))), NOW)
+    (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert isinstance(again.input, mc.Replan) and again.input.vehicle.position == (60.0, -12.0)
+    # ...unless another plan is flown by now
+    _, out = mc.step(new, mc.SetCurrentFailed(new.generation - 1, "timeout", moving_vehicle()), NOW)
+    assert out == []

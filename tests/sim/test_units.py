@@ -619,3 +619,73 @@ def test_a_plan_made_at_cruise_speed_turns_at_its_lead_in_and_keeps_the_margin()
     assert _fly_the_0148_turn(lead_in=True) >= 5.0 - 1.0  # the campaign's incursion test: margin less 1 m
     # ...where turning at once, as the campaign flew it, swung into the margin (0.03 m from the zone)
     assert _fly_the_0148_turn(lead_in=False) < 5.0 - 1.0
+
+
+# dynamic-0136 at 30x (issue 9): PX4 at 8 m/s flies north towards a corner of its plan beside Z1
+# (then on up the zone's east side) when a priority change sends it on elsewhere; the upload takes
+# ~7 s of vehicle time. A lead-in straight ahead ended short of where the vehicle had got to: it
+# turned back for it, beside the zone (2.1 m from it, with a 5 m margin, after two more replans).
+Z1_0136 = ((213.60, 123.91), (213.23, 139.93), (173.32, 139.00), (173.69, 122.99))
+CORNER_0136, NORTH_0136, W5_0136 = (222.5, 119.5), (226.0, 150.0), (191.7, 221.3)
+
+
+def _fly_the_0136_turn(along_path: bool) -> tuple[float, float, int]:
+    """The vehicle's speed back along its way after the new plan is in (0: it never turns back),
+    how close it comes to Z1, and the lead-in's item count. The new plan is in 7 s after it was
+    made, the old one flown meanwhile (PX4 runs it until the new one is in), and resumed where
+    mission control resumes it: at the lead-in item ahead of the vehicle if it has passed the
+    first, else at the first (where the agent would replan from the vehicle's position)."""
+    import shapely
+    from umca.agent.mission_io import load_domain
+    from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Waypoint
+    from umca.modules import mission_control as mc
+    from umca.modules.planning import VehicleSituation, plan_mission
+    from umca.modules.state_estimation import VehicleState
+
+    v = make("px4", ekf_delay_s=0.5)
+    run(v, 1.5)
+    v.change_speed(8.0)
+    legs = [(0, 0, M.NAV_TAKEOFF), (260.0, 40.0, M.NAV_WAYPOINT), (*CORNER_0136, M.NAV_WAYPOINT),
+            (*NORTH_0136, M.NAV_WAYPOINT), (*W5_0136, M.NAV_WAYPOINT)]
+    upload(v, [local_item(v, k, e, n, alt=30.0, command=c) for k, (e, n, c) in enumerate(legs)])
+    assert v.arm() == ACCEPTED and v.mission_start() == ACCEPTED
+    run(v, 400.0, until=lambda v: v.cur == 2 and math.dist(v.pos[:2], CORNER_0136) <= 39.0)
+    spec = MissionSpec(origin=GeoPoint(*HOME), waypoints=(Waypoint("T1", (150.0, 260.0)),), cruise_altitude_m=30.0,
+                       safety_margin_m=5.0, no_fly_zones=(NoFlyZone("Z1", Z1_0136),))
+    here = (v.pos[0], v.pos[1])
+    situation = VehicleSituation(position=here, airborne=True, velocity=(v.vel[0], v.vel[1]), upload_travel_m=30.0,
+                                 path_ahead=(CORNER_0136, NORTH_0136, W5_0136) if along_path else ())
+    plan = plan_mission(spec, load_domain(), situation)
+    assert plan.route.lead_in is not None
+    lead = [here, *plan.route.lead_in_via, plan.route.lead_in]
+    run(v, 7.0)  # the upload
+    new = [M.MissionItem(i.seq, i.frame, i.command, param1=i.param1, param2=i.param2, param3=i.param3,
+                         param4=i.param4, x=i.x, y=i.y, z=i.z) for i in plan.flight.items]
+    upload(v, new)
+    estimate = VehicleState(t_s=v.t, position=(v.pos[0], v.pos[1]), altitude_m=30.0, velocity=(v.vel[0], v.vel[1]),
+                            climb_m_s=0.0, position_sigma_m=1.0, battery_fraction=0.9, battery_drain_per_s=0.0,
+                            armed=True, in_air=True, mode="mission", mission_seq=None, position_stale=False,
+                            battery_stale=False, link_stale=False)
+    ahead = mc._lead_in_item_ahead(plan, estimate, set())  # what mission control resumes at
+    resume = ahead if ahead is not None else next(k for k, i in enumerate(plan.flight.items) if i.is_navigation)
+    assert v.set_current(resume) == ACCEPTED
+    heading = (v.vel[0], v.vel[1])
+    zone, closest, back, reached = shapely.Polygon(Z1_0136), math.inf, 0.0, math.inf
+    for step in range(40 * 50):
+        v.step(0.02)
+        closest = min(closest, zone.distance(shapely.Point(v.pos[0], v.pos[1])))
+        reached = min(reached, math.dist(v.pos[:2], (150.0, 260.0)))
+        if step < 6 * 50:
+            back = max(back, -(v.vel[0] * heading[0] + v.vel[1] * heading[1]) / math.hypot(*heading))
+    assert reached < 2.0
+    return back, closest, len(lead) - 1
+
+
+def test_a_slow_upload_finds_the_vehicle_on_a_lead_in_along_the_flown_path():
+    back, closest, items = _fly_the_0136_turn(along_path=True)
+    assert items == 2  # by way of the corner the old plan turns at
+    assert back == 0.0 and closest >= 5.0 - 1.0
+    # ...where the vehicle passed a lead-in straight ahead during the upload and turned back for it
+    # (the agent replans from there, after another plan and upload)
+    back, closest, items = _fly_the_0136_turn(along_path=False)
+    assert items == 1 and back > 2.0
