@@ -89,8 +89,11 @@ LEAD_IN_TRIES = 8  # lengths tried between the braking distance and the full lea
 
 def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> Point | None:
     """The lead-in for ``situation`` in ``space``: the farthest point straight ahead, up to
-    :func:`lead_in_distance` and no nearer than the braking distance, whose straight way is clear;
-    none if no stop (or home) is nearer than it (the vehicle would fly past that stop and back)."""
+    :func:`lead_in_distance` and no nearer than the braking distance, whose straight way is clear
+    and which no stop (or home) is nearer than (the vehicle would fly past that stop and back).
+    A stop near makes the lead-in shorter, not none: the longer the last upload took, the longer
+    the full lead-in, and with none the new plan's first leg runs from where the vehicle was
+    (dynamic-0130 at 100x: its first leg, flown from 36 m on, crossed a zone's margin)."""
     distance = lead_in_distance(spec, situation)
     if distance <= 0 or situation.position is None:
         return None
@@ -101,11 +104,11 @@ def lead_in_point(spec: MissionSpec, space: FreeSpace, situation: VehicleSituati
     ends = np.column_stack([x + vx / speed * lengths, y + vy / speed * lengths])
     starts = np.broadcast_to(np.array([x, y]), ends.shape)
     usable = space.points_clear(ends) & ~space.blocked(np.stack([starts, ends], axis=1))
+    usable &= np.array([not _stop_nearer(spec, situation, float(length)) for length in lengths])
     if not space.points_clear(np.array([(x, y)]))[0] or not usable.any():
         return None
-    k = int(np.argmax(usable))  # the longest clear one (a shorter way along the same ray is clear too)
-    end = (float(ends[k, 0]), float(ends[k, 1]))
-    return None if _stop_nearer(spec, situation, float(lengths[k])) else end
+    k = int(np.argmax(usable))  # the longest usable one
+    return (float(ends[k, 0]), float(ends[k, 1]))
 
 
 def _stop_nearer(spec: MissionSpec, situation: VehicleSituation, length_m: float) -> bool:
@@ -138,8 +141,8 @@ def lead_in_path(spec: MissionSpec, space: FreeSpace, situation: VehicleSituatio
 
 def _lead_in_along_path(spec: MissionSpec, space: FreeSpace, situation: VehicleSituation) -> tuple[Point, ...] | None:
     """The farthest way along the flown path, up to :func:`lead_in_distance` and no shorter than the
-    braking distance, whose legs are clear in ``space``; none if the vehicle is not following the
-    path, no such way exists, or a stop (or home) is nearer than it."""
+    braking distance, whose legs are clear in ``space`` and which no stop (or home) is nearer than;
+    none if the vehicle is not following the path or no such way exists."""
     distance = lead_in_distance(spec, situation)
     if distance <= 0 or situation.position is None or not situation.path_ahead:
         return None
@@ -158,8 +161,10 @@ def _lead_in_along_path(spec: MissionSpec, space: FreeSpace, situation: VehicleS
     for length in np.linspace(top, braking, LEAD_IN_TRIES) if top > braking else [top]:
         points = _along(path, float(length))
         legs = np.array(list(itertools.pairwise([here, *points])))
+        if _stop_nearer(spec, situation, float(length)):
+            continue
         if space.points_clear(np.array([points[-1]]))[0] and not space.blocked(legs).any():
-            return None if _stop_nearer(spec, situation, float(length)) else points
+            return points
     return None
 
 

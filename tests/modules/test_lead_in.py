@@ -264,3 +264,15 @@ def _off_segment(p, a, b) -> float:
     span = dx * dx + dy * dy
     t = 0.0 if span == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / span))
     return math.dist(p, (a[0] + t * dx, a[1] + t * dy))
+
+
+def test_a_stop_nearer_than_the_full_lead_in_makes_it_shorter_not_none(domain) -> None:
+    # A long last upload (40 m of travel: 72.8 m of lead-in) and W1 30 m ahead: the lead-in stops
+    # short of W1 rather than vanish (with none, the first leg runs from where the vehicle was).
+    spec = replace(SPEC, waypoints=(Waypoint("W1", (0.0, 130.0)), Waypoint("W2", (0.0, 300.0))))
+    situation = moving(travel=40.0)
+    point = lead_in_point(spec, world_of(spec, tracking=True), situation)
+    assert point is not None and point[0] == pytest.approx(0.0)
+    assert 100.0 + 12.8 <= point[1] < 130.0 - spec.acceptance_radius_m
+    along = lead_in_path(spec, world_of(spec, tracking=True), replace(situation, path_ahead=((0.0, 400.0),)))
+    assert along is not None and 100.0 + 12.8 <= along[-1][1] < 130.0 - spec.acceptance_radius_m
