@@ -17,6 +17,7 @@ import asyncio
 import contextlib
 import json
 import os
+import shutil
 import signal
 import sys
 import time
@@ -323,6 +324,10 @@ async def fly(
     started = t = time.monotonic()
     directory.mkdir(parents=True, exist_ok=True)
     trace_file.unlink(missing_ok=True)
+    # A run flown again (resumed after an interrupted flight, or its result removed) starts clean:
+    # the agent's state from before would say the mission was already flown, and plans would mix.
+    shutil.rmtree(directory / "state", ignore_errors=True)
+    (directory / "plans.jsonl").unlink(missing_ok=True)
     broker = station.broker
     assert broker is not None, "fly() needs a started Station"
     vehicle_id = station.next_vehicle_id()

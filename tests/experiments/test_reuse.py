@@ -108,6 +108,23 @@ def test_flights_through_a_reused_station_are_independent(tmp_path: Path) -> Non
         assert record["energy_wh"] == pytest.approx(record["energy_reported_wh"], abs=0.2)
 
 
+def test_a_run_flown_again_in_the_same_directory_starts_clean(tmp_path: Path) -> None:
+    # As when a campaign resumes after an interrupted flight, or a run's result was removed: the
+    # agent's state store and plan log of the earlier flight must not carry over.
+    case = next(c for c in build_campaign(50, 1, load_domain()) if c.id == "basic-0001")
+    write_inputs(tmp_path, [case])
+
+    async def twice() -> list[dict]:
+        async with Station(Disturbances(), "t", reuse=True) as station:
+            return [await fly_and_judge(tmp_path, RunPlan(case, "ours", "px4", SPEEDUP), station, None)
+                    for _ in range(2)]
+
+    first, again = asyncio.run(twice())
+    assert first["completed"] and again["completed"], again["failure"]
+    plans = (tmp_path / "logs" / again["id"] / "plans.jsonl").read_text().splitlines()
+    assert plans and all(json.loads(line)["plan"]["plan"]["generation"] == 1 for line in plans)
+
+
 def test_energy_is_the_battery_drawn_over_the_trace() -> None:
     track = [{"ev": "track", "battery_wh": b} for b in (80.0, 80.0, 79.5, 71.25, 71.25)]
     assert _energy_wh(track) == pytest.approx(8.75)
