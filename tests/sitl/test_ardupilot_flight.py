@@ -102,14 +102,21 @@ async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path
         leg = next(leg["path"] for leg in f.current_plan()["route"]["legs"] if leg["to"] == "T2")
         assert not LineString(leg).intersects(Polygon(za))
 
-        # (b) a new target, sent at cruise speed: the plan begins with a lead-in straight ahead.
+        # (b) a new target, sent at cruise speed: the plan begins with a lead-in, unless it goes on straight.
         await f.wait_status(lambda s: (s.get("position") or {}).get("ground_speed_m_s", 0) > 5.0, timeout=30,
                             what="cruising again")
         reply = await f.send({"type": "add_target", "target": T4})
         assert reply["result"] == "replanned", reply
         assert "T4" in f.current_plan()["route"]["order"]
-        lead_in = f.current_plan()["route"]["lead_in"]
-        assert lead_in is not None, "planned at cruise speed without a lead-in"
+        route = f.current_plan()["route"]
+        lead_in = route["lead_in"]
+        if lead_in is None:
+            # Left out only where the route goes on within 20 degrees of the vehicle's course
+            # (planning._without_needless_lead_in): no turn, so nothing to lead into.
+            (x0, y0), (x1, y1) = route["legs"][0]["path"][:2]
+            course = (f.status().get("position") or {}).get("course_deg", 0.0)
+            turn = abs((math.degrees(math.atan2(x1 - x0, y1 - y0)) - course + 180.0) % 360.0 - 180.0)
+            assert turn < 25.0, f"planned at cruise speed without a lead-in, turning {turn:.0f} degrees"
         lead_sent = time.monotonic()
 
         final = await f.wait_finished(timeout=150)
@@ -120,7 +127,8 @@ async def test_zone_and_target_in_flight(ardupilot_sitl, ardupilot_gcs, tmp_path
     assert not inside, f"the SITL's own position entered ZA: {inside[:3]}"
     assert gcs.first_within(tuple(T4["at"]), 5.0, since=sent) is not None, "never within 5 m of T4"
     # ArduPilot flies the lead-in item like any waypoint, and turns there
-    assert gcs.first_within(tuple(lead_in), 3.0, since=lead_sent) is not None, f"never within 3 m of {lead_in}"
+    if lead_in is not None:
+        assert gcs.first_within(tuple(lead_in), 3.0, since=lead_sent) is not None, f"never within 3 m of {lead_in}"
     assert_flown_home(f, gcs, [*T.values(), T4])
 
 
