@@ -7,8 +7,10 @@ recompute it; the records themselves come from the traces (:mod:`umca.experiment
 
 from __future__ import annotations
 
+import csv
 import json
 import math
+import statistics
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -235,10 +237,57 @@ def write_outputs(out: Path, meta: dict[str, Any], records: list[dict[str, Any]]
     (out / "report.md").write_text(render_markdown(meta, records, summary))
     compact = {"version": 1, "campaign": meta["campaign"], "seed": meta["seed"], "meta": meta, "summary": summary}
     (out / "summary.json").write_text(json.dumps(_finite(compact), indent=1))
+    write_runs_csv(out / "runs.csv", records)
     from umca.experiments.figures import draw_figures
 
     draw_figures(out, records, summary, PAPER)
     return summary
+
+
+RUNS_CSV_COLUMNS = (
+    "id", "category", "strategy", "flavour", "speedup", "tag", "feasible", "completed", "targets_serviced",
+    "targets_missed", "zone_incursion_samples", "flown_m", "optimum_m", "planned_m", "energy_wh", "commands",
+    "replans_ok", "replans", "planning_total_ms", "latency_ms_median", "wall_s", "failure",
+)  # fmt: skip
+
+
+def runs_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One flat row per run: the figures a spreadsheet or a diff between two campaigns wants,
+    each taken from the run's record (results.json keeps the rest)."""
+    return [
+        {
+            "id": r["id"],
+            "category": r["category"],
+            "strategy": r["strategy"],
+            "flavour": r["flavour"],
+            "speedup": r.get("speedup"),
+            "tag": r.get("tag") or "",
+            "feasible": int(bool(r["feasible"])),
+            "completed": int(bool(r["completed"])),
+            "targets_serviced": len(r["targets_serviced"]),
+            "targets_missed": len(r.get("targets_missed") or ()),
+            "zone_incursion_samples": sum(r["zone_incursions"].values()),
+            "flown_m": r["flown_m"],
+            "optimum_m": r["optimum_m"],
+            "planned_m": r.get("planned_m"),
+            "energy_wh": r.get("energy_wh"),
+            "commands": r["commands"],
+            "replans_ok": sum(bool(e["success"]) for e in r["replans"]),
+            "replans": len(r["replans"]),
+            "planning_total_ms": (r["planning_ms"] or {}).get("total"),
+            "latency_ms_median": statistics.median(r["latency_ms"]) if r["latency_ms"] else None,
+            "wall_s": r.get("wall_s"),
+            "failure": r["failure"] or "",
+        }
+        for r in records
+    ]
+
+
+def write_runs_csv(path: Path, records: list[dict[str, Any]]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=RUNS_CSV_COLUMNS)
+        writer.writeheader()
+        writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in runs_rows(records))
 
 
 def _finite(x: Any) -> Any:

@@ -892,22 +892,9 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         out: Out = [PublishPlan()]
         if job.event_id is not None and job.home_reply is not None:
             out.append(_home_reply(new, job.event_id, job.home_reply, "returning home by a zone-free route"))
-        watching = in_flight and not new.authority.pilot_has_control
-        ahead = _lead_in_item_ahead(plan, u.vehicle, escaping) if watching else None
-        if ahead is not None:
-            return replace(new, first_leg_replans=0, current_index=ahead), [
-                *out, Log("info", f"the vehicle moved on along the lead-in of the way home during the upload: "
-                                  f"resuming at item {ahead}, ahead of it"),
-                SetCurrent(ahead, new.generation), *vehicle_commands]
-        overrun = _lead_in_overrun(plan, u.vehicle) if watching else None
-        if overrun is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
-            return replace(new, first_leg_replans=0), [*out, *vehicle_commands]
-        # Past the lead-in of the way home: plan that way again from here rather than turn back.
-        return replace(new, first_leg_replans=state.first_leg_replans + 1), [
-            *out, *vehicle_commands,
-            Log("warning", f"the vehicle moved on during the upload: it is {overrun:.0f} m past the lead-in "
-                           f"of the way home; replanning it from where it is"),
-            UnderLock(GoHome(None, job.reason.removeprefix("return home: "), u.vehicle or job.vehicle))]
+        again = GoHome(None, job.reason.removeprefix("return home: "), u.vehicle or job.vehicle)
+        new, resume, replan = _first_leg(state, new, u, escaping, in_flight, again, "the way home")
+        return new, [*out, *resume, *vehicle_commands, *replan]
     # Stops the old mission passed while this one was uploaded are done, and must not be flown again.
     during = state.world.done - job.world.done if state.world is not None else frozenset()
     world = replace(job.world, done=job.world.done | during) if during else job.world
@@ -941,35 +928,48 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     elif job.event_id is not None:
         out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
                          dropped=dropped))
-    watching = in_flight and not new.authority.pilot_has_control
-    ahead = _lead_in_item_ahead(plan, u.vehicle, escaping) if watching else None
+    again = Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle)
+    judged, resume, replan = _first_leg(state, new, u, escaping, in_flight, again, "the mission")
+    out += [*resume, *vehicle_commands]
+    if passed and in_flight:
+        # Replanned without them from where the vehicle is: that plan's first leg is judged then.
+        out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
+                UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
+        return replace(judged, first_leg_replans=state.first_leg_replans), out
+    return judged, [*out, *replan]
+
+
+def _first_leg(before: MissionState, new: MissionState, u: Uploaded, escaping: set[str], in_flight: bool,
+               again: GoHome | Replan, what: str) -> tuple[MissionState, Out, Out]:
+    """The new plan's first leg, judged from where the vehicle is when the upload is confirmed: the
+    state, the commands that go before the vehicle commands (resume ahead on the lead-in) and those
+    that go after them (plan ``again`` from here).
+
+    The plan's first leg was checked from where the vehicle was when it was planned; the autopilot
+    flies it from where the vehicle is when the mission is in (PX4 and ArduPilot both go straight to
+    the current item). Moved on meanwhile (a slow upload, a fast vehicle), that leg may cut into a
+    zone's margin, or lie behind the vehicle: then it goes on along the lead-in if it can, else it
+    plans again from here at once -- the way home as much as any plan."""
+    if not in_flight or new.authority.pilot_has_control:
+        return replace(new, first_leg_replans=0), [], []
+    plan = u.plan
+    ahead = _lead_in_item_ahead(plan, u.vehicle, escaping)
     if ahead is not None:
         # Passed the lead-in's first item along the way the old plan flew: go on to the next one
         # rather than turn back (its way is the lead-in's own, checked when planned).
-        out += [Log("info", f"the vehicle moved on along the lead-in during the upload: "
-                            f"resuming at item {ahead}, ahead of it"),
-                SetCurrent(ahead, new.generation)]
-        new = replace(new, current_index=ahead)
-    out += vehicle_commands
-    if passed and in_flight:
-        out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
-                UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
-        return new, out
-    if ahead is not None:
-        return replace(new, first_leg_replans=0), out
-    problem = _first_leg_problem(plan, u.vehicle, escaping) if watching else None
-    if problem is None or state.first_leg_replans >= FIRST_LEG_REPLANS:
-        if problem is not None:
-            out.append(Log("error", f"{problem} after {FIRST_LEG_REPLANS} replans: flying it "
-                                    f"(the geofence stays armed)"))
-        return replace(new, first_leg_replans=0), out
-    # The plan's first leg was checked from where the vehicle was when it was planned; the autopilot
-    # flies it from where the vehicle is when the mission is in (PX4 and ArduPilot both go straight
-    # to the current item). Moved on meanwhile (a slow upload, a fast vehicle), that leg may cut
-    # into a zone's margin, or lie behind it: plan again from here at once.
-    out += [Log("warning", f"the vehicle moved on during the upload: {problem}; replanning from where it is"),
-            UnderLock(Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle))]
-    return replace(new, first_leg_replans=state.first_leg_replans + 1), out
+        return replace(new, first_leg_replans=0, current_index=ahead), [
+            Log("info", f"the vehicle moved on along the lead-in of {what} during the upload: "
+                        f"resuming at item {ahead}, ahead of it"),
+            SetCurrent(ahead, new.generation)], []
+    problem = _first_leg_problem(plan, u.vehicle, escaping)
+    if problem is None:
+        return replace(new, first_leg_replans=0), [], []
+    if before.first_leg_replans >= FIRST_LEG_REPLANS:
+        return replace(new, first_leg_replans=0), [], [
+            Log("error", f"{problem} after {FIRST_LEG_REPLANS} replans: flying it (the geofence stays armed)")]
+    return replace(new, first_leg_replans=before.first_leg_replans + 1), [], [
+        Log("warning", f"the vehicle moved on during the upload: {problem}; replanning {what} from where it is"),
+        UnderLock(again)]
 
 
 FIRST_LEG_REPLANS = 3  # at most this many in a row: each one starts from where the vehicle is then
@@ -1005,7 +1005,7 @@ def _lead_in_overrun(plan: Plan, vehicle: VehicleState | None) -> float | None:
     first = math.dist(path[0], path[1])
     if first <= 0:
         return None
-    past = _along(path, vehicle.position) - first
+    past = _distance_along(path, vehicle.position) - first
     return past if past > LEAD_IN_OVERRUN_M else None
 
 
@@ -1039,13 +1039,13 @@ def _lead_in_item_ahead(plan: Plan, vehicle: VehicleState | None, escaping: set[
     return None
 
 
-def _along(path: Sequence[Point], p: Point) -> float:
+def _distance_along(path: Sequence[Point], p: Point) -> float:
     """How far along ``path`` the point of it nearest ``p`` lies (the path extended at both ends)."""
     return _along_and_offset(path, p)[0]
 
 
 def _along_and_offset(path: Sequence[Point], p: Point) -> tuple[float, float]:
-    """:func:`_along`, and how far ``p`` is from that point."""
+    """:func:`_distance_along`, and how far ``p`` is from that point."""
     best: tuple[float, float] | None = None  # (offset, along)
     done = 0.0
     last = len(path) - 2

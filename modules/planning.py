@@ -159,7 +159,7 @@ def _lead_in_along_path(spec: MissionSpec, space: FreeSpace, situation: VehicleS
     if top < braking or not space.points_clear(np.array([here]))[0]:
         return None
     for length in np.linspace(top, braking, LEAD_IN_TRIES) if top > braking else [top]:
-        points = _along(path, float(length))
+        points = _points_along(path, float(length))
         legs = np.array(list(itertools.pairwise([here, *points])))
         if _stop_nearer(spec, situation, float(length)):
             continue
@@ -177,7 +177,7 @@ def _heading_off_deg(velocity: Point, here: Point, towards: Point) -> float:
 LEAD_IN_CORNER_SNAP_M = 1.0  # an end this close past a corner ends at the corner (no twin items)
 
 
-def _along(path: list[Point], length: float) -> tuple[Point, ...]:
+def _points_along(path: list[Point], length: float) -> tuple[Point, ...]:
     """The points after ``path[0]`` of the way ``length`` metres along ``path``: its corners on
     the way, then the point where it ends."""
     points: list[Point] = []

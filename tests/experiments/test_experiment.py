@@ -7,6 +7,7 @@ and checks every run record and the report's completion and replanning rates aga
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 import math
@@ -157,6 +158,17 @@ def test_tiny_campaign_end_to_end_and_recomputed(tmp_path: Path) -> None:
         assert f"({k}/{len(rs)}; 95% CI {100 * lo:.1f}-{100 * hi:.1f})" in report
     for name in ("fig7.png", "fig8.png", "fig9.png"):
         assert (out / name).stat().st_size > 10_000
+    # runs.csv: one row per run, its figures those of the run's record.
+    with (out / "runs.csv").open(newline="") as f:
+        rows = {row["id"]: row for row in csv.DictReader(f)}
+    assert set(rows) == set(by_id)
+    for rid, row in rows.items():
+        run = by_id[rid]
+        assert (row["strategy"], row["category"]) == (run["strategy"], run["category"])
+        assert int(row["completed"]) == run["completed"] and row["failure"] == (run["failure"] or "")
+        assert int(row["targets_serviced"]) == len(run["targets_serviced"])
+        assert int(row["zone_incursion_samples"]) == sum(run["zone_incursions"].values())
+        assert float(row["flown_m"]) == run["flown_m"] and int(row["replans"]) == len(run["replans"])
     # Resume: a second invocation flies nothing and keeps the records.
     stamps = {p.name: p.stat().st_mtime for p in (out / "runs").iterdir()}
     again = _experiment(out)

@@ -807,6 +807,27 @@ def test_a_lead_in_of_the_way_home_passed_during_the_upload_plans_that_way_again
     assert replies(out)[-1].event_id == "h1"  # the operator's answer stands
 
 
+def test_a_way_home_whose_first_leg_the_vehicle_moved_into_a_margin_is_planned_again() -> None:
+    # The way home was planned from (50, 0); confirmed with the vehicle at (62, 17), 3 m below the
+    # wall's margin: its first leg from there starts inside the margin. Without the check the way
+    # home was flown as uploaded (only a passed lead-in was planned again).
+    spec = dataclasses.replace(SPEC, no_fly_zones=(WALL,))
+    state, out = mc.step(flying(world=World(spec)), mc.GoHome("h1", "operator request", vehicle()), NOW)
+    job = only(out, mc.MakePlan).job
+    plan = plan_mission(job.spec, DOMAIN, job.situation)
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, vehicle=vehicle(at=(62.0, 17.0))), NOW)
+    (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
+    assert isinstance(again.input, mc.GoHome) and again.input.vehicle.position == (62.0, 17.0)
+    assert any(isinstance(c, mc.Log) and "first leg from here passes" in c.message for c in out)
+    assert new.first_leg_replans == 1 and new.returning
+    # A few in a row, then it is flown (the geofence stays armed), said as an error.
+    new, out = mc.step(dataclasses.replace(state, first_leg_replans=mc.FIRST_LEG_REPLANS),
+                       mc.Uploaded(job, plan, attempts=1, vehicle=vehicle(at=(62.0, 17.0))), NOW)
+    assert not any(isinstance(c, mc.UnderLock) for c in out) and new.first_leg_replans == 0
+    assert any(isinstance(c, mc.Log) and c.level == "error" and "first leg" in c.message for c in out)
+
+
 def test_the_upload_travel_counts_only_in_flight_and_from_a_fresh_fix() -> None:
     assert mc._travel(vehicle(stale=True), vehicle(at=(80.0, 0.0))) == 0.0
     assert mc._travel(vehicle(), vehicle(at=(80.0, 0.0))) == pytest.approx(30.0)
