@@ -5,6 +5,8 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
+# Test processes in parallel (pytest-xdist): most of the suite waits on simulated flights, not the CPU.
+TEST_JOBS ?= auto
 
 .PHONY: demo test install wheel-check bench bench-agent bench-console clean
 
@@ -22,7 +24,7 @@ demo: install
 test: install
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
 	@command -v chromium >/dev/null || ( apt-get update -qq && apt-get install -y -qq chromium chromium-driver )
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --durations=15
 	$(MAKE) --no-print-directory wheel-check
 
 # As a stranger would: the built wheel (not editable) in a fresh venv, run from an empty directory.
