@@ -160,6 +160,26 @@ class _Protocol(asyncio.DatagramProtocol):
         pass  # nobody listening on the peer port (ICMP unreachable): keep sending
 
 
+BIND_TRIES = 20
+
+
+async def _bind_clear_of(loop: asyncio.AbstractEventLoop, protocol: Callable[[], asyncio.DatagramProtocol],
+                         host: str, peers: set[int]) -> asyncio.DatagramTransport:
+    """A UDP socket on a port the kernel picks, but never one of the ``peers``' ports.
+
+    The peers' ports are usually picked as free a moment before (bound, then released), so the
+    kernel may hand one of them to this socket: the simulator's GCS link would then send to its own
+    API socket, which takes the sender for the agent and answers it instead -- a loop between the
+    simulator's two sockets, and an agent that never hears an autopilot (seen once in CI: the
+    demo's agent timed out on "no autopilot answered")."""
+    for _ in range(BIND_TRIES):
+        transport, _ = await loop.create_datagram_endpoint(protocol, local_addr=(host, 0))
+        if transport.get_extra_info("sockname")[1] not in peers:
+            return transport
+        transport.close()
+    raise OSError(f"no local UDP port clear of the peer ports {sorted(peers)} after {BIND_TRIES} tries")
+
+
 class SimServer:
     def __init__(self, config: SimConfig, api_port: int, gcs_port: int,
                  trace_path: str | None = None, bind_host: str = "127.0.0.1") -> None:
@@ -212,9 +232,10 @@ class SimServer:
     # ------------------------------------------------------------------ lifecycle
     async def run(self, stop: asyncio.Event, ready: asyncio.Event | None = None) -> None:
         loop = asyncio.get_running_loop()
+        peers = {self.api_port, self.gcs_port}
         for index, link in enumerate(self.links):
-            link.transport, _ = await loop.create_datagram_endpoint(
-                lambda index=index: _Protocol(self, index), local_addr=(self.bind_host, 0))
+            link.transport = await _bind_clear_of(
+                loop, lambda index=index: _Protocol(self, index), self.bind_host, peers)
         if ready is not None:
             ready.set()
         self._wall0 = time.monotonic()

@@ -689,3 +689,55 @@ def test_a_slow_upload_finds_the_vehicle_on_a_lead_in_along_the_flown_path():
     # (the agent replans from there, after another plan and upload)
     back, closest, items = _fly_the_0136_turn(along_path=False)
     assert items == 1 and back > 2.0
+
+
+# --- the simulator's own sockets never take a peer's port --------------------------------------
+
+
+async def test_a_simulator_socket_given_the_gcs_port_by_the_kernel_is_rebound(monkeypatch) -> None:
+    """The harness picks the peer ports free a moment before; the kernel may then give one to the
+    simulator's own socket (seen in CI: the demo's agent heard no autopilot, the GCS link sending to
+    the simulator's own API socket, which took it for the agent). Here the kernel's first pick is
+    forced onto the GCS port (a real socket bound there): the agent must still hear heartbeats."""
+    import asyncio
+    import socket
+
+    from umca.sitl_scripts.broker import LOOPBACK
+    from umca.sitl_scripts.sim.harness import free_udp_port
+    from umca.sitl_scripts.sim.server import SimServer
+
+    api_port, gcs_port = free_udp_port(), free_udp_port()
+    loop = asyncio.get_running_loop()
+    real = loop.create_datagram_endpoint
+    calls = []
+
+    async def kernel_picks_the_gcs_port_first(factory, local_addr=None, **kw):
+        calls.append(local_addr)
+        if len(calls) == 1:
+            local_addr = (local_addr[0], gcs_port)
+        return await real(factory, local_addr=local_addr, **kw)
+
+    monkeypatch.setattr(loop, "create_datagram_endpoint", kernel_picks_the_gcs_port_first)
+    agent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    agent.bind((LOOPBACK, api_port))
+    agent.setblocking(False)
+    server = SimServer(SimConfig(home=HOME, speedup=10.0), api_port, gcs_port)
+    stop, ready = asyncio.Event(), asyncio.Event()
+    task = asyncio.create_task(server.run(stop, ready))
+    try:
+        await asyncio.wait_for(ready.wait(), 5)
+        ports = {link.transport.get_extra_info("sockname")[1] for link in server.links}
+        assert gcs_port not in ports and api_port not in ports and len(calls) == 3
+        await asyncio.sleep(2.5)  # heartbeats at 1 Hz: the agent hears them after the first too
+        heard = []
+        while True:
+            try:
+                heard.append(agent.recv(2048))
+            except BlockingIOError:
+                break
+        assert len(heard) >= 2
+        assert server.links[0].peer == (LOOPBACK, api_port)
+    finally:
+        stop.set()
+        await task
+        agent.close()
