@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import asyncio
 import math
 import os
+import socket
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -11,6 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from umca.sitl_scripts.broker import LOOPBACK
 from umca.sitl_scripts.sim import missions as M
 from umca.sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
 from umca.sitl_scripts.sim.flavour import (
@@ -24,6 +27,8 @@ from umca.sitl_scripts.sim.flavour import (
 )
 from umca.sitl_scripts.sim.faults import DOWN, UP, LinkFaults
 from umca.sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
+from umca.sitl_scripts.sim.harness import free_udp_port
+from umca.sitl_scripts.sim.server import SimServer
 from umca.sitl_scripts.sim.trace import Trace, read_trace
 from umca.sitl_scripts.sim.vehicle import MS_ACTIVE, MS_COMPLETE, ON_GROUND, Active, Vehicle
 from umca.sitl_scripts.sim.world import WorldError, load_world, parse_world
@@ -699,13 +704,6 @@ async def test_a_simulator_socket_given_the_gcs_port_by_the_kernel_is_rebound(mo
     simulator's own socket (seen in CI: the demo's agent heard no autopilot, the GCS link sending to
     the simulator's own API socket, which took it for the agent). Here the kernel's first pick is
     forced onto the GCS port (a real socket bound there): the agent must still hear heartbeats."""
-    import asyncio
-    import socket
-
-    from umca.sitl_scripts.broker import LOOPBACK
-    from umca.sitl_scripts.sim.harness import free_udp_port
-    from umca.sitl_scripts.sim.server import SimServer
-
     api_port, gcs_port = free_udp_port(), free_udp_port()
     loop = asyncio.get_running_loop()
     real = loop.create_datagram_endpoint
