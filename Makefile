@@ -5,8 +5,9 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# Test processes in parallel (pytest-xdist): most of the suite waits on simulated flights, not the CPU.
-TEST_JOBS ?= auto
+# Test processes in parallel (pytest-xdist), e.g. TEST_JOBS=auto: most of the suite waits on simulated flights.
+# Serial by default: under two workers on 2 CPUs test_hostile_storm's flood once got a duplicate reply (open bug).
+TEST_JOBS ?= 0
 
 .PHONY: demo test install wheel-check bench bench-agent bench-console clean
 
