@@ -174,6 +174,9 @@ class Agent:
         self._inbox: asyncio.Queue[Inbound] = asyncio.Queue(config.agent.max_queued_events)
         self._safety_inbox: asyncio.Queue[Inbound] = asyncio.Queue()  # never refused, see _intake
         self._pending_ids: set[str] = set()  # queued or being handled
+        # Pending events already answered: a flood of other replies may push theirs out of
+        # _replies (bounded) while they are still being handled, and they must not be answered twice.
+        self._answered: set[str] = set()
         self._unsaved: dict[str, Any] | None = None  # state waiting for _persist_loop
         self._unsaved_event = asyncio.Event()
         self._supervised_t = -math.inf  # the supervision loop's last round (for the watchdog)
@@ -739,6 +742,8 @@ class Agent:
         payload = ev.reply_payload(event_id, result, t=time.time(), reason=reason, dropped=dropped or None, plan=plan,
                                    handled_ms=handled_ms)
         self._replies[event_id] = payload
+        if event_id in self._pending_ids:
+            self._answered.add(event_id)
         while len(self._replies) > REMEMBERED_REPLIES:
             self._replies.popitem(last=False)
         await self._publish(ev.REPLY, payload)
@@ -759,12 +764,13 @@ class Agent:
                 task = self._tasks.create_task(self._process_guarded(item), name=f"event {item.event_id}")
                 self._preemptible = task
                 await asyncio.wait({task})
-                if task.cancelled() and item.event_id not in self._replies:
+                if task.cancelled() and not self._was_answered(item.event_id):
                     await self._reply(item.event_id, ev.ReplyResult.FAILED,
                                       f"superseded by {self._preempted_by}: the replan was cancelled, nothing changed")
             finally:
                 self._preemptible = None
                 self._pending_ids.discard(item.event_id)
+                self._answered.discard(item.event_id)
 
     async def _process_guarded(self, item: Inbound) -> None:
         try:
@@ -791,6 +797,9 @@ class Agent:
         if self.vehicle is not None:
             await self.vehicle.cancel_upload()
 
+    def _was_answered(self, event_id: str) -> bool:
+        return event_id in self._answered or event_id in self._replies
+
     async def _process(self, item: Inbound) -> None:
         event = item.event
         if event is None:
@@ -803,7 +812,7 @@ class Agent:
             await self._handle(event, item.received)
         except AgentError as exc:
             await self._reply(event.id, ev.ReplyResult.FAILED, str(exc))
-        if event.id not in self._replies:
+        if not self._was_answered(event.id):
             # Every event gets its one reply, even from a path that forgot to give it.
             self.log.error("event %s (%s): handled without a reply", event.id, event.type)
             await self._reply(event.id, ev.ReplyResult.FAILED, "internal error: no outcome recorded")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from fakes import FakeBroker, FakeVehicle, MemoryStore, UploadStep
+from umca.agent import app
 from umca.agent.app import Agent
 from umca.agent.config import AgentConfig, AgentSettings
 from umca.agent.mission_io import load_domain, load_mission
@@ -30,10 +31,11 @@ def event(kind: str, **fields: object) -> dict[str, object]:
 
 @contextlib.asynccontextmanager
 async def flying_agent(tmp_path: Path, vehicle: FakeVehicle, store: MemoryStore | None = None,
-                       broker: FakeBroker | None = None) -> AsyncIterator[tuple[Agent, FakeBroker]]:
+                       broker: FakeBroker | None = None,
+                       **settings: object) -> AsyncIterator[tuple[Agent, FakeBroker]]:
     """The agent with fakes, its start-up mission uploaded and the vehicle in the air."""
     broker = broker or FakeBroker()
-    config = AgentConfig(agent=AgentSettings(state_dir=tmp_path / "state"))
+    config = AgentConfig(agent=AgentSettings(state_dir=tmp_path / "state", **settings))  # type: ignore[arg-type]
     agent = Agent(config, load_domain(), mission=load_mission(REPO / "config" / "missions" / "basic.yaml"),
                   vehicle=lambda: vehicle, broker=lambda: broker, store=store or MemoryStore())
     task = asyncio.get_running_loop().create_task(agent.run())
@@ -101,6 +103,46 @@ async def test_every_event_is_answered_once_and_a_redelivery_gets_the_same_answe
         await until(lambda: len(broker.replies(str(change["id"]))) == 2)
         assert broker.replies(str(change["id"]))[1] == first
         assert len([c for c in vehicle.called("upload")]) == 2  # start-up mission + one replan
+
+
+class SlowSpeedVehicle(FakeVehicle):
+    """Its speed command waits until the test lets it go: the replan is answered, not yet over."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.speed_gate = asyncio.Event()
+        self.speed_gate.set()
+
+    async def set_speed(self, speed_m_s: float) -> None:
+        await super().set_speed(speed_m_s)
+        await self.speed_gate.wait()
+
+
+async def test_an_event_answered_before_its_handling_ends_is_not_answered_again_after_a_flood(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Seen in CI (test_hostile_storm): the replan's reply comes before its speed command; while that
+    # waited on the vehicle, a flood's busy refusals pushed the reply out of the bounded memory of
+    # replies, and the agent took the event for unanswered ("no outcome recorded").
+    monkeypatch.setattr(app, "REMEMBERED_REPLIES", 4)
+    vehicle = SlowSpeedVehicle()
+    async with flying_agent(tmp_path, vehicle, max_queued_events=1) as (_, broker):
+        vehicle.speed_gate.clear()
+        speeds = len(vehicle.called("set_speed"))
+        change = event("add_target", target=ADD)
+        broker.send(change)
+        assert (await broker.reply(str(change["id"])))["result"] == "replanned"
+        await until(lambda: len(vehicle.called("set_speed")) > speeds)  # answered, still being handled
+        queued = event("add_target", target={**ADD, "id": "T10", "at": [80.0, 40.0]})
+        broker.send(queued)
+        flood = [event("add_target", target={**ADD, "id": f"F{n}"}) for n in range(8)]
+        for e in flood:
+            broker.send(e)
+        for e in flood:
+            assert (await broker.reply(str(e["id"])))["result"] == "rejected"  # busy: the queue is full
+        vehicle.speed_gate.set()
+        await broker.reply(str(queued["id"]))
+        await asyncio.sleep(0.1)
+        assert [r["result"] for r in broker.replies(str(change["id"]))] == ["replanned"]
 
 
 async def test_the_flight_state_reaches_the_store_and_a_restart_resumes_it(tmp_path: Path) -> None:
