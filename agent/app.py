@@ -525,38 +525,51 @@ class Agent:
         """Upload and confirm, retrying; the previous mission stays until this one is confirmed.
         A cancellation (a safety event) is fed back as such, then goes on up."""
         vehicle = self.vehicle
+        # Read when the transfer ends: stops the vehicle did meanwhile are not flown again.
+        resume = command.resume
+        resume_now = None if resume is None else (lambda: mc.resume_after_transfer(self.control, command.items, resume))
         if command.restore:
             if vehicle is not None:
                 with contextlib.suppress(LinkError, CommandRejected):
                     await vehicle.cancel_upload()  # a transfer cut short by a cancel must not block this one
-                    await vehicle.upload(command.items, command.fence, resume=command.resume, in_flight=True)
-                    self.log.warning("upload failed; previous mission restored at item %s", command.resume)
+                    confirmation = await vehicle.upload(command.items, command.fence, resume=command.resume,
+                                                        in_flight=True, resume_now=resume_now)
+                    self.log.warning("upload failed; previous mission restored at item %s",
+                                     getattr(confirmation, "resumed_at", None) or command.resume)
+                    await self._feed(mc.Restored())
             return
         job = command.job
         assert job is not None
         if vehicle is None:
             await self._feed(mc.Uploaded(job, command.plan, 0, error="no vehicle connected"))
             return
-        self._log_latency(f"upload ({job.reason})", job.event_id)
+        if not job.attempts_before:
+            self._log_latency(f"upload ({job.reason})", job.event_id)
         attempts = max(1, self.config.agent.upload_retries)
         total = len(command.items) + vehicle.dialect.offset
         t1 = self._now()
         attempt, last_error, confirmation = 0, "", None
         try:
-            for attempt in range(1, attempts + 1):
+            for attempt in range(job.attempts_before + 1, attempts + 1):
                 try:
                     # The count is read when the wait starts (after the transfer): only MISSION_CURRENT
                     # sent after the new mission was in may confirm it.
                     confirmation = await vehicle.upload(
                         command.items, command.fence, resume=command.resume, in_flight=command.in_flight,
                         wait_current=lambda seq, mission_id: self._wait_current(seq, mission_id, total,
-                                                                                self.mission_current_count))
+                                                                                self.mission_current_count),
+                        resume_now=resume_now)
                     break
                 except (LinkError, CommandRejected) as exc:
                     last_error = str(exc)
                     self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
                     if attempt < attempts:
                         await asyncio.sleep(UPLOAD_BACKOFF_S * attempt)
+                        if command.in_flight:
+                            # The vehicle flew on: mission control plans the next attempt from here.
+                            await self._feed(mc.Uploaded(job, command.plan, attempt, error=last_error, retry=True,
+                                                         vehicle=self._estimate()))
+                            return
             else:
                 attempt = 0  # none confirmed
         except asyncio.CancelledError:
@@ -573,7 +586,8 @@ class Agent:
         if record is not None:
             record.upload_ms = (self._now() - t1) * 1e3
         mission_id = getattr(confirmation, "mission_id", None) or None
-        await self._feed(mc.Uploaded(job, command.plan, attempt, mission_id=mission_id, vehicle=self._estimate()))
+        await self._feed(mc.Uploaded(job, command.plan, attempt, mission_id=mission_id, vehicle=self._estimate(),
+                                     resumed_at=getattr(confirmation, "resumed_at", None)))
 
     async def _select_mode(self, command: mc.SelectMode) -> None:
         """Mission control chose the mode (only ever while the agent has control)."""

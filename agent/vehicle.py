@@ -24,7 +24,7 @@ import logging
 import math
 import time
 from collections.abc import Awaitable, Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
@@ -130,6 +130,7 @@ class UploadConfirmation:
 
     by: str
     mission_id: int | None
+    resumed_at: int | None = None  # the item the vehicle was set to go on at, at the transfer's end
 
     def as_dict(self) -> dict[str, object]:
         return {"by": self.by, "mission_id": self.mission_id}
@@ -498,11 +499,14 @@ class VehicleLink:
 
     async def upload(self, items: Sequence[MissionItem], fence: Sequence[MissionItem], *, resume: int | None,
                      in_flight: bool,
-                     wait_current: Callable[[int, int | None], Awaitable[None]] | None = None) -> UploadConfirmation:
+                     wait_current: Callable[[int, int | None], Awaitable[None]] | None = None,
+                     resume_now: Callable[[], int] | None = None) -> UploadConfirmation:
         """Upload mission and fence; in flight, continue at our item ``resume``; confirm it all.
 
         ``wait_current(seq, mission_id)`` waits for a MISSION_CURRENT at ``seq`` of the plan
         ``mission_id`` (None: the autopilot names no plan; the read-back confirmed it instead).
+        ``resume_now()``, asked when the transfer has ended, may move ``resume`` on where the
+        vehicle flies on into the new plan at once (ArduPilot).
         """
         if self.home is None:
             raise LinkError("upload: the vehicle has not reported a home position yet")
@@ -514,9 +518,14 @@ class VehicleLink:
         # after the read-back, which can take seconds on a lossy link, it would send the vehicle
         # back over stops it has flown meanwhile (the mission rewound and serviced twice).
         early = in_flight and resume is not None and not self.dialect.atomic_upload
+        resumed_at = None
         if early:
-            await self.set_current(resume)
+            assert resume is not None
+            resumed_at = resume_now() if resume_now is not None else resume
+            await self.set_current(resumed_at)
         confirmation = await self._confirm(wire, opaque_id, wait=not in_flight)
+        if resumed_at is not None:
+            confirmation = replace(confirmation, resumed_at=resumed_at)
         if in_flight and resume is not None and not early:
             await self._continue_at(resume, confirmation.mission_id, wait_current)
             if confirmation.by == "opaque_id" and self._reports_mission_id():

@@ -44,7 +44,14 @@ from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from umca.modules.planning import Plan, VehicleSituation
 from umca.modules.situation import Finding, Situation, assess
 from umca.modules.state_estimation import VehicleState
-from umca.modules.task_supervision import Action, TaskSupervisor, decide, done_stops, expected_item_time_s
+from umca.modules.task_supervision import (
+    Action,
+    TaskSupervisor,
+    decide,
+    done_stops,
+    expected_item_time_s,
+    last_item_of_stops,
+)
 from umca.modules.trajectory import ItemRole, MissionItem, renumber
 from umca.modules.validation import (
     GEO_ROUNDING_M,
@@ -125,6 +132,9 @@ class MissionState:
     last_decision: str = ""
     first_leg_replans: int = 0  # replans in a row because the vehicle had moved on (not persisted)
     upload_travel_m: float = 0.0  # how far the vehicle moved during the last in-flight plan and upload
+    # Missions sent in flight, not confirmed, to an autopilot that writes them in place (ArduPilot):
+    # it may hold any mix of them and ``items``, so an item number may name an item of any of them.
+    unconfirmed: tuple[tuple[MissionItem, ...], ...] = ()
 
     @property
     def phase(self) -> Phase:
@@ -300,6 +310,7 @@ class PlanJob:
     new_mission: bool = False
     home: bool = False  # the way home (operator, supervision, a failsafe of ours)
     home_reply: tuple[str, str] | None = None  # (result, reason prefix) to answer once home is decided
+    attempts_before: int = 0  # upload attempts that failed in flight: planned again for the next one
 
 
 @dataclass(frozen=True, slots=True)
@@ -319,6 +330,8 @@ class Uploaded:
     mission_id: int | None = None  # the id the autopilot gave the plan, if it names plans
     restore_after_cancel: bool = False  # the cancel was a CancelReplan(restore=True)
     vehicle: VehicleState | None = None  # USEM's estimate when the outcome came (fresher than the job's)
+    retry: bool = False  # a failed attempt in flight with attempts left: plan again from here, try again
+    resumed_at: int | None = None  # where the vehicle was set to go on, if not the plan's resume item
 
 
 @dataclass(frozen=True, slots=True)
@@ -343,6 +356,11 @@ class FenceRestored:
 
 
 @dataclass(frozen=True, slots=True)
+class Restored:
+    """The previous mission is back on a vehicle that tore it (the restore :class:`Upload` was confirmed)."""
+
+
+@dataclass(frozen=True, slots=True)
 class SetCurrentFailed:
     """The autopilot did not take the lead-in item ahead (:class:`SetCurrent`) of plan ``generation``."""
 
@@ -353,7 +371,7 @@ class SetCurrentFailed:
 
 Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | Ready | StartMission | ChangeGoals | Pause
          | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet | TakeOffEnded
-         | FenceRestored | SetCurrentFailed)
+         | FenceRestored | SetCurrentFailed | Restored)
 
 
 # -- commands --------------------------------------------------------------------------------------
@@ -583,19 +601,48 @@ def _on_progress(state: MissionState, p: Progress, now: float) -> tuple[MissionS
     # The autopilot's item numbers are those of the confirmed plan, unless an upload is under way;
     # then only a report that names the confirmed plan still counts (PX4: the old mission runs
     # until the new one is in, and stops it passes meanwhile are done).
-    ours = not state.uploading or (p.mission_id != 0 and p.mission_id == state.mission_id)
+    confirmed = not state.uploading or (p.mission_id != 0 and p.mission_id == state.mission_id)
     new = replace(state, current_index=p.index, reported=state.reported or not state.uploading)
-    if new.world is None or not new.items or not ours:
+    if new.world is None or not new.items or not (confirmed or state.unconfirmed):
         return new, []
     out: Out = []
-    world = new.world.with_done(done_stops(new.items, p.index, p.complete))
+    world = new.world.with_done(done_by_every(new.items, state.unconfirmed, p.index, p.complete))
     if world is not new.world:
         out += [Log("info", "progress: done " + ", ".join(sorted(world.done - new.world.done))), Persist()]
         new = replace(new, world=world)
     if p.complete and new.flight is not Flight.FINISHED:
         new = replace(new, flight=Flight.FINISHED)
         out += [Log("info", f"mission {world.spec.name!r} finished"), Persist()]
+    if not confirmed:
+        return new, out
     return replace(new, supervisor=new.supervisor.observe(p.t_vehicle, p.index)), out
+
+
+def done_by_every(items: Sequence[MissionItem], unconfirmed: Sequence[Sequence[MissionItem]], index: int,
+                  complete: bool) -> frozenset[str]:
+    """The stops done at item ``index`` whichever mission's item each number holds: an autopilot
+    that writes uploads in place (ArduPilot, notes 7.4) flies on through a mix of the confirmed
+    ``items`` and the ``unconfirmed`` ones during an upload, and after one that failed. A stop the
+    vehicle may not have flown stays to do (serviced twice rather than never)."""
+    done = done_stops(items, index, complete)
+    for other in unconfirmed:
+        done &= done_stops(other, index, complete)
+    return done
+
+
+def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], resume: int) -> int:
+    """Where a vehicle that tears uploads (ArduPilot) is to go on once ``items`` are in: ``resume``,
+    or past the stops at its head that the vehicle has done since they were planned (it flew on
+    while the transfer ran: seconds on a lossy link). Sending it to ``resume`` then would fly them
+    again; their next leg starts where the vehicle now is, near their end."""
+    done = state.world.done if state.world is not None else frozenset()
+    ends = sorted((k, stop) for stop, k in last_item_of_stops(items).items() if k >= resume)
+    at = resume
+    for k, stop in ends:
+        if stop not in done:
+            break
+        at = k + 1
+    return next((j for j in range(at, len(items)) if items[j].is_navigation), resume)
 
 
 def _on_ready(state: MissionState, r: Ready, now: float) -> tuple[MissionState, Out]:
@@ -789,9 +836,10 @@ def _path_ahead(state: MissionState, vehicle: VehicleState) -> tuple[Point, ...]
     """Where the confirmed plan takes the vehicle next if nothing changes: the end of the leg it
     is on (the one to the autopilot's current item, or the next if it is already flying that),
     then the following legs' ends. Nothing while an upload is under way (the current item may then
-    number the new plan) or when the vehicle is off those legs."""
+    number the new plan, or a torn one any plan) or when the vehicle is off those legs."""
     plan, current = state.plan, state.current_index
-    if state.uploading or plan is None or not state.items or current is None or vehicle.position is None:
+    if state.uploading or state.unconfirmed or plan is None or not state.items or current is None \
+            or vehicle.position is None:
         return ()
     legs = [leg for leg in flown_legs(plan.spec, state.items, plan.route.start) if leg[1] >= current]
     offsets = [_segment_offset(vehicle.position, a, b) for _, _, a, b in legs[:PATH_AHEAD_ON]]
@@ -816,6 +864,8 @@ def _segment_point(p: Point, a: Point, b: Point, lo: float, hi: float) -> Point:
 
 def _on_planned(state: MissionState, p: Planned, now: float) -> tuple[MissionState, Out]:
     job = p.job
+    if job.attempts_before and not job.home:
+        return _on_planned_for_retry(state, p)
     if job.home:
         if p.plan is None:
             return _home_failed(state, job, p.failure or "no plan")
@@ -850,6 +900,22 @@ def _on_planned(state: MissionState, p: Planned, now: float) -> tuple[MissionSta
     return new, [*out, *upload]
 
 
+def _on_planned_for_retry(state: MissionState, p: Planned) -> tuple[MissionState, Out]:
+    """The plan for a retried upload: the event was judged (and within reach) at its first attempt;
+    if no plan comes now, the upload has failed, and the previous mission is put back."""
+    job = p.job
+    why = f"planning it again from where the vehicle is: {p.failure or 'no plan'}"
+    if p.plan is not None:
+        try:
+            check_before_upload(job.world.spec, p.plan)
+        except ValidationError as exc:
+            why = f"planning it again from where the vehicle is: pre-upload check: {exc}"
+        else:
+            return _upload(state, job, p.plan)
+    assert state.plan is not None  # a retry follows an attempt in flight, with a plan in force
+    return _upload_failed(state, Uploaded(job, state.plan, job.attempts_before, error=why, vehicle=job.vehicle))
+
+
 def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState, Out]:
     items = plan.flight.items
     in_flight = job.situation.airborne
@@ -858,7 +924,9 @@ def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState
     # breach action (hold) would otherwise pin it inside, fighting the way out.
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
     fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
-    return replace(state, uploading=True), [Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
+    unconfirmed = (*state.unconfirmed, items) if in_flight and not state.atomic_upload else state.unconfirmed
+    return replace(state, uploading=True, unconfirmed=unconfirmed), [
+        Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
 
 
 def _resume_item(items: Sequence[MissionItem]) -> int:
@@ -873,20 +941,24 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     those that wait on the vehicle (speed, mode, a follow-up replan) after the reply: a safety
     event that cancels them then finds the event answered, and the answer true."""
     job = u.job
+    if u.retry and u.cancelled_by is None and u.error is not None:
+        return _plan_again_for_retry(state, u)
     if u.cancelled_by is not None or u.error is not None:
         return _upload_failed(state, u)
     plan = u.plan
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
-    new = replace(state, items=plan.flight.items, uploading=False, reported=False, plan=plan,
+    new = replace(state, items=plan.flight.items, uploading=False, reported=False, plan=plan, unconfirmed=(),
                   mission_id=u.mission_id, generation=state.generation + u.attempts,
                   supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
     in_flight = job.situation.airborne
     new = replace(new, upload_travel_m=_travel(job.vehicle, u.vehicle) if in_flight else 0.0)
+    # Stops done since planning skipped at the transfer's end (ArduPilot: resume_after_transfer).
+    skipped = in_flight and u.resumed_at is not None and u.resumed_at != _resume_item(plan.flight.items)
     if in_flight:
         # Confirmed in flight at its resume item (the agent waits for MISSION_CURRENT to name it):
         # the old plan's current item must not number the new plan's items.
-        new = replace(new, current_index=_resume_item(plan.flight.items))
+        new = replace(new, current_index=u.resumed_at if skipped else _resume_item(plan.flight.items))
     new, vehicle_commands = _fly_the_new_plan(new, plan, in_flight)
     if job.home:
         out: Out = [PublishPlan()]
@@ -928,15 +1000,35 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     elif job.event_id is not None:
         out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
                          dropped=dropped))
-    again = Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle)
-    judged, resume, replan = _first_leg(state, new, u, escaping, in_flight, again, "the mission")
+    if skipped:
+        # Resumed past the passed stops: the plan's first leg is no longer the one flown.
+        judged, resume, replan = replace(new, first_leg_replans=0), [], []
+    else:
+        from_here = Replan("first leg from the vehicle's position", None, now, u.vehicle or job.vehicle)
+        judged, resume, replan = _first_leg(state, new, u, escaping, in_flight, from_here, "the mission")
     out += [*resume, *vehicle_commands]
-    if passed and in_flight:
+    if (passed or skipped) and in_flight:
         # Replanned without them from where the vehicle is: that plan's first leg is judged then.
-        out += [Log("warning", f"{', '.join(passed)} passed during the upload: replanning without them"),
+        out += [Log("warning", f"{', '.join(passed) or 'stops'} passed during the upload: replanning without them"
+                               + (f" (resumed at item {u.resumed_at}, past them)" if skipped else "")),
                 UnderLock(Replan("stops passed during the upload", None, now, u.vehicle or job.vehicle))]
         return replace(judged, first_leg_replans=state.first_leg_replans), out
     return judged, [*out, *replan]
+
+
+def _plan_again_for_retry(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]:
+    """An attempt in flight failed and another is due: planned again from where the vehicle is now,
+    without the stops it has done meanwhile. The plan of the failed attempt was made from where the
+    vehicle was seconds ago; flown now, it would turn back (and service stops twice)."""
+    job = u.job
+    vehicle = u.vehicle or job.vehicle
+    done = job.world.done | (state.world.done if state.world is not None else frozenset())
+    world = replace(job.world, done=done)
+    situation = replace(_flying_from(state, vehicle), done_stops=done)
+    again = replace(job, world=world, situation=situation, vehicle=vehicle, attempts_before=u.attempts)
+    return replace(state, uploading=False), [
+        Log("info", f"plan {job.reason}: planned again from where the vehicle is for upload attempt "
+                    f"{u.attempts + 1}"), MakePlan(again)]
 
 
 def _first_leg(before: MissionState, new: MissionState, u: Uploaded, escaping: set[str], in_flight: bool,
@@ -1007,6 +1099,11 @@ def _lead_in_overrun(plan: Plan, vehicle: VehicleState | None) -> float | None:
         return None
     past = _distance_along(path, vehicle.position) - first
     return past if past > LEAD_IN_OVERRUN_M else None
+
+
+def _on_restored(state: MissionState, r: Restored, now: float) -> tuple[MissionState, Out]:
+    """The vehicle holds the previous mission again, whole: its item numbers are that mission's."""
+    return replace(state, unconfirmed=()), []
 
 
 def _on_set_current_failed(state: MissionState, e: SetCurrentFailed, now: float) -> tuple[MissionState, Out]:
@@ -1262,6 +1359,7 @@ _HANDLERS: dict[type, Any] = {
     Resume: _on_resume, ReturnHome: _on_return_home, GoHome: _on_go_home, Replan: _on_replan,
     Supervise: _on_supervise, Planned: _on_planned, Uploaded: _on_uploaded, ModeSet: _on_mode_set,
     TakeOffEnded: _on_take_off_ended, FenceRestored: _on_fence_restored, SetCurrentFailed: _on_set_current_failed,
+    Restored: _on_restored,
 }
 
 

@@ -62,6 +62,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link-drop", action="append", default=[], metavar="AT:SECONDS",
                         help="API link silent both ways for SECONDS from AT s of vehicle time; "
                              "may be repeated")
+    parser.add_argument("--uplink-drop-on-upload", type=float, default=0.0, metavar="SECONDS",
+                        help="API link: the uplink alone silent for SECONDS of vehicle time from the "
+                             "first mission upload begun in flight (its items are lost; telemetry "
+                             "still comes down); default 0, off")
     parser.add_argument("--control-stdin", action="store_true",
                         help="read control lines on stdin: 'NEW_FLIGHT SEED TRACE' ends this flight's "
                              "trace and starts a fresh vehicle (new seed, new trace, same ports), then "
@@ -107,6 +111,8 @@ def _config(args: argparse.Namespace):
     if args.latency < 0:
         raise ValueError(f"--latency must be >= 0 ms, got {args.latency}")
     drops = tuple(parse_link_drop(d) for d in args.link_drop)
+    if not 0 <= args.uplink_drop_on_upload <= 3600:
+        raise ValueError(f"--uplink-drop-on-upload must be within 0..3600 s, got {args.uplink_drop_on_upload}")
     world = load_world(args.world) if args.world else ()
     return SimConfig(flavour=args.flavour, speedup=args.speedup, home=home, seed=args.seed,
                      wind_speed=wind[0], wind_from_deg=wind[1], gust_sigma=args.gusts,
@@ -114,7 +120,8 @@ def _config(args: argparse.Namespace):
                      ekf_delay_s=args.ekf_delay, trace_hz=args.trace_hz, world=world,
                      world_file=args.world, takeoff_refusal_s=args.takeoff_refusal_s,
                      arm_refusals=args.arm_refusals, loss_pct=args.loss,
-                     latency_ms=args.latency, link_drops=drops)
+                     latency_ms=args.latency, link_drops=drops,
+                     uplink_drop_on_upload_s=args.uplink_drop_on_upload)
 
 
 def run(args: argparse.Namespace) -> int:

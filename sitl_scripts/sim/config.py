@@ -28,6 +28,7 @@ class SimConfig:
     loss_pct: float = 0.0
     latency_ms: float = 0.0
     link_drops: tuple[tuple[float, float], ...] = ()  # (start s of vehicle time, duration s)
+    uplink_drop_on_upload_s: float = 0.0  # uplink silent this long from the first mission upload in flight
     physics_hz: float = 50.0
     trace_hz: float = 5.0
     world: tuple[Obstacle, ...] = field(default_factory=tuple)

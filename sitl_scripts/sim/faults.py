@@ -20,6 +20,11 @@ class LinkFaults:
     latency_ms: float = 0.0
     drops: tuple[tuple[float, float], ...] = ()  # (start, duration), seconds of vehicle time
     seed: int = 0
+    # The uplink alone (client -> vehicle) silent this long from the first mission upload begun in
+    # flight: a radio whose uplink fades while telemetry still comes down. The transfer's items are
+    # lost; the vehicle flies on and reports it (a retry must plan from where it is by then).
+    uplink_drop_on_upload_s: float = 0.0
+    uplink_drop: tuple[float, float] | None = None  # (start, duration) once it began
     _rng: dict[str, random.Random] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -28,7 +33,14 @@ class LinkFaults:
 
     @property
     def active(self) -> bool:
-        return self.loss_pct > 0 or self.latency_ms > 0 or bool(self.drops)
+        return self.loss_pct > 0 or self.latency_ms > 0 or bool(self.drops) or self.uplink_drop_on_upload_s > 0
+
+    def mission_upload_begun(self, t: float, airborne: bool) -> bool:
+        """A mission upload's MISSION_COUNT came at vehicle time ``t``: whether the uplink drop begins now."""
+        if self.uplink_drop_on_upload_s <= 0 or self.uplink_drop is not None or not airborne:
+            return False
+        self.uplink_drop = (t, self.uplink_drop_on_upload_s)
+        return True
 
     @property
     def delay_s(self) -> float:
@@ -41,4 +53,8 @@ class LinkFaults:
         """Whether one packet going ``direction`` at vehicle time ``t`` gets through."""
         if self.silent(t):
             return False
+        if direction == UP and self.uplink_drop is not None:
+            start, length = self.uplink_drop
+            if start <= t < start + length:
+                return False
         return self.loss_pct <= 0 or self._rng[direction].random() * 100.0 >= self.loss_pct

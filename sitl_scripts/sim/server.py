@@ -195,7 +195,8 @@ class SimServer:
         self.trace = Trace(trace_path)
         self.vehicle = Vehicle(config, self.flavour, self.trace)
         on = self.flavour.streams_on_by_default
-        faults = LinkFaults(config.loss_pct, config.latency_ms, config.link_drops, config.seed)
+        faults = LinkFaults(config.loss_pct, config.latency_ms, config.link_drops, config.seed,
+                            uplink_drop_on_upload_s=config.uplink_drop_on_upload_s)
         # faults hit the API link only: the ground station stays a clean view of the vehicle
         self.links = [Link("api", ("127.0.0.1", self.api_port), on,
                            faults=faults if faults.active else None, clock=self.vehicle_time),
@@ -203,7 +204,8 @@ class SimServer:
         if faults.active:
             self.vehicle.record("link_faults", link="api", loss_pct=config.loss_pct,
                                 latency_ms=config.latency_ms,
-                                drops=[list(d) for d in config.link_drops])
+                                drops=[list(d) for d in config.link_drops],
+                                uplink_drop_on_upload_s=config.uplink_drop_on_upload_s)
         self._rebooting = False
         self.boot_unix = time.time()
         self._after_ack: list[tuple] = []
@@ -658,6 +660,9 @@ class SimServer:
                       policy=self.flavour.storage)
         link.upload = up
         link.last_done = None
+        if mtype == M.MISSION and link.faults is not None and \
+                link.faults.mission_upload_begun(self.vehicle_time(), self.vehicle.airborne):
+            self.vehicle.record("uplink_drop", link=link.name, seconds=link.faults.uplink_drop_on_upload_s)
         outcome = up.start(time.monotonic())
         if outcome.request is not None:
             self.vehicle.on_upload_begin(mtype, msg.count)

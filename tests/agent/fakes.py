@@ -88,7 +88,7 @@ class FakeVehicle:
             await asyncio.sleep(0.05)
 
     async def upload(self, items: Sequence[MissionItem], fence: Sequence[MissionItem], *, resume: int | None,
-                     in_flight: bool, wait_current: Any = None) -> None:
+                     in_flight: bool, wait_current: Any = None, resume_now: Any = None) -> None:
         self._record("upload", len(items), resume)
         step = self.uploads.pop(0) if self.uploads else UploadStep()
         await asyncio.sleep(step.seconds)

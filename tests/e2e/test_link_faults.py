@@ -115,6 +115,49 @@ async def test_replan_over_a_lossy_link_flies_a_whole_mission(flavour, tmp_path,
     assert f.agent_exits == [0]
 
 
+# --- 1b. an upload whose attempts fail while the vehicle flies on past a stop ---------------------
+
+# Seen in CI (the test above, ArduPilot): each retry sent the plan made before the first attempt and
+# set the vehicle back to its first item; T3, photographed meanwhile, was photographed twice more.
+FADE_S = 25.0  # vehicle seconds of uplink fade from the in-flight upload's MISSION_COUNT
+FADE_BEFORE_M = 70.0  # the event comes this far short of the plan's first stop (~9 s of flight)
+
+
+@pytest.mark.timeout(200)
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+async def test_an_upload_retried_after_the_vehicle_flew_past_a_stop_never_flies_it_again(flavour, tmp_path,
+                                                                                        flights) -> None:
+    """The uplink fades as an in-flight add_target's upload begins (telemetry still comes down): the
+    attempts in the fade fail while the vehicle flies on and services the stop ahead. The attempt
+    that gets through is planned from where the vehicle is by then: that stop is serviced once, the
+    new target too, and the mission completes at home."""
+    async with flight(tmp_path, flavour, mission("e2e-fade", LOSS_TARGETS), registry=flights, speedup=LOSS_SPEEDUP,
+                      agent_config=LOSS_AGENT_CONFIG, sim_args=("--uplink-drop-on-upload", f"{FADE_S:g}")) as f:
+        await f.wait_airborne(timeout=90)
+        targets = {t["id"]: t for t in LOSS_TARGETS}
+        first = targets[f.current_plan()["route"]["order"][0]]
+        await f.wait_status(lambda s: math.dist(_xy(s), first["at"]) < FADE_BEFORE_M, timeout=60,
+                            what=f"{FADE_BEFORE_M:g} m short of {first['id']}")
+        reply = await f.send({"type": "add_target", "target": LOSS_NEW}, timeout=90)
+        assert reply["result"] == "replanned", reply
+        await f.wait_finished(timeout=150)
+
+    (fade,) = of(f.trace, "uplink_drop")
+    hits = service_events(f.trace, tuple(first["at"]), first["task"])
+    assert hits and fade["t"] < hits[0]["t"] < fade["t"] + FADE_S, (fade, hits)  # serviced in the fade
+    failed = re.findall(r"upload attempt (\d+)/(\d+) failed", f.log_text())
+    assert failed, "no attempt failed: the fade missed the upload"
+    print(f"\n{flavour}: {first['id']} serviced at t={hits[0]['t']} in the fade from t={fade['t']}; "
+          f"{len(failed)} attempts failed")
+    assert_completed_at_home(f, serviced=[*LOSS_TARGETS, LOSS_NEW])
+    assert f.agent_exits == [0]
+
+
+def _xy(status: dict) -> tuple[float, float]:
+    p = status.get("position") or {}
+    return (p.get("x_m", math.inf), p.get("y_m", math.inf))
+
+
 # --- 2. link outages mid-mission ----------------------------------------------------------------
 
 DROP_SPEEDUP = 5.0

@@ -957,3 +957,103 @@ def test_a_resume_ahead_the_autopilot_refused_is_replanned_from_where_the_vehicl
     # ...unless another plan is flown by now
     _, out = mc.step(new, mc.SetCurrentFailed(new.generation - 1, "timeout", moving_vehicle()), NOW)
     assert out == []
+
+
+# --- uploads retried in flight, and an autopilot that writes uploads in place ---------------------
+# Seen in CI (test_link_faults, ArduPilot, 20 % loss): each retry sent the plan made before the first
+# attempt and set the vehicle back to its first item, seconds later: T3, photographed meanwhile, was
+# flown to and photographed again, twice over.
+
+
+def _first_stop_done(state: mc.MissionState, plan: Plan) -> tuple[mc.MissionState, str]:
+    """The vehicle, flying on, has done the plan's first stop (as a progress report told)."""
+    first = plan.route.order[0]
+    assert state.world is not None
+    return replace(state, world=state.world.with_done(frozenset({first}))), first
+
+
+def test_a_failed_attempt_in_flight_is_planned_again_from_where_the_vehicle_is_without_what_it_did() -> None:
+    state, job, plan = replan(flying(atomic_upload=False))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    state, first = _first_stop_done(state, plan)
+    moved = vehicle(at=(100.0, 0.0))
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=2, error="timeout", retry=True, vehicle=moved), NOW)
+    again = only(out, mc.MakePlan).job
+    assert again.attempts_before == 2 and again.event_id == job.event_id and again.vehicle == moved
+    assert again.situation.position == (100.0, 0.0) and first in again.situation.done_stops
+    assert not replies(out) and not any(isinstance(c, mc.Upload) for c in out)  # no answer yet, no stale plan
+    # The plan made now is uploaded; once confirmed, the event is answered and the count goes on.
+    fresh = plan_of(again.spec, airborne=True, at=(100.0, 0.0), done=again.situation.done_stops)
+    assert first not in fresh.route.order
+    new, out = mc.step(new, mc.Planned(again, fresh), NOW)
+    assert only(out, mc.Upload).items == fresh.flight.items and new.uploading
+    new, out = mc.step(new, mc.Uploaded(again, fresh, attempts=3, vehicle=moved), NOW)
+    assert new.items == fresh.flight.items and new.generation == state.generation + 3
+    assert replies(out)[-1].result is mc.Result.REPLANNED and new.unconfirmed == ()
+
+
+def test_a_retry_that_cannot_be_planned_fails_the_upload_and_puts_the_torn_mission_back() -> None:
+    state, job, plan = replan(flying(atomic_upload=False, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    state, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, error="timeout", retry=True), NOW)
+    again = only(out, mc.MakePlan).job
+    new, out = mc.step(state, mc.Planned(again, None, "no route"), NOW)
+    restore = only(out, mc.Upload)
+    assert restore.restore and restore.items == AIR_PLAN.flight.items and not new.uploading
+    (reply,) = replies(out)
+    assert reply.result is mc.Result.FAILED and "planning it again from where the vehicle is: no route" in reply.reason
+
+
+def test_an_upload_to_an_atomic_autopilot_is_never_taken_for_torn() -> None:
+    state, job, plan = replan(flying(atomic_upload=True))
+    new, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    assert new.unconfirmed == ()
+
+
+def test_progress_during_an_upload_that_may_tear_counts_what_either_mission_would_have_done() -> None:
+    state, job, plan = replan(flying(atomic_upload=False))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    assert state.unconfirmed == (plan.flight.items,)
+    # A mission whose numbering differs: from near T1, the other way round.
+    other = plan_of(SPEC, airborne=True, at=(0.0, 90.0)).flight.items
+    state = replace(state, unconfirmed=(other,))
+    old = AIR_PLAN.flight.items
+    w1_old = max(k for k, item in enumerate(old) if item.stop == "W1")
+    w1_other = max(k for k, item in enumerate(other) if item.stop == "W1")
+    assert w1_old < w1_other
+    # Past W1's items by the old numbering, not by the other's: W1 may not have been flown.
+    new, _ = mc.step(state, mc.Progress(index=w1_old + 1, complete=False, t_vehicle=1.0), NOW)
+    assert new.world is not None and "W1" not in new.world.done
+    # Past them by both: done, whichever items the vehicle held.
+    new, out = mc.step(state, mc.Progress(index=w1_other + 1, complete=False, t_vehicle=1.0), NOW)
+    assert new.world is not None and "W1" in new.world.done and mc.Persist() in out
+    assert new.supervisor == state.supervisor  # stalls are judged against a mission known whole
+    # Once the previous mission is back, whole, its numbering alone counts.
+    back, _ = mc.step(state, mc.Restored(), NOW)
+    assert back.unconfirmed == ()
+    new, _ = mc.step(replace(back, uploading=False), mc.Progress(index=w1_old + 1, complete=False, t_vehicle=1.0),
+                     NOW)
+    assert new.world is not None and "W1" in new.world.done
+
+
+def test_the_resume_item_moves_past_the_head_stops_done_during_the_transfer() -> None:
+    state, job, plan = replan(flying(atomic_upload=False))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    items = plan.flight.items
+    resume = only(mc.step(replace(state, uploading=False), mc.Planned(job, plan), NOW)[1], mc.Upload).resume
+    assert mc.resume_after_transfer(state, items, resume) == resume  # nothing done meanwhile
+    first, second = plan.route.order[:2]
+    assert state.world is not None
+    only_second = replace(state, world=state.world.with_done(frozenset({second})))
+    assert mc.resume_after_transfer(only_second, items, resume) == resume  # the head stop is still to do
+    state, first = _first_stop_done(state, plan)
+    at = mc.resume_after_transfer(state, items, resume)
+    first_last = max(k for k, item in enumerate(items) if item.stop == first)
+    assert at > first_last and items[at].is_navigation and items[at].stop == second
+    # Confirmed there: the state numbers it so, and the plan is made again without the stop at once.
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, resumed_at=at, vehicle=vehicle(at=(100.0, 0.0))),
+                       NOW)
+    assert new.current_index == at and not any(isinstance(c, mc.SetCurrent) for c in out)
+    follow = only(out, mc.UnderLock).input
+    assert isinstance(follow, mc.Replan) and follow.reason == "stops passed during the upload"
+    assert replies(out)[0].result is mc.Result.REPLANNED

@@ -531,6 +531,18 @@ def test_link_faults_are_seeded_per_direction_with_silent_windows():
     assert not LinkFaults().active and LinkFaults(latency_ms=5).delay_s == 0.005
 
 
+def test_an_uplink_fade_begins_at_the_first_mission_upload_in_flight_and_spares_the_downlink():
+    f = LinkFaults(uplink_drop_on_upload_s=25.0)
+    assert f.active and f.passes(UP, 5.0)
+    assert not f.mission_upload_begun(5.0, airborne=False)  # the mission uploaded on the ground
+    assert f.passes(UP, 6.0)
+    assert f.mission_upload_begun(10.0, airborne=True) and f.uplink_drop == (10.0, 25.0)
+    assert not any(f.passes(UP, t) for t in (10.0, 20.0, 34.99)) and f.passes(UP, 35.0)
+    assert all(f.passes(DOWN, t) for t in (10.0, 20.0, 34.99))  # telemetry still comes down
+    assert not f.mission_upload_begun(40.0, airborne=True) and f.passes(UP, 41.0)  # once only
+    assert not LinkFaults().mission_upload_begun(10.0, airborne=True)
+
+
 # --------------------------------------------------------------------------- mission guidance
 def _crosstrack(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
     (ax, ay), (bx, by) = a, b
