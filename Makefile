@@ -5,9 +5,9 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# Test processes in parallel (pytest-xdist), e.g. TEST_JOBS=auto: most of the suite waits on simulated flights.
-# Serial by default: under two workers on 2 CPUs test_hostile_storm's flood once got a duplicate reply (open bug).
-TEST_JOBS ?= 0
+# Test processes in parallel (pytest-xdist): one per CPU (most of the suite waits on simulated flights).
+# Not more: with 4 workers on 2 CPUs the agent's status in test_hostile_storm fell 3-5 s behind. TEST_JOBS=0: serial.
+TEST_JOBS ?= auto
 
 .PHONY: demo test install wheel-check bench bench-agent bench-console clean
 
