@@ -548,7 +548,7 @@ class Agent:
         attempts = max(1, self.config.agent.upload_retries)
         total = len(command.items) + vehicle.dialect.offset
         t1 = self._now()
-        attempt, last_error, confirmation = 0, "", None
+        attempt, last_error, confirmation, retry = 0, "", None, False
         try:
             for attempt in range(job.attempts_before + 1, attempts + 1):
                 try:
@@ -565,11 +565,10 @@ class Agent:
                     self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
                     if attempt < attempts:
                         await asyncio.sleep(UPLOAD_BACKOFF_S * attempt)
-                        if command.in_flight:
-                            # The vehicle flew on: mission control plans the next attempt from here.
-                            await self._feed(mc.Uploaded(job, command.plan, attempt, error=last_error, retry=True,
-                                                         vehicle=self._estimate()))
-                            return
+                        # In flight the vehicle flew on: mission control plans the next attempt from here.
+                        retry = command.in_flight
+                        if retry:
+                            break
             else:
                 attempt = 0  # none confirmed
         except asyncio.CancelledError:
@@ -579,6 +578,11 @@ class Agent:
                                          "the agent shutting down", restore_after_cancel=self._preempt_restores,
                                          vehicle=self._estimate()))
             raise
+        if retry:
+            # Outside the try: a cancel of the next attempt is that attempt's to report, not this one's.
+            await self._feed(mc.Uploaded(job, command.plan, attempt, error=last_error, retry=True,
+                                         vehicle=self._estimate()))
+            return
         if attempt == 0:
             await self._feed(mc.Uploaded(job, command.plan, attempts, error=last_error, vehicle=self._estimate()))
             return

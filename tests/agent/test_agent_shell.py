@@ -89,6 +89,26 @@ async def test_a_safety_event_is_commanded_within_200_ms_while_an_upload_is_retr
             await until(lambda: agent.returning_home and agent.control.phase.value == "returning home")
 
 
+async def test_a_safety_event_during_a_retry_planned_again_answers_the_event_once(tmp_path: Path) -> None:
+    # In flight each retry is planned again (mission control) and uploaded from within the failed
+    # attempt's handling: a pause during the second attempt cancels both, and must be reported once.
+    vehicle = FakeVehicle()
+    async with flying_agent(tmp_path, vehicle) as (agent, broker):
+        vehicle.uploads = [UploadStep(0.2, fails=True), UploadStep(3.0, fails=True)]
+        uploads_before = len(vehicle.called("upload"))
+        change = event("add_target", target=ADD)
+        broker.send(change)
+        await until(lambda: len(vehicle.called("upload")) == uploads_before + 2)  # the second attempt
+        pause = event("pause")
+        broker.send(pause)
+        assert (await broker.reply(str(pause["id"])))["result"] == "accepted"
+        superseded = await broker.reply(str(change["id"]))
+        assert superseded["result"] == "failed" and "superseded by pause" in superseded["reason"]
+        await asyncio.sleep(0.3)
+        assert len(broker.replies(str(change["id"]))) == 1
+        assert agent.paused and not vehicle.called("resume")
+
+
 async def test_every_event_is_answered_once_and_a_redelivery_gets_the_same_answer(tmp_path: Path) -> None:
     vehicle = FakeVehicle()
     async with flying_agent(tmp_path, vehicle) as (_, broker):
