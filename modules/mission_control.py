@@ -642,6 +642,8 @@ def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], res
         if stop not in done:
             break
         at = k + 1
+    if at == resume:
+        return resume
     return next((j for j in range(at, len(items)) if items[j].is_navigation), resume)
 
 

@@ -14,6 +14,8 @@ from typing import Any
 
 import pytest
 from chain_helpers import load_domain
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from umca.modules import mission_control as mc
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, Waypoint
 from umca.modules.mission_schema import mission_to_dict
@@ -21,6 +23,7 @@ from umca.modules.perception import AddTarget, AddZone, RemoveTarget, World
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority, Control
 from umca.modules.planning import Plan, VehicleSituation, plan_mission
 from umca.modules.state_estimation import VehicleState
+from umca.modules.task_supervision import done_stops
 from umca.modules.trajectory import ItemRole
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
@@ -628,6 +631,9 @@ PHASES = {
     "finished": flying(flight=mc.Flight.FINISHED, in_air=False, armed=False),
     "unlinked": flying(linked=False),
     "uploading": flying(uploading=True),
+    # ArduPilot mid-transfer of a mission numbered otherwise: it may hold any mix of the two.
+    "torn upload": flying(atomic_upload=False, uploading=True,
+                          unconfirmed=(plan_of(SPEC, airborne=True, at=(0.0, 90.0)).flight.items,)),
 }
 
 
@@ -1057,3 +1063,26 @@ def test_the_resume_item_moves_past_the_head_stops_done_during_the_transfer() ->
     follow = only(out, mc.UnderLock).input
     assert isinstance(follow, mc.Replan) and follow.reason == "stops passed during the upload"
     assert replies(out)[0].result is mc.Result.REPLANNED
+
+
+_OTHER_ITEMS = plan_of(SPEC, airborne=True, at=(0.0, 90.0)).flight.items
+_STOPS = sorted({i.stop for i in AIR_PLAN.flight.items if i.stop is not None})
+
+
+@settings(max_examples=300, deadline=None)
+@given(index=st.integers(0, len(AIR_PLAN.flight.items) + 1), complete=st.booleans(),
+       done=st.sets(st.sampled_from(_STOPS)),
+       resume=st.sampled_from([k for k, i in enumerate(AIR_PLAN.flight.items) if i.is_navigation]))
+def test_what_a_torn_mission_counts_done_and_where_it_resumes_never_skip_a_stop_to_do(
+        index: int, complete: bool, done: set[str], resume: int) -> None:
+    items = AIR_PLAN.flight.items
+    alone = mc.done_by_every(items, (), index, complete)
+    assert alone == done_stops(items, index, complete)  # a mission known whole: its numbering alone
+    both = mc.done_by_every(items, (_OTHER_ITEMS,), index, complete)
+    assert both <= alone and both <= mc.done_by_every(_OTHER_ITEMS, (), index, complete)
+    assert mc.done_by_every(items, (items,), index, complete) == alone  # the same mission twice: no doubt
+    state = flying(world=World(SPEC, frozenset(done)))
+    at = mc.resume_after_transfer(state, items, resume)
+    assert at >= resume and items[at].is_navigation
+    skipped = {i.stop for i in items[resume:at] if i.stop is not None}
+    assert skipped <= done  # only stops already done are passed over
