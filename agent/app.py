@@ -527,7 +527,9 @@ class Agent:
         vehicle = self.vehicle
         # Read when the transfer ends: stops the vehicle did meanwhile are not flown again.
         resume = command.resume
-        resume_now = None if resume is None else (lambda: mc.resume_after_transfer(self.control, command.items, resume))
+        new_mission = command.job is not None and command.job.new_mission
+        resume_now = None if resume is None else \
+            (lambda: mc.resume_after_transfer(self.control, command.items, resume, new_mission=new_mission))
         if command.restore:
             if vehicle is not None:
                 with contextlib.suppress(LinkError, CommandRejected):

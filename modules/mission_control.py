@@ -630,11 +630,15 @@ def done_by_every(items: Sequence[MissionItem], unconfirmed: Sequence[Sequence[M
     return done
 
 
-def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], resume: int) -> int:
+def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], resume: int, *,
+                          new_mission: bool = False) -> int:
     """Where a vehicle that tears uploads (ArduPilot) is to go on once ``items`` are in: ``resume``,
     or past the stops at its head that the vehicle has done since they were planned (it flew on
     while the transfer ran: seconds on a lossy link). Sending it to ``resume`` then would fly them
-    again; their next leg starts where the vehicle now is, near their end."""
+    again; their next leg starts where the vehicle now is, near their end. The stops of a
+    ``new_mission`` are none of those done (the world still is the old mission's)."""
+    if new_mission:
+        return resume
     done = state.world.done if state.world is not None else frozenset()
     ends = sorted((k, stop) for stop, k in last_item_of_stops(items).items() if k >= resume)
     at = resume
@@ -970,7 +974,8 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         new, resume, replan = _first_leg(state, new, u, escaping, in_flight, again, "the way home")
         return new, [*out, *resume, *vehicle_commands, *replan]
     # Stops the old mission passed while this one was uploaded are done, and must not be flown again.
-    during = state.world.done - job.world.done if state.world is not None else frozenset()
+    # (A new mission's stops are not the old one's, whatever their ids.)
+    during = state.world.done - job.world.done if state.world is not None and not job.new_mission else frozenset()
     world = replace(job.world, done=job.world.done | during) if during else job.world
     passed = sorted(during & set(plan.route.order))
     dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
@@ -1024,7 +1029,7 @@ def _plan_again_for_retry(state: MissionState, u: Uploaded) -> tuple[MissionStat
     vehicle was seconds ago; flown now, it would turn back (and service stops twice)."""
     job = u.job
     vehicle = u.vehicle or job.vehicle
-    done = job.world.done | (state.world.done if state.world is not None else frozenset())
+    done = job.world.done | (state.world.done if state.world is not None and not job.new_mission else frozenset())
     world = replace(job.world, done=done)
     situation = replace(_flying_from(state, vehicle), done_stops=done)
     again = replace(job, world=world, situation=situation, vehicle=vehicle, attempts_before=u.attempts)

@@ -1086,3 +1086,22 @@ def test_what_a_torn_mission_counts_done_and_where_it_resumes_never_skip_a_stop_
     assert at >= resume and items[at].is_navigation
     skipped = {i.stop for i in items[resume:at] if i.stop is not None}
     assert skipped <= done  # only stops already done are passed over
+
+
+def test_a_new_mission_in_flight_counts_none_of_the_old_missions_stops_done_whatever_their_ids() -> None:
+    # The old mission flew W1; the new one (start_mission in flight) has a W1 of its own, to fly.
+    state = flying(world=World(SPEC, frozenset({"W1"})), atomic_upload=False)
+    state, out = mc.step(state, mc.StartMission("e1", SPEC, NOW, vehicle()), NOW)
+    job = only(out, mc.MakePlan).job
+    assert job.new_mission and "W1" not in job.situation.done_stops
+    plan = plan_of(job.spec, airborne=True, at=(50.0, 0.0))
+    state, out = mc.step(state, mc.Planned(job, plan), NOW)
+    resume = only(out, mc.Upload).resume
+    assert mc.resume_after_transfer(state, plan.flight.items, resume, new_mission=True) == resume
+    # A failed attempt is planned again with the new mission's stops all to do.
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, error="timeout", retry=True), NOW)
+    assert "W1" not in only(out, mc.MakePlan).job.situation.done_stops
+    # Confirmed: its W1 is not done, and no replan drops it as "passed during the upload".
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
+    assert new.world is not None and "W1" not in new.world.done
+    assert not any(isinstance(c, mc.UnderLock) and isinstance(c.input, mc.Replan) for c in out), kinds(out)
