@@ -536,8 +536,9 @@ class Agent:
                     await vehicle.cancel_upload()  # a transfer cut short by a cancel must not block this one
                     confirmation = await vehicle.upload(command.items, command.fence, resume=command.resume,
                                                         in_flight=True, resume_now=resume_now)
+                    resumed_at = getattr(confirmation, "resumed_at", None)
                     self.log.warning("upload failed; previous mission restored at item %s",
-                                     getattr(confirmation, "resumed_at", None) or command.resume)
+                                     command.resume if resumed_at is None else resumed_at)
                     await self._feed(mc.Restored())
             return
         job = command.job

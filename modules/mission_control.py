@@ -630,6 +630,12 @@ def done_by_every(items: Sequence[MissionItem], unconfirmed: Sequence[Sequence[M
     return done
 
 
+def _done_in_force(state: MissionState, new_mission: bool) -> frozenset[str]:
+    """The stops done so far that count for a plan of the world in force, or of a new mission (none:
+    until its upload is confirmed the world in force is the old mission's, whose ids are not its own)."""
+    return state.world.done if state.world is not None and not new_mission else frozenset()
+
+
 def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], resume: int, *,
                           new_mission: bool = False) -> int:
     """Where a vehicle that tears uploads (ArduPilot) is to go on once ``items`` are in: ``resume``,
@@ -637,9 +643,7 @@ def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], res
     while the transfer ran: seconds on a lossy link). Sending it to ``resume`` then would fly them
     again; their next leg starts where the vehicle now is, near their end. The stops of a
     ``new_mission`` are none of those done (the world still is the old mission's)."""
-    if new_mission:
-        return resume
-    done = state.world.done if state.world is not None else frozenset()
+    done = _done_in_force(state, new_mission)
     ends = sorted((k, stop) for stop, k in last_item_of_stops(items).items() if k >= resume)
     at = resume
     for k, stop in ends:
@@ -809,9 +813,8 @@ def _begin(state: MissionState, target: World | Change | None, *, reason: str, e
         except MissionError as exc:
             return state, [Reply(event_id, Result.REJECTED, str(exc))] if event_id is not None else []
         geometry_changed = geometry_changed or geometry
-    if not new_mission and state.world is not None:
-        # Stops the old plan has passed while this waited its turn are done.
-        world = replace(world, done=world.done | state.world.done)
+    # Stops the old plan has passed while this waited its turn are done.
+    world = replace(world, done=world.done | _done_in_force(state, new_mission))
     situation = replace(_flying_from(state, vehicle), done_stops=world.done) if vehicle.in_air \
         else VehicleSituation(done_stops=world.done)
     # Returning home, every replan (a new zone, supervision, a restart) replans the way home.
@@ -974,8 +977,7 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         new, resume, replan = _first_leg(state, new, u, escaping, in_flight, again, "the way home")
         return new, [*out, *resume, *vehicle_commands, *replan]
     # Stops the old mission passed while this one was uploaded are done, and must not be flown again.
-    # (A new mission's stops are not the old one's, whatever their ids.)
-    during = state.world.done - job.world.done if state.world is not None and not job.new_mission else frozenset()
+    during = _done_in_force(state, job.new_mission) - job.world.done
     world = replace(job.world, done=job.world.done | during) if during else job.world
     passed = sorted(during & set(plan.route.order))
     dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
@@ -1029,7 +1031,7 @@ def _plan_again_for_retry(state: MissionState, u: Uploaded) -> tuple[MissionStat
     vehicle was seconds ago; flown now, it would turn back (and service stops twice)."""
     job = u.job
     vehicle = u.vehicle or job.vehicle
-    done = job.world.done | (state.world.done if state.world is not None and not job.new_mission else frozenset())
+    done = job.world.done | _done_in_force(state, job.new_mission)
     world = replace(job.world, done=done)
     situation = replace(_flying_from(state, vehicle), done_stops=done)
     again = replace(job, world=world, situation=situation, vehicle=vehicle, attempts_before=u.attempts)

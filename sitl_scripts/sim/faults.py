@@ -47,14 +47,17 @@ class LinkFaults:
         return self.latency_ms / 1000.0
 
     def silent(self, t: float) -> bool:
-        return any(start <= t < start + length for start, length in self.drops)
+        return _inside(self.drops, t)
 
     def passes(self, direction: str, t: float) -> bool:
         """Whether one packet going ``direction`` at vehicle time ``t`` gets through."""
         if self.silent(t):
             return False
-        if direction == UP and self.uplink_drop is not None:
-            start, length = self.uplink_drop
-            if start <= t < start + length:
-                return False
+        if direction == UP and self.uplink_drop is not None and _inside((self.uplink_drop,), t):
+            return False
         return self.loss_pct <= 0 or self._rng[direction].random() * 100.0 >= self.loss_pct
+
+
+def _inside(windows: tuple[tuple[float, float], ...], t: float) -> bool:
+    """Whether ``t`` falls in one of the (start, duration) windows."""
+    return any(start <= t < start + length for start, length in windows)
