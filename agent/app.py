@@ -35,7 +35,7 @@ from typing import Any
 
 from umca.agent import events as ev
 from umca.agent.config import AgentConfig
-from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError
+from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError, MissionInvalid
 from umca.agent.mqtt import MqttLink
 from umca.agent.planner import timed_plan
 from umca.agent.ports import Broker, BrokerFactory, StateStore, Vehicle, VehicleFactory
@@ -43,6 +43,7 @@ from umca.agent.sdnotify import Notifier
 from umca.agent.state_store import StateStore as DiskStore
 from umca.agent.vehicle import (
     BatterySample,
+    ItemReachedSample,
     LinkSample,
     MissionCurrentSample,
     PositionSample,
@@ -191,6 +192,7 @@ class Agent:
         self._replies: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
         self._tasks: asyncio.TaskGroup | None = None
         self._take_off_task: asyncio.Task[None] | None = None
+        self._resume_task: asyncio.Task[None] | None = None  # a mission start under way (see _select_mode)
 
     # -- what mission control knows, by the names the status and the tests use ---------------------
 
@@ -429,6 +431,7 @@ class Agent:
                 t = sample.time_s
                 self.estimator = e.with_position(t, xy, sample.rel_alt_m).with_velocity(
                     t, sample.east_m_s, sample.north_m_s, -sample.down_m_s)
+                self._feed_now(mc.PositionFix(xy))
             return
         vnow = self.clock.now(now)
         if isinstance(sample, BatterySample):
@@ -449,6 +452,11 @@ class Agent:
             self._feed_now(mc.Progress(sample.seq - offset, sample.state == MISSION_COMPLETE, self._vehicle_now(),
                                        mission_id=sample.mission_id))
             self._notify_current()
+        elif isinstance(sample, ItemReachedSample):
+            offset = self.vehicle.dialect.offset if self.vehicle else 0
+            state = self._estimate()
+            self._feed_now(mc.ItemReached(sample.seq - offset, None if state.position_stale else state.position,
+                                          state.speed_m_s))
         elif isinstance(sample, LinkSample):
             self.vehicle_connected = sample.connected
             if not sample.connected:
@@ -563,6 +571,12 @@ class Agent:
                                                                                 self.mission_current_count),
                         resume_now=resume_now)
                     break
+                except MissionInvalid as exc:
+                    # Not a transfer that failed: the vehicle judged the plan, and would judge it so again.
+                    self.log.warning("upload attempt %d/%d: %s", attempt, attempts, exc)
+                    await self._feed(mc.Uploaded(job, command.plan, attempt, error=str(exc), replaced=True,
+                                                 vehicle=self._estimate()))
+                    return
                 except (LinkError, CommandRejected) as exc:
                     last_error = str(exc)
                     self.log.warning("upload attempt %d/%d failed: %s", attempt, attempts, exc)
@@ -597,7 +611,27 @@ class Agent:
                                      resumed_at=getattr(confirmation, "resumed_at", None)))
 
     async def _select_mode(self, command: mc.SelectMode) -> None:
-        """Mission control chose the mode (only ever while the agent has control)."""
+        """Mission control chose the mode (only ever while the agent has control). The mission (a
+        resume) may be refused for a while (retried with back-off, believed from the heartbeat): it
+        runs as its own task, which any safety event arriving meanwhile cancels (``_intake``), so
+        that a pause or a return home never waits behind it."""
+        self._supersede_resume()
+        if command.mode == MISSION:
+            task = self._resume_task = asyncio.ensure_future(self._set_mode(command))
+            try:
+                await asyncio.wait({task})
+            except asyncio.CancelledError:  # the caller's own cancel ends the attempt with it
+                task.cancel()
+                await asyncio.wait({task})
+                raise
+            return
+        await self._set_mode(command)
+
+    def _supersede_resume(self) -> None:
+        if self._resume_task is not None and not self._resume_task.done():
+            self._resume_task.cancel()
+
+    async def _set_mode(self, command: mc.SelectMode) -> None:
         error: str | None = None
         vehicle = self.vehicle
         try:
@@ -607,6 +641,12 @@ class Agent:
             await {HOLD: vehicle.hold, MISSION: vehicle.resume, RETURN: vehicle.return_home}[command.mode]()
         except AgentError as exc:
             error = str(exc)
+        except asyncio.CancelledError:
+            error = "superseded by a newer mode command"
+            if command.event_id is not None or command.then is not None:
+                await asyncio.shield(self._feed(mc.ModeSet(command.mode, command.event_id, error, command.then,
+                                                           command.undo_pause)))
+            raise
         if command.event_id is not None or command.then is not None:
             await self._feed(mc.ModeSet(command.mode, command.event_id, error, command.then, command.undo_pause))
         elif error is not None:
@@ -719,6 +759,7 @@ class Agent:
             return
         self._received_at[event_id] = received
         if kind in ev.SAFETY_EVENT_TYPES:
+            self._supersede_resume()  # a mission start still retried gives way to the newer order
             try:
                 event = ev.parse_event(payload, max_bytes=self.config.agent.max_event_bytes, frame=None)
             except EventError as exc:
@@ -947,8 +988,12 @@ class Agent:
             position["x_m"], position["y_m"] = round(state.position[0], 2), round(state.position[1], 2)
         if position is not None:
             position.update(_course(pos.north_m_s, pos.east_m_s))
-        battery = None if state.battery_fraction is None else {
-            "remaining": round(state.battery_fraction, 4), "drain_per_min": round(state.battery_drain_per_s * 60, 5)}
+        battery = None
+        if state.battery_fraction is not None:
+            endurance = self.config.vehicle.endurance_s or (self.world.spec.vehicle.endurance_s if self.world else None)
+            battery = {"remaining": round(state.battery_fraction, 4),
+                       "drain_per_min": round(state.drain_per_s(endurance) * 60, 5),
+                       "drain_source": state.drain_source(endurance)}
         progress = None
         if self.world is not None:
             offset = self.vehicle.dialect.offset if self.vehicle else 0

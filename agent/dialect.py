@@ -11,7 +11,7 @@ mission items its own way and names its fence parameters differently. PX4 takes 
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
 
@@ -27,6 +27,7 @@ from umca.modules.fence_status import (
 )
 from umca.modules.mavlink_commands import FRAME_GLOBAL, NAV_WAYPOINT
 from umca.modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, ReadbackRules
+from umca.modules.pilot_authority import HOLD, MISSION, RETURN
 from umca.modules.trajectory import MissionItem
 
 FenceParams = Mapping[str, int | None]
@@ -42,6 +43,16 @@ PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6
                   8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
 PX4_AUTO_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
                   9: "PRECLAND", 10: "VTOL_TAKEOFF"}
+
+
+# What each of the agent's modes is in the autopilot's own words (HEARTBEAT custom_mode, named as
+# above): what the heartbeat must show before a mode command is believed (issue 18: PX4 answered
+# a switch to Mission "accepted" and stayed in AUTO.LOITER). MAVSDK's hold() selects LOITER on
+# ArduCopter (notes 7.6); a pilot's POSHOLD or BRAKE is a hold too.
+PX4_MODES = {MISSION: frozenset({"AUTO.MISSION"}), HOLD: frozenset({"AUTO.LOITER"}),
+             RETURN: frozenset({"AUTO.RTL"})}
+ARDUCOPTER_AGENT_MODES = {MISSION: frozenset({"AUTO"}), HOLD: frozenset({"LOITER", "POSHOLD", "BRAKE"}),
+                          RETURN: frozenset({"RTL", "SMART_RTL"})}
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -76,6 +87,15 @@ class Dialect:
     fence_status: Callable[[FenceParams], FenceStatus] = px4_fence_status
     fence_enable: Callable[[FenceParams], dict[str, int]] = px4_fence_enable
     mode_name: Callable[[int], str] = px4_mode_name
+    modes: Mapping[str, frozenset[str]] = field(default_factory=lambda: PX4_MODES)
+    # MISSION_CURRENT.mission_state says whether the autopilot took the mission as valid: PX4's
+    # navigator checks feasibility after the upload and reports NO_MISSION for one it rejects
+    # (mavlink_mission.cpp update_mission_state; issue 18: "uploaded" is not "valid").
+    reports_validity: bool = True
+
+    def is_in(self, mode: str, autopilot_mode: str) -> bool:
+        """Does the autopilot's mode (its own name) mean the agent's ``mode``?"""
+        return autopilot_mode in self.modes.get(mode, frozenset())
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:
@@ -102,6 +122,8 @@ class ArduPilotDialect(Dialect):
     fence_status: Callable[[FenceParams], FenceStatus] = ardupilot_fence_status
     fence_enable: Callable[[FenceParams], dict[str, int]] = ardupilot_fence_enable
     mode_name: Callable[[int], str] = ardupilot_mode_name
+    modes: Mapping[str, frozenset[str]] = field(default_factory=lambda: ARDUCOPTER_AGENT_MODES)
+    reports_validity: bool = False  # AP_Mission refuses a bad item at upload (MISSION_ACK), never later
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:

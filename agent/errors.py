@@ -10,7 +10,8 @@
     ├── EventError(event_id, reason)
     │                             an inbound MQTT event cannot be accepted as written
     ├── CommandRejected(result, origin, params)
-    │                             the autopilot answered a command with something other than success
+    │   │                         the autopilot answered a command with something other than success
+    │   └── MissionInvalid        it took an upload, then found the mission not valid (PX4's check)
     └── SafetyViolation           a plan or an action would break a safety rule (zone, fence, battery)
 
 Adapters translate vendor exceptions (aiomqtt, MAVSDK) into this tree at the boundary and keep
@@ -35,6 +36,7 @@ __all__ = [
     "LinkError",
     "LinkLost",
     "LinkTimeout",
+    "MissionInvalid",
     "SafetyViolation",
 ]
 
@@ -94,6 +96,21 @@ class CommandRefused(CommandRejected):
         super().__init__(result, origin)
         self.reason = reason
         self.args = (f"{origin}: {reason}",)
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+class MissionInvalid(CommandRejected):
+    """The autopilot acknowledged the upload and then judged the mission not valid (PX4's navigator
+    checks feasibility after the transfer, and reports it in MISSION_CURRENT.mission_state). It
+    holds that mission now: the previous one is gone from the vehicle. ``reason`` is in the
+    autopilot's own words where it gave them."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__("INVALID", "upload check")
+        self.reason = reason
+        self.args = (f"the vehicle took the mission but found it not valid: {reason}",)
 
     def __str__(self) -> str:
         return self.args[0]

@@ -22,6 +22,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, replace
@@ -36,11 +37,12 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.autopilot import Autopilot
 
 from umca.agent.dialect import DIALECTS, Dialect
-from umca.agent.errors import CommandRefused, CommandRejected, LinkError, LinkTimeout
-from umca.modules.command_refusal import classify_refusal
+from umca.agent.errors import CommandRefused, CommandRejected, LinkError, LinkTimeout, MissionInvalid
+from umca.modules.command_refusal import Refusal, classify_refusal
 from umca.modules.fence_status import FenceStatus
 from umca.modules.mavlink_commands import MAV_CMD, MISSION_TYPE_FENCE, MISSION_TYPE_MISSION, RESULT_ACCEPTED
 from umca.modules.mission_readback import readback_mismatch
+from umca.modules.pilot_authority import HOLD, MISSION, RETURN
 from umca.modules.trajectory import MissionItem
 
 log = logging.getLogger("umca.vehicle")
@@ -61,11 +63,23 @@ REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this 
 RETRY_PERIOD_S = 0.2
 TAKEN_OFF_M = 1.5  # above this (relative altitude, armed) the vehicle has taken off
 STATUSTEXT_SETTLE_S = 0.15  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
+# A mode command is believed when the heartbeat shows the mode (issue 18: PX4 acknowledged a switch
+# to Mission and stayed in AUTO.LOITER). Heartbeats come at 1 Hz of vehicle time: wait this long.
+MODE_SHOWN_S = 3.0
+# Between attempts to start the mission while the vehicle does not take it: doubling up to the cap,
+# within arm_deadline_s. Not longer: PX4 disarms 11 s (vehicle time) after an arming without take-off.
+START_BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
+MISSION_STATE_NO_MISSION = 1
+VALIDITY_WAIT_S = 3.0  # after the upload, for a mission reported NO_MISSION to be checked (home, fence)
+# PX4's words for a mission its feasibility check refused (FeasibilityChecker.cpp, mission_base.cpp).
+REJECTED_TEXT = re.compile(r"mission rejected|first waypoint far away|no valid mission|mission check failed",
+                           re.IGNORECASE)
 IDENTITY_WAIT_S = 2.0  # for a MISSION_CURRENT naming the new plan on the ground (1 Hz nominal)
 ACK_GRACE_S = 0.1  # our copy of the final MISSION_ACK may follow MAVSDK's report of the upload
 UINT16_MAX = 65535
 AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
 MISSION_RESULT_ACCEPTED = 0
 
 
@@ -110,6 +124,11 @@ class MissionCurrentSample:
 
 
 @dataclass(frozen=True, slots=True)
+class ItemReachedSample:
+    seq: int  # MISSION_ITEM_REACHED.seq, the autopilot's numbering
+
+
+@dataclass(frozen=True, slots=True)
 class LinkSample:
     connected: bool
 
@@ -119,7 +138,7 @@ class StatusTextSample:
     text: str
 
 
-Sample = (PositionSample | BatterySample | StatusSample | MissionCurrentSample
+Sample = (PositionSample | BatterySample | StatusSample | MissionCurrentSample | ItemReachedSample
           | LinkSample | StatusTextSample)
 
 
@@ -252,6 +271,8 @@ class VehicleLink:
         self._next_mission_current = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
         self.rel_alt_m = 0.0  # the latest GLOBAL_POSITION_INT: a take-off whose ACK was lost still climbs
         self.autopilot_mode = ""  # HEARTBEAT.custom_mode in the autopilot's own words (LOITER, AUTO.MISSION)
+        self.heartbeat_armed: bool | None = None  # HEARTBEAT.base_mode's armed flag: the vehicle's word
+        self._next_heartbeat = asyncio.Event()  # set (and replaced) by each heartbeat of the autopilot
         self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
         self._text_count = 0
         self._streams = StreamWatch()
@@ -342,13 +363,18 @@ class VehicleLink:
             self.log.info("vehicle: command %d not acknowledged (%s); retrying", command, exc)
             return None
 
-    async def _until_accepted(self, what: str, attempt: Callable[[], Awaitable[int | None]], deadline: float) -> None:
+    async def _until_accepted(self, what: str, attempt: Callable[[], Awaitable[int | Refusal | None]],
+                              deadline: float, backoff: Sequence[float] = (RETRY_PERIOD_S,)) -> None:
         """Repeat ``attempt`` while the vehicle refuses for a passing reason, until ``deadline``.
 
         The autopilot's STATUSTEXT since the attempt explains the refusal; it becomes ``waiting``
-        (shown in the status) and decides, with the MAV_RESULT, whether waiting can help.
+        (shown in the status), is logged in the autopilot's own words, and decides, with the
+        MAV_RESULT, whether waiting can help. An attempt may also judge itself (a :class:`Refusal`:
+        the command was accepted but the vehicle's state does not show it). The pause between
+        attempts follows ``backoff``, its last value repeated.
         """
         loop = asyncio.get_running_loop()
+        tries = 0
         while True:
             mark = self._text_count
             result = await attempt()
@@ -356,17 +382,20 @@ class VehicleLink:
                 self.waiting = None
                 return
             await asyncio.sleep(STATUSTEXT_SETTLE_S)
-            refusal = classify_refusal(result, self._texts_since(mark), self.dialect.passing_results)
+            refusal = result if isinstance(result, Refusal) else \
+                classify_refusal(result, self._texts_since(mark), self.dialect.passing_results)
+            code = result.reason if isinstance(result, Refusal) else result
             if not refusal.passing:
                 self.waiting = None
-                raise CommandRefused(result, what, f"refused: {refusal.reason}")
+                raise CommandRefused(code, what, f"refused: {refusal.reason}")
             if loop.time() >= deadline:
                 self.waiting = None
-                raise CommandRefused(result, what, f"still refused after {self.arm_deadline_s:g} s: {refusal.reason}")
+                raise CommandRefused(code, what, f"still refused after {self.arm_deadline_s:g} s: {refusal.reason}")
             if self.waiting != f"waiting for the vehicle: {refusal.reason}":
-                self.log.info("vehicle: %s refused (%s); retrying", what, refusal.reason)
+                self.log.warning("vehicle: %s refused (%s); retrying", what, refusal.reason)
             self.waiting = f"waiting for the vehicle: {refusal.reason}"
-            await asyncio.sleep(RETRY_PERIOD_S)
+            await asyncio.sleep(backoff[min(tries, len(backoff) - 1)])
+            tries += 1
 
     def _texts_since(self, mark: int) -> list[str]:
         return [text for n, text in self._texts if n > mark]
@@ -400,9 +429,13 @@ class VehicleLink:
                                  start_mission: Callable[[], bool] = lambda: True) -> None:
         """Arm and start the uploaded mission from the ground, as each autopilot needs it.
 
-        Arming and take-off are retried while refused for a passing reason, up to
-        ``arm_deadline_s`` in all. ``start_mission`` is asked once airborne (ArduPilot's climb can
-        take a while): False leaves the vehicle holding at altitude, e.g. when the operator paused.
+        Every step is believed from the vehicle's state, not from a command's ack: armed from the
+        heartbeat, the mission mode from the heartbeat, the mission taken as valid from
+        MISSION_CURRENT (where the autopilot says so). Arming and take-off are retried while refused
+        for a passing reason, up to ``arm_deadline_s`` in all; the mission start with back-off for
+        as long again, re-arming a vehicle that disarmed itself meanwhile (PX4's
+        COM_DISARM_PRFLT). ``start_mission`` is asked once airborne (ArduPilot's climb can take a
+        while): False leaves the vehicle holding at altitude, e.g. when the operator paused.
         """
         deadline = asyncio.get_running_loop().time() + self.arm_deadline_s
         await self.arm(deadline=deadline)
@@ -412,15 +445,51 @@ class VehicleLink:
             await self._wait_altitude(altitude_m * 0.9, timeout_s=120.0, until=lambda: not start_mission())
             if not start_mission():
                 return
-        await self._until_accepted("mission start", self._start_mission_once, deadline + 60.0)
+        await self._until_accepted("mission start", lambda: self._start_mission_once(rearm=True),
+                                   deadline + self.arm_deadline_s, backoff=START_BACKOFF_S)
 
-    async def _start_mission_once(self) -> int | None:
+    async def _start_mission_once(self, *, rearm: bool) -> int | Refusal | None:
+        """One start of the mission, believed only when the heartbeat shows the mission mode (armed,
+        for a launch) and MISSION_CURRENT, where it tells, a valid mission. ``rearm``: arm again a
+        vehicle that disarmed itself while refusing the mission (a launch, never a resume)."""
+        if rearm and self.heartbeat_armed is False and not self.rel_alt_m > TAKEN_OFF_M:
+            result = await self._arm_once()  # it disarmed itself while refusing the mission
+            if result != RESULT_ACCEPTED:
+                return result
+        mark = self._text_count
         try:
             await self._call("start_mission", self.mission.start_mission())
         except (LinkError, CommandRejected) as exc:  # a lossy link: MAVSDK gave up on its retries this time
             self.log.info("vehicle: mission start not confirmed (%s); retrying", exc)
             return None
-        return RESULT_ACCEPTED
+        return await self._shown(MISSION, mark, armed=True if rearm else None)
+
+    async def _shown(self, mode: str, mark: int, *, armed: bool | None = None) -> int | Refusal:
+        """ACCEPTED once the heartbeat shows ``mode`` (and ``armed``), else a passing refusal in the
+        autopilot's words: its STATUSTEXT since ``mark``, or what its heartbeat still shows."""
+        loop = asyncio.get_running_loop()
+        until = loop.time() + MODE_SHOWN_S
+        while True:
+            in_mode = self.dialect.is_in(mode, self.autopilot_mode)
+            if in_mode and (armed is None or self.heartbeat_armed == armed):
+                if mode == MISSION and self.dialect.reports_validity and self.mission_current is not None \
+                        and self.mission_current.state == MISSION_STATE_NO_MISSION:
+                    return Refusal(True, self._words(mark, "the autopilot reports no valid mission "
+                                                           "(MISSION_CURRENT: NO_MISSION)"))
+                return RESULT_ACCEPTED
+            if loop.time() >= until:
+                shown = self.autopilot_mode or "no heartbeat"
+                if armed and self.heartbeat_armed is False:
+                    shown += ", disarmed"
+                return Refusal(True, self._words(mark, f"accepted, but the vehicle stays in {shown}"))
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(max(0.05, until - loop.time())):
+                    await self._next_heartbeat.wait()
+
+    def _words(self, mark: int, fallback: str) -> str:
+        """The autopilot's own explanation since ``mark`` (its latest STATUSTEXT), with ``fallback``."""
+        texts = [t.strip() for t in self._texts_since(mark) if t.strip()]
+        return f"{texts[-1]} ({fallback})" if texts else fallback
 
     async def _wait_altitude(self, altitude_m: float, timeout_s: float,
                              until: Callable[[], bool] = lambda: False) -> None:
@@ -437,13 +506,26 @@ class VehicleLink:
             await positions.aclose()
 
     async def hold(self) -> None:
-        await self._call("hold", self.action.hold())
+        await self._select(HOLD, "hold", self.action.hold)
 
     async def resume(self) -> None:
-        await self._call("start_mission", self.mission.start_mission())
+        """Back into the mission (from a hold): retried with back-off while the vehicle does not
+        take it, for ``arm_deadline_s``, since an operator waits for the answer."""
+        deadline = asyncio.get_running_loop().time() + self.arm_deadline_s
+        await self._until_accepted("mission start", lambda: self._start_mission_once(rearm=False), deadline,
+                                   backoff=START_BACKOFF_S)
 
     async def return_home(self) -> None:
-        await self._call("return_to_launch", self.action.return_to_launch())
+        await self._select(RETURN, "return_to_launch", self.action.return_to_launch)
+
+    async def _select(self, mode: str, what: str, command: Callable[[], Awaitable[None]]) -> None:
+        """A safety mode (hold, return): once, and believed only from the heartbeat."""
+        mark = self._text_count
+        await self._call(what, command())
+        shown = await self._shown(mode, mark)
+        if shown != RESULT_ACCEPTED:
+            assert isinstance(shown, Refusal)
+            raise CommandRejected("NOT_SHOWN", f"{what}: {shown.reason}")
 
     async def set_speed(self, speed_m_s: float) -> None:
         await self._call("set_current_speed", self.action.set_current_speed(speed_m_s))
@@ -511,6 +593,7 @@ class VehicleLink:
         if self.home is None:
             raise LinkError("upload: the vehicle has not reported a home position yet")
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
+        mark = self._text_count
         await self.upload_fence(fence)
         opaque_id = await self._upload_mission(wire)
         # An autopilot whose uploads are not atomic (ArduPilot) flies on into the new plan as soon
@@ -527,11 +610,52 @@ class VehicleLink:
         if resumed_at is not None:
             confirmation = replace(confirmation, resumed_at=resumed_at)
         if in_flight and resume is not None and not early:
-            await self._continue_at(resume, confirmation.mission_id, wait_current)
+            try:
+                await self._continue_at(resume, confirmation.mission_id, wait_current)
+            except LinkTimeout:
+                self._raise_if_invalid(opaque_id, mark)
+                raise
             if confirmation.by == "opaque_id" and self._reports_mission_id():
                 confirmation = UploadConfirmation("mission_id", confirmation.mission_id)
+        if opaque_id and self.dialect.reports_validity:
+            await self._check_valid(opaque_id, mark, in_flight=in_flight)
         self.confirmation = confirmation
         return confirmation
+
+    async def _check_valid(self, opaque_id: int, mark: int, *, in_flight: bool) -> None:
+        """Did the autopilot take the mission ``opaque_id`` as valid? "Uploaded" is not "valid": PX4's
+        navigator checks feasibility after the transfer and reports NO_MISSION in MISSION_CURRENT
+        for a mission it refuses, with its reason in a STATUSTEXT (issue 18). Raises MissionInvalid.
+
+        A NO_MISSION without a refusal may be a check not run yet (PX4 waits for a home position
+        and a loaded geofence): it gets ``VALIDITY_WAIT_S``; on the ground the launch then waits for
+        it as for any other refusal, in flight it is a failed upload (the vehicle would loiter)."""
+        named = await self._mission_current_names(opaque_id)
+        loop = asyncio.get_running_loop()
+        until = loop.time() + VALIDITY_WAIT_S
+        while named and self.mission_current is not None and \
+                self.mission_current.state == MISSION_STATE_NO_MISSION:
+            self._raise_if_invalid(opaque_id, mark)
+            if loop.time() >= until:
+                if in_flight:
+                    raise MissionInvalid(f"MISSION_CURRENT reports no valid mission {VALIDITY_WAIT_S:g} s "
+                                         f"after the upload")
+                self.log.warning("vehicle: the autopilot has not taken the mission as valid yet "
+                                 "(MISSION_CURRENT: NO_MISSION); the launch waits for it")
+                return
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(max(0.05, until - loop.time())):
+                    await self._next_mission_current.wait()
+
+    def _raise_if_invalid(self, opaque_id: int, mark: int) -> None:
+        """MissionInvalid if the vehicle reports mission ``opaque_id`` as no valid mission and has
+        said why (a refusal in its STATUSTEXT since ``mark``)."""
+        m = self.mission_current
+        if opaque_id == 0 or m is None or m.mission_id != opaque_id or m.state != MISSION_STATE_NO_MISSION:
+            return
+        refusals = [t for t in self._texts_since(mark) if REJECTED_TEXT.search(t)]
+        if refusals:
+            raise MissionInvalid(refusals[-1].strip())
 
     async def _continue_at(self, resume: int, mission_id: int | None,
                            wait_current: Callable[[int, int | None], Awaitable[None]] | None) -> None:
@@ -672,6 +796,8 @@ class VehicleLink:
                            name="statustext")
             tg.create_task(self._pump(self.direct.subscribe_message("MISSION_CURRENT"), self._mission_current, sink),
                            name="mission_current")
+            tg.create_task(self._pump(self.direct.subscribe_message("MISSION_ITEM_REACHED"), self._item_reached,
+                                      sink), name="item_reached")
             tg.create_task(self._pump(self.direct.subscribe_message("HEARTBEAT"), self._heartbeat, sink),
                            name="heartbeat")
             tg.create_task(self._watch_link(sink), name="link")
@@ -715,11 +841,23 @@ class VehicleLink:
             self._next_mission_current = asyncio.Event()
         return sample
 
+    def _item_reached(self, message) -> ItemReachedSample | None:  # type: ignore[no-untyped-def]
+        if message.system_id != self.target[0]:
+            return None
+        try:
+            return ItemReachedSample(int(json.loads(message.fields_json)["seq"]))
+        except (ValueError, TypeError, KeyError):
+            return None
+
     def _heartbeat(self, message) -> LinkSample | None:  # type: ignore[no-untyped-def]
         if (message.system_id, message.component_id) != self.target:
             return None
         with contextlib.suppress(ValueError, TypeError, AttributeError, KeyError):
-            self.autopilot_mode = self.dialect.mode_name(int(json.loads(message.fields_json)["custom_mode"]))
+            fields = json.loads(message.fields_json)
+            self.autopilot_mode = self.dialect.mode_name(int(fields["custom_mode"]))
+            self.heartbeat_armed = bool(int(fields["base_mode"]) & MAV_MODE_FLAG_SAFETY_ARMED)
+        self._next_heartbeat.set()
+        self._next_heartbeat = asyncio.Event()
         if self._heartbeats.beat(time.monotonic()):
             self.log.info("vehicle: heartbeat back")
             self._streams.link_back()

@@ -48,9 +48,14 @@ from umca.modules.task_supervision import (
     Action,
     TaskSupervisor,
     decide,
+    REACHED_LATENCY_S,
+    arrival_tolerance_m,
     done_stops,
     expected_item_time_s,
     last_item_of_stops,
+    reached_stops,
+    stop_positions,
+    visited_stops,
 )
 from umca.modules.trajectory import ItemRole, MissionItem, renumber
 from umca.modules.validation import (
@@ -135,6 +140,16 @@ class MissionState:
     # Missions sent in flight, not confirmed, to an autopilot that writes them in place (ArduPilot):
     # it may hold any mix of them and ``items``, so an item number may name an item of any of them.
     unconfirmed: tuple[tuple[MissionItem, ...], ...] = ()
+    sending: tuple[MissionItem, ...] = ()  # the upload under way: PX4 holds it from its ack on
+    # Where the vehicle has been: (stop, its position) for each stop its track came within reach
+    # of, the evidence every "done" needs; and the last fix, the start of the next piece of track.
+    visited: frozenset[tuple[str, Point]] = frozenset()
+    last_fix: Point | None = None
+    # Stops named by a MISSION_ITEM_REACHED before a fix showed the vehicle there (the report
+    # can outrun the position stream); done when the track gets there, forgotten at the next
+    # confirmed upload (its item numbers are then another mission's).
+    reached_pending: frozenset[str] = frozenset()
+    launch_reply: Reply | None = None  # a start's answer, sent once the take-off has ended one way or the other
 
     @property
     def phase(self) -> Phase:
@@ -220,6 +235,23 @@ class Progress:
     complete: bool
     t_vehicle: float
     mission_id: int = 0  # the plan MISSION_CURRENT names (0: not named)
+
+
+@dataclass(frozen=True, slots=True)
+class ItemReached:
+    """MISSION_ITEM_REACHED, in our item numbering, with USEM's position at its receipt (None when
+    stale) and ground speed: the position must show the vehicle at the stop."""
+
+    index: int
+    position: Point | None
+    speed_m_s: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class PositionFix:
+    """A position fix (local metres): a piece of the track that shows where the vehicle has been."""
+
+    position: Point
 
 
 @dataclass(frozen=True, slots=True)
@@ -332,6 +364,7 @@ class Uploaded:
     vehicle: VehicleState | None = None  # USEM's estimate when the outcome came (fresher than the job's)
     retry: bool = False  # a failed attempt in flight with attempts left: plan again from here, try again
     resumed_at: int | None = None  # where the vehicle was set to go on, if not the plan's resume item
+    replaced: bool = False  # failed, yet the vehicle holds it (PX4 took it, then found it not valid)
 
 
 @dataclass(frozen=True, slots=True)
@@ -369,8 +402,8 @@ class SetCurrentFailed:
     vehicle: VehicleState
 
 
-Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | Ready | StartMission | ChangeGoals | Pause
-         | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet | TakeOffEnded
+Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | ItemReached | PositionFix | Ready | StartMission
+         | ChangeGoals | Pause | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet | TakeOffEnded
          | FenceRestored | SetCurrentFailed | Restored)
 
 
@@ -606,16 +639,84 @@ def _on_progress(state: MissionState, p: Progress, now: float) -> tuple[MissionS
     if new.world is None or not new.items or not (confirmed or state.unconfirmed):
         return new, []
     out: Out = []
-    world = new.world.with_done(done_by_every(new.items, state.unconfirmed, p.index, p.complete))
-    if world is not new.world:
-        out += [Log("info", "progress: done " + ", ".join(sorted(world.done - new.world.done))), Persist()]
-        new = replace(new, world=world)
+    # Past a stop by every numbering the vehicle may hold, and its track was there: done. The
+    # index alone is no proof (a jump across an in-place rewrite names items never flown).
+    claimed = done_by_every(new.items, state.unconfirmed, p.index, p.complete) - new.world.done
+    new, out = _mark_done(new, claimed & _visited_now(new), "progress")
+    unseen = claimed - _visited_now(new)
     if p.complete and new.flight is not Flight.FINISHED:
         new = replace(new, flight=Flight.FINISHED)
-        out += [Log("info", f"mission {world.spec.name!r} finished"), Persist()]
+        out += [Log("info", f"mission {new.world.spec.name!r} finished"), Persist()]
+        if unseen:
+            out.append(Log("warning", f"mission finished, but {', '.join(sorted(unseen))} not counted done: "
+                                      f"no MISSION_ITEM_REACHED and no position within reach of it"))
     if not confirmed:
         return new, out
     return replace(new, supervisor=new.supervisor.observe(p.t_vehicle, p.index)), out
+
+
+def _visited_now(state: MissionState) -> frozenset[str]:
+    """The stops of the world in force whose position the track came within reach of."""
+    if state.world is None:
+        return frozenset()
+    positions = stop_positions(state.world.spec)
+    return frozenset(s for s, at in positions.items() if (s, at) in state.visited)
+
+
+def _mark_done(state: MissionState, stops: frozenset[str], how: str) -> tuple[MissionState, Out]:
+    if state.world is None or not stops - state.world.done:
+        return state, []
+    world = state.world.with_done(stops)
+    return replace(state, world=world, reached_pending=state.reached_pending - stops), [
+        Log("info", f"{how}: done " + ", ".join(sorted(world.done - state.world.done))), Persist()]
+
+
+def _missions_held(state: MissionState) -> tuple[tuple[MissionItem, ...], ...]:
+    """Every mission the vehicle may hold now: the confirmed one, those written in place and not
+    confirmed (ArduPilot), and the one being uploaded (PX4 swaps to it at its ack)."""
+    held: list[tuple[MissionItem, ...]] = []
+    for items in (state.items, *state.unconfirmed, state.sending):
+        if items and all(items is not h for h in held):
+            held.append(items)
+    return tuple(held)
+
+
+def _on_item_reached(state: MissionState, r: ItemReached, now: float) -> tuple[MissionState, Out]:
+    """MISSION_ITEM_REACHED: the stops whose last navigation item has that number in a mission the
+    vehicle may hold, and which the track shows it at (now, or before). A report the track does
+    not back yet waits for it (the report can outrun the position stream)."""
+    world = state.world
+    if world is None:
+        return state, []
+    named = reached_stops(_missions_held(state), r.index) - world.done
+    if not named:
+        return state, []
+    positions = stop_positions(world.spec)
+    reach = arrival_tolerance_m(world.spec) + r.speed_m_s * REACHED_LATENCY_S
+    here = frozenset() if r.position is None else \
+        frozenset(s for s in named if s in positions and math.dist(positions[s], r.position) <= reach)
+    backed = here | (named & _visited_now(state))
+    new = replace(state, visited=state.visited | {(s, positions[s]) for s in here},
+                  reached_pending=state.reached_pending | (named - backed))
+    return _mark_done(new, backed, "reached")
+
+
+def _on_position_fix(state: MissionState, f: PositionFix, now: float) -> tuple[MissionState, Out]:
+    """A piece of track: the stops it passes within reach of are visited (and done, if a
+    MISSION_ITEM_REACHED named them already)."""
+    world = state.world
+    new = replace(state, last_fix=f.position)
+    if world is None or not state.in_air:
+        return new, []
+    positions = {s: at for s, at in stop_positions(world.spec).items()
+                 if s not in world.done and (s, at) not in state.visited}
+    if not positions:
+        return new, []
+    near = visited_stops(positions, state.last_fix, f.position, arrival_tolerance_m(world.spec))
+    if not near:
+        return new, []
+    new = replace(new, visited=state.visited | {(s, positions[s]) for s in near})
+    return _mark_done(new, near & state.reached_pending, "reached")
 
 
 def done_by_every(items: Sequence[MissionItem], unconfirmed: Sequence[Sequence[MissionItem]], index: int,
@@ -934,7 +1035,7 @@ def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
     fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
     unconfirmed = (*state.unconfirmed, items) if in_flight and not state.atomic_upload else state.unconfirmed
-    return replace(state, uploading=True, unconfirmed=unconfirmed), [
+    return replace(state, uploading=True, unconfirmed=unconfirmed, sending=items), [
         Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
 
 
@@ -957,6 +1058,8 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     plan = u.plan
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
     new = replace(state, items=plan.flight.items, uploading=False, reported=False, plan=plan, unconfirmed=(),
+                  sending=(), reached_pending=frozenset(),
+                  visited=frozenset() if job.new_mission else state.visited,
                   mission_id=u.mission_id, generation=state.generation + u.attempts,
                   supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
                   withheld_fence=frozenset(escaping & {i.subject for i in plan.flight.fence}))
@@ -986,8 +1089,9 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         dropped = {t: world.dropped.get(t, RETURNING_NOTE) for t in world.pending_targets()}
     new = replace(new, world=world.with_dropped(dropped) if dropped != dict(world.dropped) else world)
     out = []
-    if not in_flight and (job.new_mission or job.reason in LAUNCHING_REASONS
-                          or state.flight in (Flight.IDLE, Flight.PLANNED)):
+    launching = not in_flight and (job.new_mission or job.reason in LAUNCHING_REASONS
+                                   or state.flight in (Flight.IDLE, Flight.PLANNED))
+    if launching:
         new, launch = _launch(replace(new, flight=Flight.PLANNED), job.world.spec.cruise_altitude_m)
         out += [Persist(), *launch]
     elif not in_flight:
@@ -1006,6 +1110,13 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
         left_out = f"; left out: {', '.join(sorted(dropped))}" if dropped else ""
         out.append(Reply(job.event_id, Result.ACCEPTED,
                          f"{new.authority.describe()}: plan uploaded, not started{left_out}"))
+    elif job.event_id is not None and launching:
+        # Answered once the vehicle has taken the mission (armed, in the mission mode) or has not:
+        # an operator must not read "replanned" for a vehicle that never leaves the ground (issue 18).
+        if state.launch_reply is not None:
+            out.append(state.launch_reply)  # an earlier start's answer: its plan was uploaded, then replaced
+        new = replace(new, launch_reply=Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped
+                                              else Result.REPLANNED, dropped=dropped))
     elif job.event_id is not None:
         out.append(Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
                          dropped=dropped))
@@ -1035,7 +1146,7 @@ def _plan_again_for_retry(state: MissionState, u: Uploaded) -> tuple[MissionStat
     world = replace(job.world, done=done)
     situation = replace(_flying_from(state, vehicle), done_stops=done)
     again = replace(job, world=world, situation=situation, vehicle=vehicle, attempts_before=u.attempts)
-    return replace(state, uploading=False), [
+    return replace(state, uploading=False, sending=()), [
         Log("info", f"plan {job.reason}: planned again from where the vehicle is for upload attempt "
                     f"{u.attempts + 1}"), MakePlan(again)]
 
@@ -1112,7 +1223,7 @@ def _lead_in_overrun(plan: Plan, vehicle: VehicleState | None) -> float | None:
 
 def _on_restored(state: MissionState, r: Restored, now: float) -> tuple[MissionState, Out]:
     """The vehicle holds the previous mission again, whole: its item numbers are that mission's."""
-    return replace(state, unconfirmed=()), []
+    return replace(state, unconfirmed=(), reached_pending=frozenset()), []
 
 
 def _on_set_current_failed(state: MissionState, e: SetCurrentFailed, now: float) -> tuple[MissionState, Out]:
@@ -1198,7 +1309,7 @@ def _fly_the_new_plan(state: MissionState, plan: Plan, in_flight: bool) -> tuple
 def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]:
     """Nothing new was confirmed: progress keeps following the previous mission's items."""
     job = u.job
-    new = replace(state, uploading=False)
+    new = replace(state, uploading=False, sending=())
     out: Out = []
     if u.cancelled_by is not None and job.event_id is not None:
         out.append(Reply(job.event_id, Result.FAILED,
@@ -1207,9 +1318,10 @@ def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]
         # The safety command that cancelled it sets what the vehicle flies now (a hold, the way
         # home); restoring the old mission here would race it.
         return new, out
-    if new.items and not new.atomic_upload and new.plan is not None:
-        # ArduPilot may now hold a torn mission: put the previous one back, if still safe, checked
-        # from where the vehicle is now.
+    in_flight = job.situation.airborne
+    if new.items and new.plan is not None and (not new.atomic_upload or (u.replaced and in_flight)):
+        # ArduPilot may now hold a torn mission, PX4 one it found not valid (it loiters): put the
+        # previous one back, if still safe, checked from where the vehicle is now.
         new, restore = _restore_previous(new, job.world.spec, u.vehicle or job.vehicle)
         out += restore
     if u.cancelled_by is not None:
@@ -1281,11 +1393,15 @@ def _launch(state: MissionState, altitude_m: float) -> tuple[MissionState, Out]:
 
 
 def _on_take_off_ended(state: MissionState, e: TakeOffEnded, now: float) -> tuple[MissionState, Out]:
-    new = replace(state, taking_off=False)
+    new = replace(state, taking_off=False, launch_reply=None)
+    answer = state.launch_reply
     if e.error is None:
-        return new, []
-    return replace(new, last_decision=f"take-off failed: {e.error}"), [
-        Log("error", f"take-off failed: {e.error} (the mission stays uploaded; send resume or start_mission)")]
+        return new, [answer] if answer is not None else []
+    out: Out = [Log("error", f"take-off failed: {e.error} (the mission stays uploaded; send resume or start_mission)")]
+    if answer is not None:
+        out.append(Reply(answer.event_id, Result.FAILED,
+                         f"the plan is uploaded, but the vehicle did not take off: {e.error}", answer.dropped))
+    return replace(new, last_decision=f"take-off failed: {e.error}"), out
 
 
 def _select(state: MissionState, mode: str, *, event_id: str | None = None,
@@ -1364,7 +1480,8 @@ def _on_fence_restored(state: MissionState, f: FenceRestored, now: float) -> tup
 
 _HANDLERS: dict[type, Any] = {
     Restore: _on_restore, LinkUp: _on_link_up, LinkDown: _on_link_down, Status: _on_status, ModeName: _on_mode_name,
-    Progress: _on_progress, Ready: _on_ready, StartMission: _on_start, ChangeGoals: _on_change, Pause: _on_pause,
+    Progress: _on_progress, ItemReached: _on_item_reached, PositionFix: _on_position_fix, Ready: _on_ready,
+    StartMission: _on_start, ChangeGoals: _on_change, Pause: _on_pause,
     Resume: _on_resume, ReturnHome: _on_return_home, GoHome: _on_go_home, Replan: _on_replan,
     Supervise: _on_supervise, Planned: _on_planned, Uploaded: _on_uploaded, ModeSet: _on_mode_set,
     TakeOffEnded: _on_take_off_ended, FenceRestored: _on_fence_restored, SetCurrentFailed: _on_set_current_failed,
@@ -1418,10 +1535,12 @@ def situation_of(state: MissionState, spec: MissionSpec, vehicle: VehicleState) 
     known = {k.id for k in state.plan.space.keepouts}
     # The autopilot's current item is only ours once the upload is confirmed and reported anew.
     fresh = not state.uploading and state.reported
+    endurance = state.settings.endurance_s or spec.vehicle.endurance_s
     return assess(spec, position=vehicle.position if vehicle.in_air else None, remaining_path=path,
                   remaining_m=remaining,
                   battery_fraction=None if vehicle.battery_stale else vehicle.battery_fraction,
-                  drain_per_s=vehicle.battery_drain_per_s, telemetry_stale=vehicle.link_stale,
+                  drain_per_s=vehicle.drain_per_s(endurance), drain_source=vehicle.drain_source(endurance),
+                  telemetry_stale=vehicle.link_stale,
                   leg_from=(before[-1] if before else None) if fresh else None, escaping=escaping,
                   planned_around=known)
 

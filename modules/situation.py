@@ -58,14 +58,15 @@ def _keepouts(spec: MissionSpec) -> list[tuple[str, str, shapely.Polygon]]:
 def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequence[Point],
            remaining_m: float, battery_fraction: float | None, drain_per_s: float,
            telemetry_stale: bool, leg_from: Point | None = None, escaping: Sequence[str] = (),
-           planned_around: Collection[str] = ()) -> Situation:
+           planned_around: Collection[str] = (), drain_source: str = "") -> Situation:
     """Findings for a vehicle at ``position`` with ``remaining_path`` (its polyline) still to fly.
 
     ``leg_from`` is where the current leg began (for the deviation); ``remaining_m`` is the rest of the route including the way home; ``drain_per_s`` the battery
     fraction used per second of flight (from USEM); ``escaping``: keep-outs the current plan is
     already leaving (no finding for being inside them); ``planned_around``: keep-outs the plan
     was built and validated against — its legs clear them, so only keep-outs the plan did not know
-    can block the route ahead (a vehicle cutting a corner is a deviation, not a blocked leg).
+    can block the route ahead (a vehicle cutting a corner is a deviation, not a blocked leg);
+    ``drain_source`` says where ``drain_per_s`` comes from (measured, or the rated endurance).
     """
     found: list[Observation] = []
     if telemetry_stale:
@@ -94,7 +95,9 @@ def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequenc
     if battery_fraction is not None and drain_per_s > 0 and spec.cruise_speed_m_s > 0:
         need = drain_per_s * (remaining_m / spec.cruise_speed_m_s) + BATTERY_RESERVE
         if need > battery_fraction and not math.isclose(need, battery_fraction):
+            source = f", drain {drain_per_s * 60:.1%}/min {drain_source}" if drain_source else ""
             found.append(Observation(
                 Finding.BATTERY_LOW,
-                f"battery {battery_fraction:.0%} but the rest of the route needs {need:.0%} with the reserve"))
+                f"the battery cannot finish the mission: {battery_fraction:.0%} left, the rest of the route "
+                f"needs {need:.0%} with the reserve{source}"))
     return Situation(tuple(found))

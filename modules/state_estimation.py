@@ -4,6 +4,13 @@ A constant-velocity Kalman filter per axis group (east/north, and up) fuses posi
 velocity reports; battery charge is smoothed and its drain rate estimated; every source carries
 its last-update time so staleness is a flag, not a guess. Time comes in with each observation
 (``t_s``): the estimator never reads a clock, so replaying a log gives the same estimates.
+
+The drain is a measurement only once it deserves trust (:class:`DrainFit`): a pack sags under
+the take-off load (the first ``DRAIN_SAG_S`` airborne are left out), and a few seconds of a
+sagging or quantised charge extrapolate to nonsense (issue 18: PX4 SITL's battery read 75 % four
+seconds after take-off, and the agent went home with a pack that would have flown the mission).
+Until ``DRAIN_CONFIDENT_S`` of airborne samples and ``DRAIN_CONFIDENT_USED`` of the charge are in,
+the drain is "rated" (the pack's endurance, as the plan assumed); after, "measured".
 """
 
 from __future__ import annotations
@@ -18,6 +25,62 @@ from umca.modules.mission import Point
 POSITION_STALE_S = 3.0
 BATTERY_STALE_S = 10.0
 LINK_STALE_S = 3.0
+# The drain measurement (vehicle seconds and fractions of the pack). PX4 SITL drains linearly
+# (SIM_BAT_DRAIN); a real pack sags for a few seconds at take-off and reports whole percents, so:
+DRAIN_SAG_S = 10.0  # left out after each take-off
+DRAIN_CONFIDENT_S = 30.0  # of samples after that, and
+DRAIN_CONFIDENT_USED = 0.02  # of the charge used over them, before the measurement counts
+DRAIN_MEMORY_S = 120.0  # older samples fade with this time constant (headwind, payload change)
+
+
+@dataclass(frozen=True, slots=True)
+class DrainFit:
+    """Least-squares slope of charge against time, older samples fading (exponential weights).
+
+    Sums are kept relative to the first sample (``t0``), so that they stay small and the fit
+    stays exact over a long flight; ``used`` is the charge spent since ``t0`` by the raw reports.
+    """
+
+    t0: float | None = None
+    f0: float = 0.0
+    last_t: float = 0.0
+    last_f: float = 0.0
+    w: float = 0.0
+    st: float = 0.0
+    sf: float = 0.0
+    stt: float = 0.0
+    stf: float = 0.0
+
+    def add(self, t_s: float, fraction: float) -> DrainFit:
+        if self.t0 is None:
+            return DrainFit(t0=t_s, f0=fraction, last_t=t_s, last_f=fraction, w=1.0, st=0.0, sf=fraction,
+                            stt=0.0, stf=0.0)
+        if t_s <= self.last_t:
+            return self
+        k = math.exp(-(t_s - self.last_t) / DRAIN_MEMORY_S)
+        t = t_s - self.t0
+        return replace(self, last_t=t_s, last_f=fraction, w=self.w * k + 1.0, st=self.st * k + t,
+                       sf=self.sf * k + fraction, stt=self.stt * k + t * t, stf=self.stf * k + t * fraction)
+
+    @property
+    def span_s(self) -> float:
+        return 0.0 if self.t0 is None else self.last_t - self.t0
+
+    @property
+    def used(self) -> float:
+        return 0.0 if self.t0 is None else self.f0 - self.last_f
+
+    @property
+    def confident(self) -> bool:
+        return self.span_s >= DRAIN_CONFIDENT_S and self.used >= DRAIN_CONFIDENT_USED
+
+    @property
+    def drain_per_s(self) -> float:
+        """The measured drain (fraction per second, >= 0); 0 until the fit is :attr:`confident`."""
+        denominator = self.w * self.stt - self.st * self.st
+        if not self.confident or denominator <= 1e-12:
+            return 0.0
+        return max(0.0, -(self.w * self.stf - self.st * self.sf) / denominator)
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,7 +128,7 @@ class VehicleState:
     climb_m_s: float
     position_sigma_m: float
     battery_fraction: float | None
-    battery_drain_per_s: float  # fraction per second, >= 0
+    battery_drain_per_s: float  # measured, fraction per second, >= 0; 0 until the measurement is trusted
     armed: bool
     in_air: bool
     mode: str
@@ -73,10 +136,29 @@ class VehicleState:
     position_stale: bool
     battery_stale: bool
     link_stale: bool
+    battery_drain_measured_s: float = 0.0  # the airborne span the measured drain comes from (0: rated)
+    battery_drain_sampled_s: float = 0.0  # airborne span sampled so far, trusted or not
+    battery_drain_used: float = 0.0  # charge used over that span
 
     @property
     def speed_m_s(self) -> float:
         return math.hypot(*self.velocity)
+
+    def drain_per_s(self, endurance_s: float | None) -> float:
+        """The drain to judge by: the measured one once trusted, else the pack's rated drain (the
+        plan's own estimate), else 0 (nothing known)."""
+        if self.battery_drain_measured_s > 0:
+            return self.battery_drain_per_s
+        return 1.0 / endurance_s if endurance_s else 0.0
+
+    def drain_source(self, endurance_s: float | None) -> str:
+        if self.battery_drain_measured_s > 0:
+            return f"measured over {self.battery_drain_measured_s:.0f} s airborne"
+        why = (f"{self.battery_drain_sampled_s:.0f} s and {self.battery_drain_used:.1%} sampled of "
+               f"{DRAIN_CONFIDENT_S:.0f} s and {DRAIN_CONFIDENT_USED:.0%}")
+        if endurance_s:
+            return f"rated ({endurance_s / 60:.0f} min pack; measurement not trusted yet: {why})"
+        return f"unknown (no rated endurance; measurement not trusted yet: {why})"
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,7 +169,8 @@ class StateEstimator:
     vertical: Kalman | None = None
     battery_fraction: float | None = None
     battery_raw: float | None = None  # the last reported charge, unsmoothed
-    battery_drain_per_s: float = 0.0
+    drain: DrainFit = DrainFit()
+    airborne_t_s: float | None = None  # when the vehicle last left the ground (None: on it)
     battery_t_s: float | None = None
     position_t_s: float | None = None
     link_t_s: float | None = None
@@ -116,23 +199,30 @@ class StateEstimator:
 
     def with_battery(self, t_s: float, fraction: float) -> StateEstimator:
         fraction = min(1.0, max(0.0, fraction))
-        drain = self.battery_drain_per_s
         smoothed = fraction
-        if self.battery_raw is not None and self.battery_fraction is not None and self.battery_t_s is not None \
-                and t_s > self.battery_t_s:
-            dt = t_s - self.battery_t_s
+        if self.battery_fraction is not None and self.battery_t_s is not None and t_s > self.battery_t_s:
             smoothed = self.battery_fraction + 0.3 * (fraction - self.battery_fraction)
-            # Raw against raw: a smoothed value lags, and against a raw one overstates the rate.
-            instant = max(0.0, (self.battery_raw - fraction) / dt)
-            alpha = min(1.0, dt / 30.0)  # about a 30 s memory for the drain rate
-            drain = drain + alpha * (instant - drain)
-        return replace(self, battery_fraction=smoothed, battery_raw=fraction, battery_drain_per_s=drain,
-                       battery_t_s=t_s, link_t_s=t_s)
+        drain = self.drain
+        if self.airborne_t_s is not None and t_s - self.airborne_t_s >= DRAIN_SAG_S:
+            drain = drain.add(t_s, fraction)  # raw reports: a smoothed charge lags, and bends the fit
+        return replace(self, battery_fraction=smoothed, battery_raw=fraction, drain=drain, battery_t_s=t_s,
+                       link_t_s=t_s)
+
+    @property
+    def battery_drain_per_s(self) -> float:
+        return self.drain.drain_per_s
 
     def with_status(self, t_s: float, *, armed: bool | None = None, in_air: bool | None = None,
                     mode: str | None = None, mission_seq: int | None = None) -> StateEstimator:
+        airborne_t = self.airborne_t_s
+        if in_air is True and not self.in_air:
+            airborne_t = t_s  # a take-off: the drain is measured afresh from here, after the sag
+        elif in_air is False:
+            airborne_t = None
         return replace(
             self,
+            airborne_t_s=airborne_t,
+            drain=DrainFit() if airborne_t != self.airborne_t_s else self.drain,
             armed=self.armed if armed is None else armed,
             in_air=self.in_air if in_air is None else in_air,
             mode=self.mode if mode is None else mode,
@@ -161,6 +251,8 @@ class StateEstimator:
             position_stale=self.position_t_s is None or t_s - self.position_t_s > POSITION_STALE_S,
             battery_stale=self.battery_t_s is None or t_s - self.battery_t_s > BATTERY_STALE_S,
             link_stale=self.link_t_s is None or t_s - self.link_t_s > LINK_STALE_S,
+            battery_drain_measured_s=self.drain.span_s if self.drain.confident else 0.0,
+            battery_drain_sampled_s=self.drain.span_s, battery_drain_used=max(0.0, self.drain.used),
         )
 
 

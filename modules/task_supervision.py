@@ -1,10 +1,20 @@
 """TSM: progress per item and per target, task completion, stalls — and what to do about it.
 
-The autopilot reports only its current mission item. Which stops are done follows from the
-plan: a stop is done once the vehicle has moved past its last item (arrival waypoint plus task
-commands: the photo was triggered, the loiter ended), or the mission has finished. A stall is an
-item that stays current far longer than its leg and task should take. ``decide`` turns the
-situation (SAM) and the progress into one action with its reason, in a fixed order of severity.
+A stop is done only when the vehicle was there. Two reports say so, and each needs the track:
+
+- MISSION_ITEM_REACHED for the stop's last navigation item (its arrival waypoint, or its loiter),
+  in one of the missions the vehicle may hold at that moment, with the vehicle within reach of
+  the stop (:func:`reached_stops`); the task commands after it run at once (both autopilots
+  execute DO_ items the moment the navigation item before them completes).
+- MISSION_CURRENT past the stop's last item by the numbering of every mission the vehicle may
+  hold (:func:`done_stops`), for a stop the track came within reach of (:func:`visited_stops`):
+  the fallback when the one-shot REACHED is lost (ArduPilot sends it once).
+
+A jump of MISSION_CURRENT alone never marks a stop done: across an in-place rewrite (ArduPilot
+writes uploads over the running mission, notes 7.4) an index can name an item the vehicle never
+flew. A stall is an item that stays current far longer than its leg and task should take.
+``decide`` turns the situation (SAM) and the progress into one action with its reason, in a
+fixed order of severity.
 """
 
 from __future__ import annotations
@@ -15,11 +25,19 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 from umca.modules.mavlink_commands import NAV_LAND, NAV_LOITER_TIME, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF, NAV_WAYPOINT
+from umca.modules.mission import MissionSpec, Point
 from umca.modules.situation import Finding, Situation
 from umca.modules.trajectory import MissionItem
 
 STALL_FACTOR = 3.0
 STALL_MARGIN_S = 30.0
+# Beyond the acceptance radius: the position's noise and the fix's age (a fix is a few metres old
+# at cruise speed). Far below any distance that means "not there" (the lost target of issue 18
+# was never within 73 m).
+ARRIVAL_SLACK_M = 3.0
+# A REACHED report is judged against the position estimate at its receipt, which has moved on by
+# the report's latency in vehicle time (a simulator at 20x: 50 ms of wall time is 1 s).
+REACHED_LATENCY_S = 1.0
 
 
 class Action(enum.StrEnum):
@@ -45,8 +63,50 @@ def last_item_of_stops(items: Sequence[MissionItem]) -> dict[str, int]:
     return last
 
 
+def last_nav_item_of_stops(items: Sequence[MissionItem]) -> dict[str, int]:
+    """For each stop, the index of its last navigation item: the one whose MISSION_ITEM_REACHED
+    says the vehicle was there and did the stop's work (arrival with its hold, or its loiter)."""
+    last: dict[str, int] = {}
+    for k, item in enumerate(items):
+        stop = item.stop
+        if stop is not None and item.is_navigation:
+            last[stop] = k
+    return last
+
+
+def arrival_tolerance_m(spec: MissionSpec) -> float:
+    """How near a stop the track must come for the vehicle to have been there."""
+    return spec.acceptance_radius_m + ARRIVAL_SLACK_M
+
+
+def stop_positions(spec: MissionSpec) -> dict[str, Point]:
+    return {w.id: w.at for w in spec.waypoints} | {t.id: t.at for t in spec.targets}
+
+
+def _segment_distance(p: Point, a: Point, b: Point) -> float:
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    span = dx * dx + dy * dy
+    t = 0.0 if span == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / span))
+    return math.hypot(p[0] - (a[0] + t * dx), p[1] - (a[1] + t * dy))
+
+
+def visited_stops(positions: dict[str, Point], track_from: Point | None, track_to: Point,
+                  tolerance_m: float) -> frozenset[str]:
+    """Stops within ``tolerance_m`` of the track between two fixes (a straight segment: fixes are
+    metres apart at cruise speed, and at a speed-up far more)."""
+    a = track_from if track_from is not None else track_to
+    return frozenset(s for s, at in positions.items() if _segment_distance(at, a, track_to) <= tolerance_m)
+
+
+def reached_stops(missions: Sequence[Sequence[MissionItem]], index: int) -> frozenset[str]:
+    """The stops whose last navigation item is ``index`` in any of the ``missions`` the vehicle
+    may hold (MISSION_ITEM_REACHED names an item by number, never by mission)."""
+    return frozenset(stop for items in missions for stop, k in last_nav_item_of_stops(items).items() if k == index)
+
+
 def done_stops(items: Sequence[MissionItem], current_index: int | None, finished: bool) -> frozenset[str]:
-    """Stops whose items the vehicle has moved past (all of them once the mission finished)."""
+    """Stops whose items the vehicle has moved past (all of them once the mission finished), by
+    the numbering of ``items``: a claim to check against the track, never proof on its own."""
     last = last_item_of_stops(items)
     if finished:
         return frozenset(last)

@@ -60,6 +60,13 @@ def flying(**kw: Any) -> mc.MissionState:
     return mc.MissionState(**base)
 
 
+def been_at(state: mc.MissionState, *stops: str) -> mc.MissionState:
+    """The vehicle's track came within reach of ``stops`` (what every "done" needs besides a report)."""
+    assert state.world is not None
+    positions = {w.id: w.at for w in state.world.spec.waypoints} | {t.id: t.at for t in state.world.spec.targets}
+    return replace(state, visited=state.visited | {(s, positions[s]) for s in stops})
+
+
 def on_ground(**kw: Any) -> mc.MissionState:
     base: dict[str, Any] = dict(linked=True)
     base.update(kw)
@@ -157,9 +164,9 @@ def test_progress_of_an_unconfirmed_upload_marks_nothing_done() -> None:
     assert not new.reported  # SAM must not judge the old plan's index against the new route
 
 
-def test_progress_past_a_stop_marks_it_done_and_completion_finishes() -> None:
+def test_progress_past_a_stop_the_track_was_at_marks_it_done_and_completion_finishes() -> None:
     items = AIR_PLAN.flight.items
-    state = flying()
+    state = been_at(flying(), "W1", "W2", "T1")
     new, out = mc.step(state, mc.Progress(index=len(items) - 1, complete=False, t_vehicle=1.0), NOW)
     assert new.world is not None and {"W1", "W2"} <= new.world.done
     assert mc.Persist() in out and new.supervisor.current_index == len(items) - 1
@@ -499,6 +506,40 @@ def test_a_new_mission_on_the_ground_takes_off_once_uploaded() -> None:
     assert not any(isinstance(c, mc.TakeOff) for c in out)  # already climbing: one take-off
 
 
+def test_a_start_is_answered_once_the_vehicle_took_the_mission_or_did_not() -> None:
+    """Issue 18: on a real PX4 the agent answered nothing useful while the vehicle never left the
+    ground. The start's reply waits for the take-off's outcome, and names the vehicle's refusal."""
+    state, out = mc.step(on_ground(), mc.StartMission("s1", SPEC, NOW, vehicle(in_air=False)), NOW)
+    job = only(out, mc.MakePlan).job
+    state, out = mc.step(state, mc.Planned(job, GROUND_PLAN), NOW)
+    launched, out = mc.step(state, mc.Uploaded(job, GROUND_PLAN, attempts=1), NOW)
+    assert not replies(out) and launched.launch_reply is not None
+    flying_now, out = mc.step(launched, mc.TakeOffEnded(None), NOW)
+    assert [r.result for r in replies(out)] == [mc.Result.REPLANNED] and flying_now.launch_reply is None
+    refused = "mission start: still refused after 60 s: Switching to Mission is currently not available"
+    grounded, out = mc.step(launched, mc.TakeOffEnded(refused), NOW)
+    (reply,) = replies(out)
+    assert reply.result is mc.Result.FAILED and "did not take off" in reply.reason and "Switching to Mission" \
+        in reply.reason
+    assert "take-off failed" in grounded.last_decision and "Switching to Mission" in grounded.last_decision
+
+
+def test_a_mission_the_vehicle_took_and_found_not_valid_in_flight_puts_the_previous_one_back() -> None:
+    # PX4: MISSION_ACK accepted, then MISSION_CURRENT NO_MISSION ("No valid mission available, loitering").
+    state, job, plan = replan(flying(atomic_upload=True, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, error="the vehicle took the mission but found it "
+                                          "not valid: Mission rejected: item 5: unsupported cmd: 183",
+                                          replaced=True), NOW)
+    restore = only(out, mc.Upload)
+    assert restore.restore and restore.items == AIR_PLAN.flight.items and new.items == AIR_PLAN.flight.items
+    (reply,) = replies(out)
+    assert reply.result is mc.Result.FAILED and "unsupported cmd: 183" in reply.reason
+    # A transfer that simply failed leaves PX4's previous mission in place: nothing to put back.
+    _, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
+    assert not any(isinstance(c, mc.Upload) for c in out)
+
+
 def test_a_new_mission_that_cannot_be_planned_changes_nothing() -> None:
     state = flying()
     mid, out = mc.step(state, mc.StartMission("s1", SPEC, NOW, vehicle()), NOW)
@@ -682,7 +723,7 @@ def test_invariants_of_every_phase_and_input(phase: str, kind: str) -> None:
 
 
 def test_progress_during_an_upload_counts_when_it_names_the_confirmed_plan() -> None:
-    state = flying(uploading=True, mission_id=41)
+    state = been_at(flying(uploading=True, mission_id=41), "W1", "W2")
     last = len(AIR_PLAN.flight.items) - 1
     new, _ = mc.step(state, mc.Progress(index=last, complete=False, t_vehicle=1.0, mission_id=41), NOW)
     assert new.world is not None and {"W1", "W2"} <= new.world.done  # the old mission's progress
@@ -696,6 +737,7 @@ def test_a_stop_passed_during_the_upload_is_done_and_replanned_away() -> None:
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     assert "W1" in plan.route.order
     # The old mission passes W1 while the new one is still being uploaded.
+    state = been_at(state, "W1")
     w1_last = max(k for k, item in enumerate(AIR_PLAN.flight.items) if item.stop == "W1")
     state, _ = mc.step(state, mc.Progress(index=w1_last + 1, complete=False, t_vehicle=1.0, mission_id=41), NOW)
     assert state.world is not None and "W1" in state.world.done
@@ -1022,7 +1064,7 @@ def test_progress_during_an_upload_that_may_tear_counts_what_either_mission_woul
     assert state.unconfirmed == (plan.flight.items,)
     # A mission whose numbering differs: from near T1, the other way round.
     other = plan_of(SPEC, airborne=True, at=(0.0, 90.0)).flight.items
-    state = replace(state, unconfirmed=(other,))
+    state = been_at(replace(state, unconfirmed=(other,)), "W1")
     old = AIR_PLAN.flight.items
     w1_old = max(k for k, item in enumerate(old) if item.stop == "W1")
     w1_other = max(k for k, item in enumerate(other) if item.stop == "W1")
@@ -1105,3 +1147,113 @@ def test_a_new_mission_in_flight_counts_none_of_the_old_missions_stops_done_what
     new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
     assert new.world is not None and "W1" not in new.world.done
     assert not any(isinstance(c, mc.UnderLock) and isinstance(c.input, mc.Replan) for c in out), kinds(out)
+
+
+# -- a stop is done only where the vehicle was (issue 18) -----------------------------------------------
+
+
+def _last_nav(items: Sequence[Any], stop: str) -> int:
+    return max(k for k, item in enumerate(items) if item.stop == stop and item.is_navigation)
+
+
+T1_AT = (0.0, 100.0)
+
+
+def test_item_reached_with_the_vehicle_at_the_stop_marks_it_done() -> None:
+    state = flying()
+    k = _last_nav(AIR_PLAN.flight.items, "T1")
+    new, out = mc.step(state, mc.ItemReached(k, position=(1.0, 99.0)), NOW)
+    assert new.world is not None and "T1" in new.world.done and mc.Persist() in out
+
+
+def test_item_reached_far_from_the_stop_waits_for_the_track_to_get_there() -> None:
+    state = flying()
+    k = _last_nav(AIR_PLAN.flight.items, "T1")
+    new, _ = mc.step(state, mc.ItemReached(k, position=(0.0, 27.0)), NOW)  # 73 m short of T1
+    assert new.world is not None and "T1" not in new.world.done and new.reached_pending == {"T1"}
+    # The track passes T1 between two fixes (neither fix is at it).
+    new, _ = mc.step(new, mc.PositionFix((-10.0, 95.0)), NOW)
+    assert new.world is not None and "T1" not in new.world.done
+    new, out = mc.step(new, mc.PositionFix((10.0, 105.0)), NOW)
+    assert new.world is not None and "T1" in new.world.done and mc.Persist() in out
+
+
+def test_a_pending_reached_is_forgotten_once_another_mission_is_confirmed() -> None:
+    state, job, plan = replan(flying(mission_id=41))
+    k = _last_nav(AIR_PLAN.flight.items, "T1")
+    state, _ = mc.step(state, mc.ItemReached(k, position=(50.0, 0.0)), NOW)
+    assert state.reached_pending == {"T1"}
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    state, _ = mc.step(state, mc.Uploaded(job, plan, attempts=1, mission_id=42), NOW)
+    assert state.reached_pending == frozenset()
+    state, _ = mc.step(state, mc.PositionFix(T1_AT), NOW)  # flying there under the new plan is no REACHED
+    assert state.world is not None and "T1" not in state.world.done
+
+
+def test_item_reached_names_an_item_of_the_mission_being_uploaded() -> None:
+    # PX4 swaps to the new mission at its ack, before the agent has confirmed it.
+    state, job, plan = replan(flying(mission_id=41))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    assert state.sending == plan.flight.items
+    k = _last_nav(plan.flight.items, "T1")
+    new, _ = mc.step(state, mc.ItemReached(k, position=T1_AT), NOW)
+    assert new.world is not None and "T1" in new.world.done
+
+
+def test_a_jump_of_mission_current_across_an_in_place_rewrite_marks_nothing_done() -> None:
+    """Issue 18, measured on ArduPilot SITL: 40 ms after an in-flight upload the agent counted T2
+    done and flew on without it; the vehicle never came within 73 m of T2. Here: ArduPilot writes
+    the new mission in place, MISSION_CURRENT then names an item past every stop by every numbering
+    the vehicle may hold, and the track was nowhere near them."""
+    state, job, plan = replan(flying(atomic_upload=False))
+    state, _ = mc.step(state, mc.Planned(job, plan), NOW)
+    assert state.unconfirmed == (plan.flight.items,)
+    state, _ = mc.step(state, mc.PositionFix((50.0, 0.0)), NOW)
+    last = min(len(AIR_PLAN.flight.items), len(plan.flight.items)) - 1
+    for complete in (False, True):
+        new, _ = mc.step(state, mc.Progress(index=last, complete=complete, t_vehicle=1.0), NOW)
+        assert new.world is not None and new.world.done == frozenset(), (complete, new.world.done)
+    # Confirmed, the same jump in the mission's own numbering: still nothing the track did not show.
+    state, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
+    assert not any(isinstance(c, mc.UnderLock) and isinstance(c.input, mc.Replan)
+                   and "passed" in c.input.reason for c in out)
+    new, out = mc.step(state, mc.Progress(index=len(plan.flight.items) - 1, complete=True, t_vehicle=2.0), NOW)
+    assert new.world is not None and new.world.done == frozenset() and new.flight is mc.Flight.FINISHED
+    assert any(isinstance(c, mc.Log) and "not counted done" in c.message for c in out)
+
+
+def test_the_track_only_counts_in_the_air_and_for_stops_of_the_world_in_force() -> None:
+    new, _ = mc.step(flying(in_air=False), mc.PositionFix(T1_AT), NOW)
+    assert new.visited == frozenset()
+    new, _ = mc.step(flying(), mc.PositionFix(T1_AT), NOW)
+    assert new.visited == {("T1", T1_AT)}
+    new, _ = mc.step(new, mc.PositionFix((0.0, 200.0)), NOW)
+    assert new.visited == {("T1", T1_AT)}
+
+
+@settings(max_examples=200, deadline=None)
+@given(fixes=st.lists(st.tuples(st.floats(-50, 250), st.floats(-50, 250)), min_size=1, max_size=12),
+       index=st.integers(0, len(AIR_PLAN.flight.items) + 1), complete=st.booleans())
+def test_no_report_ever_counts_a_stop_the_track_never_came_near(
+        fixes: list[tuple[float, float]], index: int, complete: bool) -> None:
+    state = flying()
+    for fix in fixes:
+        state, _ = mc.step(state, mc.PositionFix(fix), NOW)
+    state, _ = mc.step(state, mc.Progress(index=index, complete=complete, t_vehicle=1.0), NOW)
+    state, _ = mc.step(state, mc.ItemReached(index, position=fixes[-1]), NOW)
+    track = [fixes[0], *fixes]
+    positions = {w.id: w.at for w in SPEC.waypoints} | {t.id: t.at for t in SPEC.targets}
+    reach = SPEC.acceptance_radius_m + 3.0 + 1e-6
+    assert state.world is not None
+    for stop in state.world.done:
+        at = positions[stop]
+        near = min(_seg(at, a, b) for a, b in zip(track, track[1:], strict=False))
+        assert near <= reach, (stop, near)
+
+
+def _seg(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    import math
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    span = dx * dx + dy * dy
+    t = 0.0 if span == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / span))
+    return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)

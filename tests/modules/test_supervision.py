@@ -71,8 +71,12 @@ def test_prediction_between_fixes_and_staleness() -> None:
     assert e.estimate(0.0).battery_stale  # never reported
 
 
+def _airborne(t: float = 0.0) -> StateEstimator:
+    return StateEstimator().with_status(t, armed=True, in_air=True)
+
+
 def test_battery_drain_rate_is_estimated_without_bias() -> None:
-    e = StateEstimator()
+    e = _airborne()
     for k in range(300):
         e = e.with_battery(k * 0.5, 1.0 - 0.001 * k * 0.5)
     assert e.battery_drain_per_s == pytest.approx(0.001, rel=0.05)
@@ -82,12 +86,53 @@ def test_battery_drain_rate_is_estimated_without_bias() -> None:
 @settings(max_examples=60, deadline=None)
 @given(st.floats(0.0005, 0.01), st.floats(0.2, 5.0))
 def test_battery_drain_rate_for_any_rate_and_sampling(rate: float, period: float) -> None:
-    e = StateEstimator()
+    e = _airborne()
     for k in range(int(400 / period)):
         e = e.with_battery(k * period, max(0.0, 1.0 - rate * k * period))
         if 1.0 - rate * k * period < 0.05:
             break
     assert e.battery_drain_per_s == pytest.approx(rate, rel=0.15)
+
+
+def test_the_take_off_sag_and_a_short_window_never_overrule_the_rated_endurance() -> None:
+    """Issue 18: 4 s after take-off on PX4 SITL the agent extrapolated a few seconds of drain and
+    went home. The sag of the first seconds is left out, and the measurement counts only after
+    30 s of samples and 2 % of the pack; until then the rated drain (the plan's) stands."""
+    e = _airborne()
+    rated = 1 / 1200
+    for k in range(21):  # a 15 % sag in 10 s, then a real pack's 5 %/min: 20 s of it
+        t = k * 1.0
+        e = e.with_battery(t, 1.0 - 0.015 * min(t, 10.0) - (max(t - 10.0, 0.0) * 0.05 / 60))
+        state = e.estimate(t)
+        assert state.drain_per_s(1200.0) == rated and state.drain_source(1200.0).startswith("rated")
+    for k in range(21, 60):
+        e = e.with_battery(float(k), 0.85 - (k - 10.0) * 0.05 / 60)
+    state = e.estimate(59.0)
+    assert state.battery_drain_measured_s >= 30.0
+    assert state.drain_per_s(1200.0) == pytest.approx(0.05 / 60, rel=0.05)  # the sag is not in it
+    assert state.drain_source(1200.0).startswith("measured over")
+
+
+def test_px4_sitls_default_battery_is_measured_for_what_it_is_early_in_the_flight() -> None:
+    # SIM_BAT_DRAIN 60 s: 100 -> 50 % in a minute (PX4 SITL's battery_simulator), sampled at 1 Hz.
+    e = _airborne()
+    for k in range(45):
+        e = e.with_battery(float(k), max(0.5, 1.0 - 0.5 * k / 60))
+    state = e.estimate(44.0)
+    assert state.battery_drain_measured_s > 0 and state.drain_per_s(1500.0) == pytest.approx(0.5 / 60, rel=0.05)
+
+
+def test_a_new_take_off_measures_afresh_and_the_ground_never_counts() -> None:
+    e = StateEstimator()
+    for k in range(100):  # on the ground: nothing is measured
+        e = e.with_battery(float(k), 1.0 - 0.001 * k)
+    assert e.estimate(99.0).battery_drain_measured_s == 0.0
+    e = e.with_status(100.0, in_air=True)
+    for k in range(100, 200):
+        e = e.with_battery(float(k), 0.9 - 0.001 * (k - 100))
+    assert e.estimate(199.0).battery_drain_measured_s > 0
+    e = e.with_status(200.0, in_air=False).with_status(210.0, in_air=True)
+    assert e.estimate(211.0).battery_drain_measured_s == 0.0
 
 
 # --- EPM --------------------------------------------------------------------------------------

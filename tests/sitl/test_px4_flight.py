@@ -18,7 +18,7 @@ from umca.modules.mission_schema import parse_mission
 from umca.modules.scenarios import zone_across
 
 from .conftest import require
-from .test_ardupilot_flight import CONFIG, MISSION, T, T4, assert_flown_home, timings
+from .flights import CONFIG, MISSION, T, T4, assert_flown_home, timings
 
 require("px4")
 
