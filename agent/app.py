@@ -178,6 +178,7 @@ class Agent:
         # Pending events already answered: a flood of other replies may push theirs out of
         # _replies (bounded) while they are still being handled, and they must not be answered twice.
         self._answered: set[str] = set()
+        self._deferred_ids: set[str] = set()  # handled, answered once the take-off ends (start_mission)
         self._unsaved: dict[str, Any] | None = None  # state waiting for _persist_loop
         self._unsaved_event = asyncio.Event()
         self._supervised_t = -math.inf  # the supervision loop's last round (for the watchdog)
@@ -590,10 +591,18 @@ class Agent:
                 attempt = 0  # none confirmed
         except asyncio.CancelledError:
             # Cancelled before any attempt was confirmed: mission control hears it as such. (A cancel
-            # after the outcome was fed lands in what followed it, answered already.)
-            await self._feed(mc.Uploaded(job, command.plan, attempt, cancelled_by=self._preempted_by or
-                                         "the agent shutting down", restore_after_cancel=self._preempt_restores,
-                                         vehicle=self._estimate()))
+            # after the outcome was fed lands in what followed it, answered already.) PX4 may hold the
+            # new mission by then (its transfer was acknowledged): found not valid, that is the outcome
+            # (PX4's own hold is what cancelled it); valid, it is put back like a torn one.
+            invalid = vehicle.transferred_invalid() if vehicle is not None else None
+            holds_it = vehicle is not None and vehicle.transferred is not None and command.in_flight
+            if invalid is not None:
+                await self._feed(mc.Uploaded(job, command.plan, attempt, error=str(MissionInvalid(invalid)),
+                                             replaced=True, vehicle=self._estimate()))
+            else:
+                await self._feed(mc.Uploaded(job, command.plan, attempt, cancelled_by=self._preempted_by or
+                                             "the agent shutting down", restore_after_cancel=self._preempt_restores,
+                                             replaced=holds_it, vehicle=self._estimate()))
             raise
         if retry:
             # Outside the try: a cancel of the next attempt is that attempt's to report, not this one's.
@@ -696,6 +705,9 @@ class Agent:
                 error = None
             except AgentError as exc:
                 error = str(exc)
+            except Exception as exc:  # a bug of ours must not end the agent: the take-off is reported failed
+                self.log.exception("take-off: internal error")
+                error = f"internal error in the agent ({type(exc).__name__}); see the vehicle's log"
         await self._feed(mc.TakeOffEnded(error))
 
     async def _restore_fence(self, fence: Sequence[Any]) -> None:
@@ -804,7 +816,10 @@ class Agent:
         payload = ev.reply_payload(event_id, result, t=time.time(), reason=reason, dropped=dropped or None, plan=plan,
                                    handled_ms=handled_ms)
         self._replies[event_id] = payload
-        if event_id in self._pending_ids:
+        if event_id in self._deferred_ids:  # the take-off's outcome: the event is done with
+            self._deferred_ids.discard(event_id)
+            self._pending_ids.discard(event_id)
+        elif event_id in self._pending_ids:
             self._answered.add(event_id)
         while len(self._replies) > REMEMBERED_REPLIES:
             self._replies.popitem(last=False)
@@ -831,7 +846,11 @@ class Agent:
                                       f"superseded by {self._preempted_by}: the replan was cancelled, nothing changed")
             finally:
                 self._preemptible = None
-                self._pending_ids.discard(item.event_id)
+                if self._deferred(item.event_id):
+                    # Answered when the take-off ends; until then a redelivery must not start it again.
+                    self._deferred_ids.add(item.event_id)
+                else:
+                    self._pending_ids.discard(item.event_id)
                 self._answered.discard(item.event_id)
 
     async def _process_guarded(self, item: Inbound) -> None:
@@ -859,6 +878,11 @@ class Agent:
         if self.vehicle is not None:
             await self.vehicle.cancel_upload()
 
+    def _deferred(self, event_id: str) -> bool:
+        """A start whose answer waits for the take-off's outcome (mission control holds it)."""
+        waiting = self.control.launch_reply
+        return waiting is not None and waiting.event_id == event_id
+
     def _was_answered(self, event_id: str) -> bool:
         return event_id in self._answered or event_id in self._replies
 
@@ -874,7 +898,7 @@ class Agent:
             await self._handle(event, item.received)
         except AgentError as exc:
             await self._reply(event.id, ev.ReplyResult.FAILED, str(exc))
-        if not self._was_answered(event.id):
+        if not self._was_answered(event.id) and not self._deferred(event.id):
             # Every event gets its one reply, even from a path that forgot to give it.
             self.log.error("event %s (%s): handled without a reply", event.id, event.type)
             await self._reply(event.id, ev.ReplyResult.FAILED, "internal error: no outcome recorded")

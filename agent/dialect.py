@@ -92,6 +92,15 @@ class Dialect:
     # navigator checks feasibility after the upload and reports NO_MISSION for one it rejects
     # (mavlink_mission.cpp update_mission_state; issue 18: "uploaded" is not "valid").
     reports_validity: bool = True
+    # PX4 sends its STATUSTEXT only to a link that hears a ground station's heartbeat, which a
+    # companion must not fake (it would mask the real ground station's loss); its words reach an
+    # onboard client through the events protocol (MAVSDK's events plugin), and its health report
+    # says which modes cannot run and why (measured on PX4 SITL, issue 18).
+    speaks_events: bool = True
+    # MAV_CMD_DO_SET_MODE's params for the mission mode (custom mode enabled; PX4 AUTO.MISSION is
+    # main mode 4, sub mode 4, px4_custom_mode.h), sent by the agent itself and then believed from
+    # the heartbeat (MAVSDK's start_mission waits on its own terms; on a refusing PX4 it hung).
+    mission_mode_command: tuple[float, ...] = (1.0, 4.0, 4.0)
 
     def is_in(self, mode: str, autopilot_mode: str) -> bool:
         """Does the autopilot's mode (its own name) mean the agent's ``mode``?"""
@@ -124,6 +133,8 @@ class ArduPilotDialect(Dialect):
     mode_name: Callable[[int], str] = ardupilot_mode_name
     modes: Mapping[str, frozenset[str]] = field(default_factory=lambda: ARDUCOPTER_AGENT_MODES)
     reports_validity: bool = False  # AP_Mission refuses a bad item at upload (MISSION_ACK), never later
+    speaks_events: bool = False  # its STATUSTEXT goes to every link
+    mission_mode_command: tuple[float, ...] = (1.0, 3.0)  # ArduCopter AUTO (mode.h)
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:
@@ -135,4 +146,5 @@ class ArduPilotDialect(Dialect):
         return [placeholder] + [_wire(item, k + 1, False) for k, item in enumerate(items)]
 
 
-DIALECTS: dict[str, Dialect] = {"px4": Dialect(), "ardupilot": ArduPilotDialect(), "generic": Dialect(name="generic")}
+DIALECTS: dict[str, Dialect] = {"px4": Dialect(), "ardupilot": ArduPilotDialect(),
+                                "generic": Dialect(name="generic", speaks_events=False)}

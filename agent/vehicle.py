@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.events import EventsAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
@@ -64,11 +65,15 @@ RETRY_PERIOD_S = 0.2
 TAKEN_OFF_M = 1.5  # above this (relative altitude, armed) the vehicle has taken off
 STATUSTEXT_SETTLE_S = 0.15  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK
 # A mode command is believed when the heartbeat shows the mode (issue 18: PX4 acknowledged a switch
-# to Mission and stayed in AUTO.LOITER). Heartbeats come at 1 Hz of vehicle time: wait this long.
+# to Mission and stayed in AUTO.LOITER). Heartbeats come at 1 Hz of the vehicle's time, whatever a
+# simulator's speed-up: the mode must show within MODE_SHOWN_BEATS of them (MODE_SHOWN_S of ours at most).
+MODE_SHOWN_BEATS = 2
 MODE_SHOWN_S = 3.0
-# Between attempts to start the mission while the vehicle does not take it: doubling up to the cap,
-# within arm_deadline_s. Not longer: PX4 disarms 11 s (vehicle time) after an arming without take-off.
-START_BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
+# Between attempts to start the mission while the vehicle does not take it, in heartbeats (vehicle
+# seconds), doubling to the cap, within arm_deadline_s. Never near 11: PX4 disarms that long after
+# an arming without take-off (COM_DISARM_PRFLT + COM_SPOOLUP_TIME), and a re-arm starts PX4's
+# checks again (it sets home on arming).
+START_BACKOFF_BEATS = (1, 2, 4)
 MISSION_STATE_NO_MISSION = 1
 VALIDITY_WAIT_S = 3.0  # after the upload, for a mission reported NO_MISSION to be checked (home, fence)
 # PX4's words for a mission its feasibility check refused (FeasibilityChecker.cpp, mission_base.cpp).
@@ -267,13 +272,19 @@ class VehicleLink:
         self.fence = FenceStatus(None, "not read yet")
         self.fence_zones = 0  # exclusion zones in the fence last uploaded
         self.confirmation: UploadConfirmation | None = None
+        # The opaque id of a mission transfer the autopilot acknowledged (an atomic one: it holds that
+        # mission now) and the agent has not confirmed yet; None when the last upload was confirmed.
+        self.transferred: int | None = None
+        self._upload_mark = 0
         self.mission_current: MissionCurrentSample | None = None
         self._next_mission_current = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
         self.rel_alt_m = 0.0  # the latest GLOBAL_POSITION_INT: a take-off whose ACK was lost still climbs
         self.autopilot_mode = ""  # HEARTBEAT.custom_mode in the autopilot's own words (LOITER, AUTO.MISSION)
         self.heartbeat_armed: bool | None = None  # HEARTBEAT.base_mode's armed flag: the vehicle's word
         self._next_heartbeat = asyncio.Event()  # set (and replaced) by each heartbeat of the autopilot
+        self._beats = 0  # heartbeats of the autopilot so far: its clock, at 1 Hz
         self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
+        self.health_problems: tuple[str, ...] = ()  # PX4's latest health and arming report, its words
         self._text_count = 0
         self._streams = StreamWatch()
         self._heartbeats = HeartbeatWatch(heartbeat_timeout_s)
@@ -297,6 +308,7 @@ class VehicleLink:
             self.action = ActionAsync(system)
             self.param = ParamAsync(system)
             self.direct = MavlinkDirectAsync(system)
+            self.events = EventsAsync(system) if self.dialect.speaks_events else None
             self.log.info("vehicle: %s autopilot %d/%d on %s", self.autopilot, *self.target, self.url)
             if self.dialect.needs_streams:
                 await self.request_streams()
@@ -364,14 +376,16 @@ class VehicleLink:
             return None
 
     async def _until_accepted(self, what: str, attempt: Callable[[], Awaitable[int | Refusal | None]],
-                              deadline: float, backoff: Sequence[float] = (RETRY_PERIOD_S,)) -> None:
+                              deadline: float, backoff: Sequence[float] = (RETRY_PERIOD_S,),
+                              beats: bool = False) -> None:
         """Repeat ``attempt`` while the vehicle refuses for a passing reason, until ``deadline``.
 
         The autopilot's STATUSTEXT since the attempt explains the refusal; it becomes ``waiting``
         (shown in the status), is logged in the autopilot's own words, and decides, with the
         MAV_RESULT, whether waiting can help. An attempt may also judge itself (a :class:`Refusal`:
         the command was accepted but the vehicle's state does not show it). The pause between
-        attempts follows ``backoff``, its last value repeated.
+        attempts follows ``backoff``, its last value repeated: seconds, or with ``beats`` the
+        vehicle's heartbeats (its seconds, at any speed-up; as many of ours at most).
         """
         loop = asyncio.get_running_loop()
         tries = 0
@@ -394,7 +408,11 @@ class VehicleLink:
             if self.waiting != f"waiting for the vehicle: {refusal.reason}":
                 self.log.warning("vehicle: %s refused (%s); retrying", what, refusal.reason)
             self.waiting = f"waiting for the vehicle: {refusal.reason}"
-            await asyncio.sleep(backoff[min(tries, len(backoff) - 1)])
+            pause = backoff[min(tries, len(backoff) - 1)]
+            if beats:
+                await self._await_heartbeats(int(pause), float(pause))
+            else:
+                await asyncio.sleep(pause)
             tries += 1
 
     def _texts_since(self, mark: int) -> list[str]:
@@ -446,7 +464,7 @@ class VehicleLink:
             if not start_mission():
                 return
         await self._until_accepted("mission start", lambda: self._start_mission_once(rearm=True),
-                                   deadline + self.arm_deadline_s, backoff=START_BACKOFF_S)
+                                   deadline + self.arm_deadline_s, backoff=START_BACKOFF_BEATS, beats=True)
 
     async def _start_mission_once(self, *, rearm: bool) -> int | Refusal | None:
         """One start of the mission, believed only when the heartbeat shows the mission mode (armed,
@@ -457,11 +475,9 @@ class VehicleLink:
             if result != RESULT_ACCEPTED:
                 return result
         mark = self._text_count
-        try:
-            await self._call("start_mission", self.mission.start_mission())
-        except (LinkError, CommandRejected) as exc:  # a lossy link: MAVSDK gave up on its retries this time
-            self.log.info("vehicle: mission start not confirmed (%s); retrying", exc)
-            return None
+        result = await self._attempt(MAV_CMD["MAV_CMD_DO_SET_MODE"], *self.dialect.mission_mode_command)
+        if result not in (RESULT_ACCEPTED, None):
+            return result  # refused outright: the code (and its STATUSTEXT) say whether to wait
         return await self._shown(MISSION, mark, armed=True if rearm else None)
 
     async def _shown(self, mode: str, mark: int, *, armed: bool | None = None) -> int | Refusal:
@@ -469,6 +485,7 @@ class VehicleLink:
         autopilot's words: its STATUSTEXT since ``mark``, or what its heartbeat still shows."""
         loop = asyncio.get_running_loop()
         until = loop.time() + MODE_SHOWN_S
+        beats_then = self._beats
         while True:
             in_mode = self.dialect.is_in(mode, self.autopilot_mode)
             if in_mode and (armed is None or self.heartbeat_armed == armed):
@@ -477,7 +494,7 @@ class VehicleLink:
                     return Refusal(True, self._words(mark, "the autopilot reports no valid mission "
                                                            "(MISSION_CURRENT: NO_MISSION)"))
                 return RESULT_ACCEPTED
-            if loop.time() >= until:
+            if loop.time() >= until or self._beats - beats_then >= MODE_SHOWN_BEATS:
                 shown = self.autopilot_mode or "no heartbeat"
                 if armed and self.heartbeat_armed is False:
                     shown += ", disarmed"
@@ -486,10 +503,23 @@ class VehicleLink:
                 async with asyncio.timeout(max(0.05, until - loop.time())):
                     await self._next_heartbeat.wait()
 
+    async def _await_heartbeats(self, count: int, at_most_s: float) -> None:
+        """Until ``count`` more heartbeats have come (the vehicle's seconds), or ``at_most_s`` of ours."""
+        until = self._beats + count
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(at_most_s):
+                while self._beats < until:
+                    await self._next_heartbeat.wait()
+
     def _words(self, mark: int, fallback: str) -> str:
-        """The autopilot's own explanation since ``mark`` (its latest STATUSTEXT), with ``fallback``."""
+        """The autopilot's own explanation since ``mark`` (its latest STATUSTEXT or event), else its
+        health report's problems (PX4), with ``fallback`` (what its state shows)."""
         texts = [t.strip() for t in self._texts_since(mark) if t.strip()]
-        return f"{texts[-1]} ({fallback})" if texts else fallback
+        if texts:
+            return f"{texts[-1]} ({fallback})"
+        if self.health_problems:
+            return f"{'; '.join(self.health_problems[:3])} ({fallback})"
+        return fallback
 
     async def _wait_altitude(self, altitude_m: float, timeout_s: float,
                              until: Callable[[], bool] = lambda: False) -> None:
@@ -513,7 +543,7 @@ class VehicleLink:
         take it, for ``arm_deadline_s``, since an operator waits for the answer."""
         deadline = asyncio.get_running_loop().time() + self.arm_deadline_s
         await self._until_accepted("mission start", lambda: self._start_mission_once(rearm=False), deadline,
-                                   backoff=START_BACKOFF_S)
+                                   backoff=START_BACKOFF_BEATS, beats=True)
 
     async def return_home(self) -> None:
         await self._select(RETURN, "return_to_launch", self.action.return_to_launch)
@@ -594,8 +624,10 @@ class VehicleLink:
             raise LinkError("upload: the vehicle has not reported a home position yet")
         wire = self.dialect.to_wire(items, self.home, resume if in_flight else None)
         mark = self._text_count
+        self._upload_mark = mark
         await self.upload_fence(fence)
         opaque_id = await self._upload_mission(wire)
+        self.transferred = opaque_id if self.dialect.atomic_upload else None
         # An autopilot whose uploads are not atomic (ArduPilot) flies on into the new plan as soon
         # as the transfer ends (at the running item's index + 1): set the resume item at once. Set
         # after the read-back, which can take seconds on a lossy link, it would send the vehicle
@@ -620,7 +652,17 @@ class VehicleLink:
         if opaque_id and self.dialect.reports_validity:
             await self._check_valid(opaque_id, mark, in_flight=in_flight)
         self.confirmation = confirmation
+        self.transferred = None
         return confirmation
+
+    def transferred_invalid(self) -> str | None:
+        """Why the mission of the last completed, unconfirmed transfer is not valid, if the vehicle
+        says so (its MISSION_CURRENT names that mission NO_MISSION): PX4 then holds it, and loiters."""
+        m = self.mission_current
+        if not self.transferred or m is None or m.mission_id != self.transferred or m.state != MISSION_STATE_NO_MISSION:
+            return None
+        refusals = [t.strip() for t in self._texts_since(self._upload_mark) if REJECTED_TEXT.search(t)]
+        return refusals[-1] if refusals else "MISSION_CURRENT reports no valid mission"
 
     async def _check_valid(self, opaque_id: int, mark: int, *, in_flight: bool) -> None:
         """Did the autopilot take the mission ``opaque_id`` as valid? "Uploaded" is not "valid": PX4's
@@ -801,6 +843,8 @@ class VehicleLink:
             tg.create_task(self._pump(self.direct.subscribe_message("HEARTBEAT"), self._heartbeat, sink),
                            name="heartbeat")
             tg.create_task(self._watch_link(sink), name="link")
+            if self.events is not None:
+                tg.create_task(self._vehicle_words(sink), name="events")
             tg.create_task(self._home(sink), name="home")
 
     async def _pump(self, stream, convert, sink) -> None:  # type: ignore[no-untyped-def]
@@ -829,9 +873,12 @@ class VehicleLink:
         return StatusSample(armed=self.armed)
 
     def _status_text(self, status) -> StatusTextSample:  # type: ignore[no-untyped-def]
+        return self._record_text(status.text)
+
+    def _record_text(self, text: str) -> StatusTextSample:
         self._text_count += 1
-        self._texts.append((self._text_count, status.text))
-        return StatusTextSample(status.text)
+        self._texts.append((self._text_count, text))
+        return StatusTextSample(text)
 
     def _mission_current(self, message) -> MissionCurrentSample | None:  # type: ignore[no-untyped-def]
         sample = _mission_current(message)
@@ -840,6 +887,25 @@ class VehicleLink:
             self._next_mission_current.set()
             self._next_mission_current = asyncio.Event()
         return sample
+
+    async def _vehicle_words(self, sink: Callable[[Sample], None]) -> None:
+        """PX4's events (its words, as STATUSTEXT would carry them to a ground station) and its
+        health report; an autopilot without them leaves this quiet, never the link down."""
+        assert self.events is not None
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._pump(self.events.subscribe_events(), self._event, sink), name="event")
+                tg.create_task(self._health(), name="health")
+        except* MavsdkError as group:
+            self.log.warning("vehicle: no events from the autopilot (%s)", "; ".join(map(str, group.exceptions)))
+
+    async def _health(self) -> None:
+        assert self.events is not None
+        async for report in self.events.subscribe_health_and_arming_checks():
+            self.health_problems = tuple(p.message for p in report.all_problems if p.message)
+
+    def _event(self, event) -> StatusTextSample:  # type: ignore[no-untyped-def]
+        return self._record_text(str(event.message))
 
     def _item_reached(self, message) -> ItemReachedSample | None:  # type: ignore[no-untyped-def]
         if message.system_id != self.target[0]:
@@ -856,6 +922,7 @@ class VehicleLink:
             fields = json.loads(message.fields_json)
             self.autopilot_mode = self.dialect.mode_name(int(fields["custom_mode"]))
             self.heartbeat_armed = bool(int(fields["base_mode"]) & MAV_MODE_FLAG_SAFETY_ARMED)
+        self._beats += 1
         self._next_heartbeat.set()
         self._next_heartbeat = asyncio.Event()
         if self._heartbeats.beat(time.monotonic()):

@@ -1318,6 +1318,7 @@ def _upload_failed(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]
         # The safety command that cancelled it sets what the vehicle flies now (a hold, the way
         # home); restoring the old mission here would race it.
         return new, out
+    # PX4 swapped to the new mission at its ack: what it holds is no longer the plan in force.
     in_flight = job.situation.airborne
     if new.items and new.plan is not None and (not new.atomic_upload or (u.replaced and in_flight)):
         # ArduPilot may now hold a torn mission, PX4 one it found not valid (it loiters): put the

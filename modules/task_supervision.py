@@ -2,10 +2,11 @@
 
 A stop is done only when the vehicle was there. Two reports say so, and each needs the track:
 
-- MISSION_ITEM_REACHED for the stop's last navigation item (its arrival waypoint, or its loiter),
-  in one of the missions the vehicle may hold at that moment, with the vehicle within reach of
-  the stop (:func:`reached_stops`); the task commands after it run at once (both autopilots
-  execute DO_ items the moment the navigation item before them completes).
+- MISSION_ITEM_REACHED for one of the stop's items at or after its last navigation item (its
+  arrival waypoint, or its loiter), in one of the missions the vehicle may hold at that moment,
+  with the vehicle within reach of the stop (:func:`reached_stops`); the task commands after it
+  run at once (both autopilots execute DO_ items the moment the navigation item before them
+  completes).
 - MISSION_CURRENT past the stop's last item by the numbering of every mission the vehicle may
   hold (:func:`done_stops`), for a stop the track came within reach of (:func:`visited_stops`):
   the fallback when the one-shot REACHED is lost (ArduPilot sends it once).
@@ -99,9 +100,16 @@ def visited_stops(positions: dict[str, Point], track_from: Point | None, track_t
 
 
 def reached_stops(missions: Sequence[Sequence[MissionItem]], index: int) -> frozenset[str]:
-    """The stops whose last navigation item is ``index`` in any of the ``missions`` the vehicle
-    may hold (MISSION_ITEM_REACHED names an item by number, never by mission)."""
-    return frozenset(stop for items in missions for stop, k in last_nav_item_of_stops(items).items() if k == index)
+    """The stops MISSION_ITEM_REACHED ``index`` says are done, in any of the ``missions`` the vehicle
+    may hold (it names an item by number, never by mission): the stop item ``index`` belongs to,
+    if none of that stop's navigation items comes after it. Both numberings are measured: ArduPilot
+    reports the navigation item (T1's waypoint), PX4 the last DO item run after it (T1's photo)."""
+    found: set[str] = set()
+    for items in missions:
+        if 0 <= index < len(items) and (stop := items[index].stop) is not None \
+                and last_nav_item_of_stops(items).get(stop, -1) <= index:
+            found.add(stop)
+    return frozenset(found)
 
 
 def done_stops(items: Sequence[MissionItem], current_index: int | None, finished: bool) -> frozenset[str]:

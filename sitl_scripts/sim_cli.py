@@ -66,6 +66,21 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="API link: the uplink alone silent for SECONDS of vehicle time from the "
                              "first mission upload begun in flight (its items are lost; telemetry "
                              "still comes down); default 0, off")
+    parser.add_argument("--px4-mission-check", type=float, default=0.0, metavar="SECONDS",
+                        help="px4: simulated seconds after each mission upload and home change (PX4 sets "
+                             "home on arming) before the navigator has checked the mission; meanwhile "
+                             "MISSION_CURRENT says NO_MISSION and a switch to Mission is acknowledged but "
+                             "not made, as measured on PX4 SITL (default 0)")
+    parser.add_argument("--battery", choices=("physics", "px4-sitl"), default="physics",
+                        help="battery model: 'physics' (energy from power, --battery-wh) or 'px4-sitl', "
+                             "PX4 SITL's own simulator (100%% per SIM_BAT_DRAIN s armed, floor "
+                             "SIM_BAT_MIN_PCT; defaults 60 s and 50%%, as PX4's)")
+    parser.add_argument("--battery-sag", type=float, default=0.0, metavar="PCT",
+                        help="the reported charge reads this many percent low at take-off and recovers over "
+                             "10 s, as a pack's voltage sags under the take-off load (default 0)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="a parameter's value at boot, as PX4 SITL's PX4_PARAM_<NAME> or an ArduPilot "
+                             "--defaults file sets it (e.g. SIM_BAT_DRAIN=1500); may be repeated")
     parser.add_argument("--control-stdin", action="store_true",
                         help="read control lines on stdin: 'NEW_FLIGHT SEED TRACE' ends this flight's "
                              "trace and starts a fresh vehicle (new seed, new trace, same ports), then "
@@ -83,7 +98,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from .sim.config import DEFAULT_HOME, SimConfig, parse_home, parse_link_drop, parse_wind
+    from .sim.config import DEFAULT_HOME, SimConfig, parse_home, parse_link_drop, parse_param, parse_wind
+    from .sim.flavour import make_flavour
     from .sim.world import load_world
 
     home = parse_home(args.home) if args.home else DEFAULT_HOME
@@ -113,6 +129,16 @@ def _config(args: argparse.Namespace):
     drops = tuple(parse_link_drop(d) for d in args.link_drop)
     if not 0 <= args.uplink_drop_on_upload <= 3600:
         raise ValueError(f"--uplink-drop-on-upload must be within 0..3600 s, got {args.uplink_drop_on_upload}")
+    if not 0 <= args.battery_sag <= 50:
+        raise ValueError(f"--battery-sag must be within 0..50 %, got {args.battery_sag}")
+    params = tuple(parse_param(p) for p in args.param)
+    known = make_flavour(args.flavour).params
+    for name, _ in params:
+        if name not in known:
+            raise ValueError(f"--param {name}: no such {args.flavour} parameter in the simulator "
+                             f"(it has {', '.join(sorted(known))})")
+    if not 0 <= args.px4_mission_check <= 600:
+        raise ValueError(f"--px4-mission-check must be within 0..600 s, got {args.px4_mission_check}")
     world = load_world(args.world) if args.world else ()
     return SimConfig(flavour=args.flavour, speedup=args.speedup, home=home, seed=args.seed,
                      wind_speed=wind[0], wind_from_deg=wind[1], gust_sigma=args.gusts,
@@ -121,7 +147,9 @@ def _config(args: argparse.Namespace):
                      world_file=args.world, takeoff_refusal_s=args.takeoff_refusal_s,
                      arm_refusals=args.arm_refusals, loss_pct=args.loss,
                      latency_ms=args.latency, link_drops=drops,
-                     uplink_drop_on_upload_s=args.uplink_drop_on_upload)
+                     uplink_drop_on_upload_s=args.uplink_drop_on_upload,
+                     mission_check_s=args.px4_mission_check, battery_model=args.battery, params=params,
+                     battery_sag=args.battery_sag / 100.0)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -29,6 +29,12 @@ class SimConfig:
     latency_ms: float = 0.0
     link_drops: tuple[tuple[float, float], ...] = ()  # (start s of vehicle time, duration s)
     uplink_drop_on_upload_s: float = 0.0  # uplink silent this long from the first mission upload in flight
+    # PX4: seconds after an upload or a home change before the navigator has checked the mission
+    # (meanwhile NO_MISSION, and Mission refused): PX4 waits for a valid home and a loaded geofence.
+    mission_check_s: float = 0.0
+    battery_model: str = "physics"  # or "px4-sitl": PX4 SITL's linear simulator (SIM_BAT_DRAIN)
+    params: tuple[tuple[str, float], ...] = ()  # parameter values at boot (--param NAME=VALUE)
+    battery_sag: float = 0.0  # fraction the reported charge reads low at take-off, recovering over 10 s
     physics_hz: float = 50.0
     trace_hz: float = 5.0
     world: tuple[Obstacle, ...] = field(default_factory=tuple)
@@ -63,3 +69,13 @@ def parse_link_drop(text: str) -> tuple[float, float]:
     if at < 0 or seconds <= 0:
         raise ValueError(f"--link-drop needs AT >= 0 and SECONDS > 0, got {text!r}")
     return at, seconds
+
+
+def parse_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name.strip():
+        raise ValueError(f"--param wants NAME=VALUE, got {text!r}")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise ValueError(f"--param {name}: {value!r} is not a number") from None

@@ -47,6 +47,10 @@ class StoragePolicy:
     kept_params: dict[int, tuple[int, ...]] = field(default_factory=dict)
     nan_allowed: dict[int, tuple[int, ...]] | None = None
     positional_only: bool = False
+    # The mission commands the autopilot's MAVLink parser knows, with coordinates and in
+    # MAV_FRAME_MISSION; any other is refused at upload with MAV_MISSION_UNSUPPORTED. None: any.
+    positional_commands: frozenset[int] | None = None
+    mission_frame_commands: frozenset[int] | None = None
 
 
 # PX4 (src/modules/mavlink/mavlink_mission.cpp, parse_mavlink_mission_item and
@@ -54,10 +58,17 @@ class StoragePolicy:
 # download in the *_INT frame of its altitude mode; of its params only those below survive
 # (NAV_WAYPOINT loses param3, NAV_TAKEOFF its pitch, NAV_LAND its abort altitude). Items in
 # MAV_FRAME_MISSION keep all seven params. NaN yaw stays NaN.
+# The command lists are parse_mavlink_mission_item's two switches (mavlink_mission.cpp): measured on
+# PX4 SITL, a mission with DO_SET_SERVO (183) is answered MISSION_ACK UNSUPPORTED (3).
 PX4_STORAGE = StoragePolicy(
     frames={0: 5, 3: 6},
     kept_params={16: (1, 2, 4), 17: (3, 4), 19: (1, 2, 3, 4), 21: (2, 4), 22: (4,), 31: (1, 2, 4)},
     positional_only=True,
+    positional_commands=frozenset({16, 17, 19, 21, 22, 31, 80, 201, 195, 84, 85, 4501, 5000, 5001, 5002, 5003,
+                                   5004, 5100, 400, 212}),
+    mission_frame_commands=frozenset({177, 80, 201, 42600, 211, 178, 179, 189, 2003, 203, 204, 205, 1000, 532,
+                                      1001, 2000, 2001, 2500, 2501, 200, 206, 260, 214, 530, 534, 3000, 93, 20,
+                                      196, 197, 112, 114, 187, 212, 400}),
 )
 
 # ArduPilot Copter, measured in notes section 7.10 (NAV_WAYPOINT, NAV_TAKEOFF, RTL,
@@ -119,6 +130,25 @@ class Flavour:
     # GLOBAL_POSITION_INT at lat = lon = 0 until the position estimate is ready (ArduCopter streams
     # it so until its EKF has an origin, measured in tests/sitl; PX4 sends none then).
     zero_position_before_ekf: bool = False
+    # STATUSTEXT only on a link where a ground station's HEARTBEAT (MAV_TYPE_GCS) was heard within
+    # 2.5 s (PX4 streams/STATUSTEXT.hpp is_gcs_connected, mavlink_receiver.cpp; measured on PX4
+    # SITL: nothing on the onboard link of a MAVSDK companion, whose words come by the events
+    # protocol). ArduPilot sends its texts to every link.
+    statustext_needs_gcs: bool = False
+    # MISSION_ITEM_REACHED sent again this many times, once a second (PX4 mavlink_mission.cpp
+    # "send the reached message another 10 times"; measured on PX4 SITL). ArduPilot: once.
+    reached_repeats: int = 0
+    # Which MISSION_ITEM_REACHED an item gets. "block": one per navigation item and the DO items
+    # run after it, numbered by the last of them (measured on PX4 SITL: take-off 0, speed 1, T1's
+    # waypoint 2, its photo 3 -> REACHED 1 and 3; MissionBase::set_mission_item_reached sends the
+    # current index once the block is done). "nav": each navigation item as it completes, DO items
+    # none (measured on ArduCopter SITL: REACHED for T1's waypoint, none for its photo).
+    reached_numbering: str = "nav"
+    # The navigator's feasibility check of an uploaded mission, run after each upload and home
+    # change once it can (PX4 MissionBase::check_mission_valid): until it has passed, MISSION_CURRENT
+    # says NO_MISSION and Mission cannot run (see the Vehicle's mission check). ArduPilot: none.
+    checks_mission: bool = False
+    preflight_disarm_text: str = "Disarming motors"
 
     def mode(self, name: str) -> Mode:
         for m in self.modes:
@@ -189,6 +219,12 @@ class PX4Flavour(Flavour):
                 "COM_LOW_BAT_ACT": (3, INT32),
                 "COM_DISARM_PRFLT": (10.0, REAL32),
                 "COM_DISARM_LAND": (2.0, REAL32),
+                "COM_SPOOLUP_TIME": (1.0, REAL32),  # the preflight disarm waits this on top (Commander.cpp)
+                "MIS_DIST_1WP": (10000.0, REAL32),  # first waypoint farther from home: mission rejected
+                # PX4 SITL's battery (battery_simulator, --battery px4-sitl): 100 % per SIM_BAT_DRAIN
+                # seconds armed, never below SIM_BAT_MIN_PCT, full again when disarmed.
+                "SIM_BAT_DRAIN": (60.0, REAL32),
+                "SIM_BAT_MIN_PCT": (50.0, REAL32),
                 "CAL_ACC0_ID": (1310988, INT32),
                 "CAL_GYRO0_ID": (1310988, INT32),
                 "CAL_MAG0_ID": (197388, INT32),
@@ -199,8 +235,12 @@ class PX4Flavour(Flavour):
             capabilities=COMMON_CAPABILITIES | CAP_PARAM_ENCODE_BYTEWISE,
             flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,
             streams_on_by_default=True, home_is_item0=False, atomic_upload=True,
-            arm_refused_result=DENIED, default_ekf_delay_s=1.0, storage=PX4_STORAGE,
-            plan_ids=True,
+            # TEMPORARILY_REJECTED: measured on PX4 SITL ("Preflight Fail: heading estimate not stable").
+            arm_refused_result=TEMPORARILY_REJECTED, default_ekf_delay_s=1.0, storage=PX4_STORAGE,
+            plan_ids=True, statustext_needs_gcs=True, reached_repeats=10, reached_numbering="block",
+            checks_mission=True,
+            # Commander::arm_disarm_reason_str (preflight_inaction), as PX4 logs it.
+            preflight_disarm_text="Disarmed by auto preflight disarming",
         )
 
     def mode_from_command(self, param2: float, param3: float) -> Mode | None:

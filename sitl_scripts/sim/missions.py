@@ -139,6 +139,14 @@ def validate_item(item: MissionItem, strict_frames: bool) -> int:
     return ACCEPTED
 
 
+def check_command(item: MissionItem, policy: StoragePolicy) -> int:
+    """MAV_MISSION_UNSUPPORTED for a command the autopilot's parser does not know in that frame."""
+    if item.mission_type != MISSION:
+        return ACCEPTED
+    known = policy.mission_frame_commands if item.frame == FRAME_MISSION else policy.positional_commands
+    return ACCEPTED if known is None or item.command in known else UNSUPPORTED
+
+
 def check_nan(item: MissionItem, policy: StoragePolicy) -> int:
     """MAV_MISSION_INVALID_PARAMn for a NaN/inf param the autopilot refuses, else ACCEPTED."""
     if policy.nan_allowed is None or item.mission_type != MISSION:
@@ -272,6 +280,8 @@ class Upload:
             self.last_request = now
             return UploadOutcome(request=self.expected)
         result = validate_item(item, self.strict_frames)
+        if result == ACCEPTED:
+            result = check_command(item, self.policy)
         if result == ACCEPTED:
             result = check_nan(item, self.policy)
         if result != ACCEPTED:

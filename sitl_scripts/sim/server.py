@@ -31,6 +31,8 @@ from .trace import Trace
 from .vehicle import ON_GROUND, Vehicle
 
 SYSID, COMPID = 1, 1
+MAV_TYPE_GCS = 6
+GCS_HEARTBEAT_TIMEOUT_S = 2.5  # PX4 telemetry_status HEARTBEAT_TIMEOUT_US
 MIN_WALL_INTERVAL = 0.04  # never stream one message faster than 25 Hz wall, whatever the speed-up
 TICK_WALL = 0.01
 
@@ -91,6 +93,7 @@ class Link:
     next_due: dict[int, float] = field(default_factory=dict)   # msgid -> wall time
     upload: M.Upload | None = None
     last_done: tuple[int, int, int, int] | None = None  # type, count, result, opaque id
+    gcs_heard_t: float | None = None  # vehicle time of the last ground-station HEARTBEAT on this link
     faults: LinkFaults | None = None
     clock: Callable[[], float] = lambda: 0.0  # vehicle time, for the faults' silent windows
 
@@ -286,7 +289,7 @@ class SimServer:
             if out.kind == "statustext":
                 sev, text = out.args
                 self._broadcast(lambda ln, s=sev, t=text: ln.mav.statustext_encode(
-                    s, t.encode()[:50]))
+                    s, t.encode()[:50]) if self._hears_texts(ln) else None)
             elif out.kind == "item_reached":
                 self._broadcast(lambda ln, s=out.args[0]: ln.mav.mission_item_reached_encode(s))
             elif out.kind == "mission_current":
@@ -326,7 +329,7 @@ class SimServer:
             volts = self._volts()
             return mav.sys_status_encode(SENSORS | PREARM_BIT, SENSORS | PREARM_BIT, health, 250,
                                          int(volts * 1000), int(self._amps() * 100),
-                                         int(v.battery_fraction * 100), 0, 0, 0, 0, 0, 0)
+                                         int(v.reported_battery_fraction() * 100), 0, 0, 0, 0, 0, 0)
         if msgid == SYSTEM_TIME:
             return mav.system_time_encode(int((self.boot_unix + v.t) * 1e6), t_ms)
         if msgid == GPS_RAW_INT:
@@ -368,7 +371,7 @@ class SimServer:
             used_wh = self.cfg.battery_wh - v.battery_wh
             return mav.battery_status_encode(
                 0, 1, 1, 32767, cells, int(self._amps() * 100), int(used_wh / 14.8 * 1000),
-                int(used_wh * 36), int(v.battery_fraction * 100),
+                int(used_wh * 36), int(v.reported_battery_fraction() * 100),
                 int(v.battery_wh / max(self.cfg.hover_power_w, 1) * 3600))
         if msgid == HOME_POSITION:
             if not v.home_set:
@@ -395,13 +398,24 @@ class SimServer:
         return None
 
     def _volts(self) -> float:
-        return 14.0 + 2.8 * self.vehicle.battery_fraction
+        return 14.0 + 2.8 * self.vehicle.reported_battery_fraction()
 
     def _amps(self) -> float:
         v = self.vehicle
         if not v.armed:
             return 0.3
         return (self.cfg.hover_power_w * (1.0 if v.airborne else 0.1)) / self._volts()
+
+    def _hears_texts(self, link: Link) -> bool:
+        """Is a STATUSTEXT sent on ``link``? PX4 sends them only where a ground station's heartbeat
+        came within 2.5 s (Flavour.statustext_needs_gcs); ArduPilot everywhere."""
+        if not self.flavour.statustext_needs_gcs:
+            return True
+        return link.gcs_heard_t is not None and self.vehicle.t - link.gcs_heard_t <= GCS_HEARTBEAT_TIMEOUT_S
+
+    def _on_heartbeat(self, link: Link, msg) -> None:
+        if msg.type == MAV_TYPE_GCS:
+            link.gcs_heard_t = self.vehicle.t
 
     # ------------------------------------------------------------------ receiving
     def handle(self, link: Link, msg) -> None:

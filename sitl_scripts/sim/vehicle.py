@@ -29,6 +29,7 @@ CRITICAL, ERROR_SEV, WARNING, NOTICE, INFO = 2, 3, 4, 5, 6
 
 G = 9.81
 LAND_ALT_LOW = 10.0  # below this the landing descent slows to the land speed
+SAG_RECOVERY_S = 10.0  # a take-off's voltage sag (--battery-sag) recovers over this long
 
 
 @dataclass
@@ -82,6 +83,8 @@ class Vehicle:
         self.fl = flavour
         self.trace = trace or Trace(None)
         self.params: dict[str, list] = {k: [v, t] for k, (v, t) in flavour.params.items()}
+        for name, value in config.params:
+            self.params[name][0] = value
         self.rng_wind = random.Random(config.seed * 1000003 + 1)
         self.rng_gps = random.Random(config.seed * 1000003 + 2)
         self.rng_refusal = random.Random(config.seed * 1000003 + 3)
@@ -125,6 +128,8 @@ class Vehicle:
         self.fence: list[FenceZone] = []
         self.in_breach = False
         self.battery_wh = config.battery_wh
+        self.sim_battery = 1.0  # --battery px4-sitl: PX4 SITL's battery_simulator charge (0..1)
+        self.takeoff_t: float | None = None  # the last take-off (the sag of --battery-sag follows it)
         self.battery_warned = False
         self.battery_failsafe = False
         self.landed_since = 0.0
@@ -136,6 +141,12 @@ class Vehicle:
                            else 0.3 * config.wind_speed)
         self.gps_err = [0.0, 0.0, 0.0]
         self.outbox: list[Outgoing] = []
+        # PX4's mission check (Flavour.checks_mission): valid once checked; the check runs at
+        # ``mission_check_at`` (vehicle time), after each upload and each home change.
+        self.mission_valid = not flavour.checks_mission
+        self.mission_check_at: float | None = None
+        self._reached_again: tuple[int, int, float] | None = None  # PX4's repeats: seq, left, next at
+        self._block_reached: int | None = None  # "block" numbering: the REACHED still to send
         self._next_track = 0.0
         self._last_mission_current: tuple[int, int] | None = None
         self.trace.record(0.0, "start", flavour=flavour.name, home=list(config.home),
@@ -187,8 +198,17 @@ class Vehicle:
     def position_ok(self) -> bool:
         return self.ekf_ready
 
+    def reported_battery_fraction(self) -> float:
+        """What the battery monitor reports: the charge, less the voltage sag of a take-off
+        (--battery-sag: a pack under take-off load reads low for a few seconds, then recovers)."""
+        since = self.t - self.takeoff_t if self.takeoff_t is not None else math.inf
+        sag = self.cfg.battery_sag * max(0.0, 1.0 - since / SAG_RECOVERY_S) if since >= 0 else 0.0
+        return max(0.0, self.battery_fraction - sag)
+
     @property
     def battery_fraction(self) -> float:
+        if self.cfg.battery_model == "px4-sitl":
+            return self.sim_battery
         return max(0.0, self.battery_wh / self.cfg.battery_wh) if self.cfg.battery_wh > 0 else 0.0
 
     def cruise_speed(self) -> float:
@@ -243,6 +263,13 @@ class Vehicle:
             if len(plan) <= first:
                 self.say(CRITICAL, "Mode change to mission failed: no mission")
                 return FAILED if self.fl.name == "ardupilot" else DENIED
+            if not self.mission_valid and mode.name != self.mode.name:
+                # Mission cannot run until the navigator has checked the mission (issue 18, measured
+                # on PX4 SITL: the switch was acknowledged, the heartbeat stayed in AUTO.LOITER, and
+                # "Switching to Mission is currently not available" came; Commander::printRejectMode).
+                self.say(CRITICAL, "Switching to Mission is currently not available")
+                self.record("mode_refused", mode=mode.name, reason="mission not valid")
+                return ACCEPTED
             if self.fl.name == "ardupilot" and self.armed and not self.airborne:
                 start = self.cur if self.mission_state != MS_COMPLETE else first
                 start = max(start, first)
@@ -340,7 +367,10 @@ class Vehicle:
             return DENIED if self.fl.name == "px4" else FAILED
         self.armed = False
         self.record("armed", armed=False, reason=reason, **self.where())
-        self.say(INFO, "Disarming motors" if self.fl.name == "ardupilot" else f"Disarmed by {reason}")
+        if reason == "preflight inaction":
+            self.say(INFO, self.fl.preflight_disarm_text)
+        else:
+            self.say(INFO, "Disarming motors" if self.fl.name == "ardupilot" else f"Disarmed by {reason}")
         if self.airborne:  # forced in the air: falls
             self.setpoint = None
         self.guided_target = None
@@ -361,6 +391,8 @@ class Vehicle:
         self.home_xyz = (x, y, z)
         self.home_lat, self.home_lon, self.home_alt = lat, lon, self.cfg.home[2] + z
         self.home_set = True
+        if self.fl.checks_mission and self.store.items(M.MISSION):
+            self._schedule_mission_check()  # PX4 checks the mission again on every home change
         self.outbox.append(Outgoing("home"))
         self.record("home", lat=lat, lon=lon, alt_amsl=self.home_alt)
         if announce:
@@ -446,6 +478,10 @@ class Vehicle:
         return ACCEPTED
 
     def mission_start(self, first: float = 0.0) -> int:
+        if not self.mission_valid:
+            # Commander.cpp VEHICLE_CMD_MISSION_START with auto_mission_missing
+            self.say(CRITICAL, "Mission start denied! No valid mission")
+            return DENIED
         mode = self.fl.mode(self.fl.mission_mode)
         result = self.set_mode(mode, "mission start")
         if result == ACCEPTED and self.mode.behaviour == "mission" and \
@@ -619,6 +655,8 @@ class Vehicle:
         if not items:
             self._mission_cleared()
             return
+        if self.fl.checks_mission:
+            self._schedule_mission_check()
         if self.fl.name == "px4":
             if not changed:
                 return
@@ -696,6 +734,63 @@ class Vehicle:
             return int(self.param("GF_ACTION")) >= 2
         return int(self.param("FENCE_ENABLE")) == 1 and int(self.param("FENCE_ACTION")) != 0
 
+    # ------------------------------------------------------------------ PX4's mission check
+    def _schedule_mission_check(self) -> None:
+        """PX4 checks at once when it can (MissionBase::onMissionUpdate); --px4-mission-check makes
+        it wait, as it does for a valid home and a loaded geofence."""
+        if self.cfg.mission_check_s <= 0:
+            self._run_mission_check()
+            return
+        self.mission_valid = False
+        self.mission_check_at = self.t + self.cfg.mission_check_s
+        self._mission_current_changed(force=True)
+
+    def _run_mission_check(self) -> None:
+        """PX4's MissionFeasibility, the checks a multicopter mission of ours can meet (their words
+        from FeasibilityChecker.cpp); the mission is valid until a later upload or home change."""
+        self.mission_check_at = None
+        if not self.home_set:
+            # canRunMissionFeasibility: no home yet, no check; setting the home checks it
+            self.mission_valid = False
+            self._mission_current_changed(force=True)
+            return
+        problem = self.mission_problem(self.store.items(M.MISSION))
+        self.mission_valid = problem is None
+        self.record("mission_check", valid=self.mission_valid, problem=problem)
+        if problem is not None:
+            self.say(CRITICAL, problem)
+            if self.mode.behaviour == "mission" and self.airborne:
+                # mission_base.cpp update_mission; measured on PX4 SITL: MISSION_CURRENT NO_MISSION and
+                # the heartbeat in AUTO.LOITER right after an in-flight upload it refused.
+                self.say(CRITICAL, "No valid mission available, loitering")
+                self.set_mode(self.fl.mode(self.fl.hold_mode), "no valid mission")
+        self._mission_current_changed(force=True)
+
+    def mission_problem(self, plan: list[M.MissionItem]) -> str | None:
+        found_position = False
+        for item in plan:
+            positional = item.command in M.POSITIONAL or item.command == M.NAV_TAKEOFF
+            if item.command == M.NAV_TAKEOFF:
+                if found_position:
+                    return "Mission rejected: takeoff not first waypoint item"
+                if item.frame in M.RELATIVE_FRAMES and item.z <= 0:
+                    return "Mission rejected: Takeoff altitude below home altitude!"
+            if positional and not found_position and item.frame != M.FRAME_MISSION:
+                found_position = True
+                x, y, _ = self.item_target(item)
+                far = math.hypot(x - self.home_xyz[0], y - self.home_xyz[1])
+                if far >= self.param("MIS_DIST_1WP") > 0:
+                    return f"First waypoint far away from home: {int(far)}m. Correct mission loaded?"
+        return None
+
+    def _repeat_reached(self) -> None:
+        """PX4 sends MISSION_ITEM_REACHED again, once a second, ``Flavour.reached_repeats`` times."""
+        if self._reached_again is None or self.t < self._reached_again[2]:
+            return
+        seq, left, _ = self._reached_again
+        self.outbox.append(Outgoing("item_reached", (seq,)))
+        self._reached_again = (seq, left - 1, self.t + 1.0) if left > 1 else None
+
     # ------------------------------------------------------------------ mission execution
     def _mission_current_changed(self, force: bool = False) -> None:
         key = (self.cur, self.mission_state)
@@ -737,6 +832,7 @@ class Vehicle:
             self._mission_current_changed()
             item = plan[seq]
             if item.command in M.NAV_COMMANDS:
+                self._end_of_block()
                 self.active = self._make_active(item)
                 self.active.origin = origin or (self.pos[0], self.pos[1])
                 if not self.airborne and item.command != M.NAV_TAKEOFF and \
@@ -806,13 +902,30 @@ class Vehicle:
         return Active(item.seq, c, target, hold_s=hold, radius=radius)
 
     def _reached(self, item_or_seq) -> None:
+        """An item is done: the trace records it (ground truth); MISSION_ITEM_REACHED goes out as the
+        flavour numbers it (``Flavour.reached_numbering``): "nav" now, for navigation items only;
+        "block" once the DO items after a navigation item have run, with the last one's number."""
         seq = item_or_seq if isinstance(item_or_seq, int) else item_or_seq.seq
         plan = self.store.items(M.MISSION)
         command = plan[seq].command if seq < len(plan) else None
-        self.outbox.append(Outgoing("item_reached", (seq,)))
         self.record("item_reached", seq=seq, command=command, **self.where())
+        if self.fl.reached_numbering == "block":
+            self._block_reached = seq
+        elif command in M.NAV_COMMANDS or command is None:
+            self._send_reached(seq)
+
+    def _end_of_block(self) -> None:
+        if self._block_reached is not None:
+            self._send_reached(self._block_reached)
+            self._block_reached = None
+
+    def _send_reached(self, seq: int) -> None:
+        self.outbox.append(Outgoing("item_reached", (seq,)))
+        if self.fl.reached_repeats:
+            self._reached_again = (seq, self.fl.reached_repeats, self.t + 1.0)
 
     def _mission_complete(self) -> None:
+        self._end_of_block()
         plan = self.store.items(M.MISSION)
         self.active = None
         self.cur = max(len(plan) - 1, 0)
@@ -952,6 +1065,9 @@ class Vehicle:
                      else "GPS fix acquired, position estimate ready")
             if not self.home_set:
                 self._set_home(self.pos[0], self.pos[1], 0.0)
+        if self.mission_check_at is not None and self.t >= self.mission_check_at:
+            self._run_mission_check()
+        self._repeat_reached()
         self._behave()
         self._physics(dt)
         self._ground_logic()
@@ -1070,6 +1186,7 @@ class Vehicle:
         elif self.pos[2] > 0.3:
             if was == ON_GROUND:
                 self.flown_since_arming = True
+                self.takeoff_t = self.t
                 self.record("takeoff_started", **self.where())
             climbing = self.vel[2] > 0.3
             descending = self.setpoint is not None and self.setpoint[2] < 0 and self.vel[2] < -0.1
@@ -1083,10 +1200,10 @@ class Vehicle:
             if self.flown_since_arming:
                 delay = self.param("COM_DISARM_LAND") if self.fl.name == "px4" else 2.0
             else:
-                delay = (self.param("COM_DISARM_PRFLT") if self.fl.name == "px4"
+                delay = (self.param("COM_DISARM_PRFLT") + self.param("COM_SPOOLUP_TIME") if self.fl.name == "px4"
                          else self.param("DISARM_DELAY"))
             if self.t - self.landed_since >= delay:
-                self.disarm(reason="auto disarm")
+                self.disarm(reason="landing" if self.flown_since_arming else "preflight inaction")
 
     def _check_fence(self) -> None:
         if not self.fence or not self.armed:
@@ -1129,6 +1246,8 @@ class Vehicle:
             int(self.param("FENCE_ACTION")), "report")
 
     def _battery(self, dt: float) -> None:
+        if self.cfg.battery_model == "px4-sitl":
+            self._px4_sitl_battery(dt)
         if not self.armed:
             return
         air = math.hypot(self.vel[0] - self.wind[0] - self.gust[0],
@@ -1156,6 +1275,17 @@ class Vehicle:
                 self.set_mode(self.fl.mode(self.fl.rtl_mode), "battery failsafe")
             elif action == "land":
                 self.set_mode(self.fl.mode(self.fl.land_mode), "battery failsafe")
+
+    def _px4_sitl_battery(self, dt: float) -> None:
+        """PX4 SITL's battery_simulator (BatterySimulator.cpp): while armed the charge falls by
+        dt / SIM_BAT_DRAIN, never below SIM_BAT_MIN_PCT; disarmed it is full again. Measured on PX4
+        SITL with SIM_BAT_DRAIN 60: BATTERY_STATUS 100 % to 50 % in about 30 s after arming."""
+        if not self.armed:
+            self.sim_battery = 1.0
+            return
+        drain = max(self.param("SIM_BAT_DRAIN"), 1e-3)
+        floor = min(max(self.param("SIM_BAT_MIN_PCT"), 0.0), 100.0) / 100.0
+        self.sim_battery = max(floor, self.sim_battery - dt / drain)
 
     def _camera(self) -> None:
         cam = self.camera
@@ -1192,7 +1322,7 @@ class Vehicle:
 
     def mission_current_fields(self) -> tuple[int, int, int]:
         plan = self.store.items(M.MISSION)
-        state = self.mission_state if plan else MS_NO_MISSION
+        state = self.mission_state if plan and self.mission_valid else MS_NO_MISSION
         return self.cur, self.fl.mission_current_total(len(plan)), state
 
     def attitude(self) -> tuple[float, float, float]:

@@ -53,6 +53,8 @@ class FakeVehicle:
         self.waiting: str | None = None
         self.fence = _Fence()
         self.confirmation = None
+        self.transferred: int | None = None  # as VehicleLink: an acknowledged transfer not confirmed yet
+        self.invalid_reason: str | None = None  # scripted: the vehicle found that transfer not valid
         self.in_air = in_air
         self.mode = "mission" if in_air else "hold"
         self.calls: list[Call] = []
@@ -71,6 +73,9 @@ class FakeVehicle:
 
     def _record(self, name: str, *args: Any) -> None:
         self.calls.append(Call(name, self._now(), args))
+
+    def transferred_invalid(self) -> str | None:
+        return self.invalid_reason if self.transferred is not None else None
 
     def called(self, name: str) -> list[Call]:
         return [c for c in self.calls if c.name == name]

@@ -1166,6 +1166,18 @@ def test_item_reached_with_the_vehicle_at_the_stop_marks_it_done() -> None:
     assert new.world is not None and "T1" in new.world.done and mc.Persist() in out
 
 
+def test_item_reached_numbered_by_the_stops_last_item_as_px4_numbers_it() -> None:
+    # PX4 SITL: REACHED names T1's photo (the last DO item after its waypoint); ArduPilot the waypoint.
+    items = AIR_PLAN.flight.items
+    last = max(k for k, item in enumerate(items) if item.stop == "T1")
+    assert last > _last_nav(items, "T1")
+    new, _ = mc.step(flying(), mc.ItemReached(last, position=T1_AT), NOW)
+    assert new.world is not None and "T1" in new.world.done
+    before = next(k for k, item in enumerate(items) if item.stop == "T1") - 1  # the item before T1's
+    new, _ = mc.step(flying(), mc.ItemReached(before, position=T1_AT), NOW)
+    assert new.world is not None and "T1" not in new.world.done
+
+
 def test_item_reached_far_from_the_stop_waits_for_the_track_to_get_there() -> None:
     state = flying()
     k = _last_nav(AIR_PLAN.flight.items, "T1")

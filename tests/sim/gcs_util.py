@@ -18,6 +18,20 @@ class GCS:
                                             source_component=190, dialect="ardupilotmega")
         self.mav = self.m.mav
         assert self.m.wait_heartbeat(timeout=10) is not None
+        self._beat_t = 0.0
+        self.texts: list[str] = []  # every STATUSTEXT seen, whatever a recv was waiting for
+        self.beat()
+
+    def text(self, text: str, timeout: float = 3.0) -> bool:
+        """Has the vehicle said ``text`` (since this link opened), waiting up to ``timeout``?"""
+        return text in self.texts or self.recv("STATUSTEXT", timeout, lambda m: m.text == text) is not None
+
+    def beat(self) -> None:
+        """A ground station's HEARTBEAT (MAV_TYPE_GCS): PX4 sends STATUSTEXT only to a link it heard one on
+        within 2.5 s of its own time. Every 0.1 s of wall time: 1 Hz of vehicle time at a 10x speed-up."""
+        if time.monotonic() - self._beat_t >= 0.1:
+            self._beat_t = time.monotonic()
+            self.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
 
     def close(self) -> None:
         self.m.close()
@@ -25,7 +39,13 @@ class GCS:
     def recv(self, types, timeout: float = 3.0, cond=None):
         end = time.monotonic() + timeout
         while (left := end - time.monotonic()) > 0:
-            msg = self.m.recv_match(type=types, blocking=True, timeout=left)
+            self.beat()
+            wanted = [types] if isinstance(types, str) else list(types)
+            msg = self.m.recv_match(type=[*wanted, "STATUSTEXT"], blocking=True, timeout=min(left, 0.1))
+            if msg is not None and msg.get_type() == "STATUSTEXT":
+                self.texts.append(msg.text)
+                if "STATUSTEXT" not in wanted:
+                    continue
             if msg is not None and (cond is None or cond(msg)):
                 return msg
         return None

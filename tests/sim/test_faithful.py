@@ -152,7 +152,11 @@ async def test_ground_station_mode_switch_holds_until_switched_back(flavour, tmp
             hb = api.recv("HEARTBEAT", 3, lambda m: m.custom_mode == hold)
             assert hb is not None
             api.drain()
-            assert api.recv("MISSION_ITEM_REACHED", 3) is None  # 30 s of vehicle time
+            # 30 s of vehicle time: no item reached (PX4 repeats its last REACHED 10 times, 1 Hz)
+            repeats = []
+            while (again := api.recv("MISSION_ITEM_REACHED", 3)) is not None:
+                repeats.append(again.seq)
+            assert len(set(repeats)) <= 1 and (flavour == "px4" or not repeats), repeats
             assert api.recv("HEARTBEAT", 2).custom_mode == hold
             still = api.recv("GLOBAL_POSITION_INT", 2)
             assert abs(still.vx) + abs(still.vy) < 30  # cm/s: holding, not flying the mission
@@ -199,7 +203,7 @@ async def test_ardupilot_disarms_when_armed_on_the_ground_without_take_off(tmp_p
         finally:
             gcs.close()
     armed = sim.events("armed")
-    assert [a["armed"] for a in armed] == [True, False] and armed[1]["reason"] == "auto disarm"
+    assert [a["armed"] for a in armed] == [True, False] and armed[1]["reason"] == "preflight inaction"
     assert armed[1]["t"] - armed[0]["t"] == pytest.approx(10.0, abs=0.1)  # DISARM_DELAY
 
 

@@ -217,8 +217,8 @@ async def test_parameters_commands_and_identity(flavour):
             text = gcs.recv("STATUSTEXT", 2, lambda m: "rm" in m.text)
             if flavour == "ardupilot":  # MAV_RESULT_FAILED, as ArduPilot answers
                 assert refused == 4 and text.text == "Arm: Need Position Estimate"
-            else:
-                assert refused == 2 and text.text.startswith("Arming denied")
+            else:  # TEMPORARILY_REJECTED, as PX4 SITL answered (issue 18)
+                assert refused == 1 and text.text.startswith("Arming denied")
             gcs.mav.param_request_list_send(1, 1)
             first = gcs.recv("PARAM_VALUE", 3)
             names = {first.param_id}

@@ -60,6 +60,7 @@ class GroundStation:
         self.landed: list[tuple[float, int]] = []  # EXTENDED_SYS_STATE (t, landed_state), changes only
         self._sticks_centred = False
         self._last_override = 0.0
+        self._last_beat = 0.0
         self._stop = threading.Event()
         self._send_lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="ground-station", daemon=True)
@@ -87,6 +88,12 @@ class GroundStation:
             except (OSError, ValueError):
                 continue
             now = time.monotonic()
+            if now - self._last_beat >= 0.2:  # as a ground station: PX4 sends STATUSTEXT only while it hears one
+                # (within 2.5 s of its own time; 0.2 s of wall time is 1 s of vehicle time at speed-up 5)
+                self._last_beat = now
+                with self._send_lock:
+                    self.link.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                                 0, 0, 0)
             if self._sticks_centred and now - self._last_override > 0.2:
                 self._override(1500)
                 self._last_override = now
