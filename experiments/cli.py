@@ -35,7 +35,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=1, help="flights in parallel (default 1)")
     parser.add_argument("--out", required=True, metavar="DIR", help="results directory (resumed if it exists)")
     parser.add_argument(
-        "--flavour", choices=("px4", "ardupilot", "both"), default="px4", help="simulated autopilot (default px4)"
+        "--flavour",
+        choices=("px4", "ardupilot", "both", "px4-sitl", "ardupilot-sitl"),
+        default="px4",
+        help="simulated autopilot (default px4), or a real SITL: px4-sitl (PX4_AUTOPILOT_DIR), ardupilot-sitl "
+        "(ARDUPILOT_DIR or ARDUPILOT_BIN), flown at 5x, one at a time, judged from its ground-station link",
     )
     parser.add_argument("--speedup", type=float, default=20.0, help="simulation speed-up (default 20)")
     parser.add_argument(
@@ -140,6 +144,9 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         cases = [c for c in cases if c.id in wanted]
     write_inputs(out, cases)
     flavours = ["px4", "ardupilot"] if args.flavour == "both" else [args.flavour]
+    if args.flavour.endswith("-sitl") and args.jobs != 1:
+        print(f"umca experiment: --flavour {args.flavour} flies one SITL at a time: --jobs 1", file=sys.stderr)
+        args.jobs = 1
     speedups = {f: flavour_speedup(f, args.speedup) for f in flavours}
     for f, x in speedups.items():
         if x != args.speedup:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -26,10 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
 from umca.sitl_scripts.broker import MosquittoBroker
-from umca.sitl_scripts.sim.harness import SimHandle, running_sim
+from umca.sitl_scripts.sim.harness import SimHandle, running_external, running_sim
 
 AGENT_NICE = 10
 # The agent retries a refused take-off every ~0.35 s of wall time; the ArduPilot flavour refuses
@@ -37,6 +39,12 @@ AGENT_NICE = 10
 # ~28x a retry comes after the auto-disarm, re-arms and is refused again, for ever: measured at 60x
 # (never took off). 20x leaves the margin.
 ARDUPILOT_MAX_SPEEDUP = 20.0
+# The real autopilots (``--flavour px4-sitl|ardupilot-sitl``): a fresh SITL for every flight, at their
+# tested speed-up, judged from the SITL's own ground-station link (its track and mission state),
+# where the simulator's trace has no camera: a target counts as serviced where the vehicle stopped
+# within 5 m of it (every photo stop holds a second). PX4 keeps its own UDP ports: one at a time.
+SITL_FLAVOURS = {"px4-sitl": "px4", "ardupilot-sitl": "ardupilot"}
+SITL_SPEEDUP = 5.0
 STRATEGIES: dict[str, dict[str, Any]] = {
     "ours": {},
     "fixed": {"agent": {"replanning": False}},
@@ -93,9 +101,14 @@ class FlightLog:
 
 
 class VehicleClock(asyncio.DatagramProtocol):
-    """The ground-station link: the vehicle's own time, altitude, armed state and energy."""
+    """The ground-station link: the vehicle's own time, altitude, armed state and energy.
 
-    def __init__(self) -> None:
+    With ``record`` it also keeps the ground truth of a real SITL in the simulator's trace format
+    (``track``, ``takeoff_started``, ``landed``, ``mission_complete``, ``statustext``), from the
+    autopilot's own messages on this link, and heartbeats as a ground station (PX4 sends its
+    STATUSTEXT only then)."""
+
+    def __init__(self, *, record: bool = False) -> None:
         self.mav = mavlink.MAVLink(None, srcSystem=254, srcComponent=190)
         self.t: float = 0.0
         self.rel_alt_m: float = 0.0
@@ -105,6 +118,12 @@ class VehicleClock(asyncio.DatagramProtocol):
         self.transport: asyncio.DatagramTransport | None = None
         self.changed = asyncio.Event()
         self._asked = False
+        self.rows: list[dict[str, Any]] | None = [] if record else None
+        self._mode = 0
+        self._landed_state: int | None = None
+        self._completed = False
+        self._beat_wall = 0.0
+        self._last = (0.0, 0.0)
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
@@ -120,13 +139,47 @@ class VehicleClock(asyncio.DatagramProtocol):
             if kind == "GLOBAL_POSITION_INT":
                 self.t = msg.time_boot_ms / 1e3
                 self.rel_alt_m = msg.relative_alt / 1e3
+                if self.rows is not None and (msg.lat or msg.lon):
+                    self._last = (msg.lat / 1e7, msg.lon / 1e7)
+                    self.rows.append({"t": self.t, "ev": "track", "lat": msg.lat / 1e7, "lon": msg.lon / 1e7,
+                                      "alt": self.rel_alt_m, "speed": round(math.hypot(msg.vx, msg.vy) / 100, 2),
+                                      "armed": self.armed, "mode": self._mode})
             elif kind == "HEARTBEAT" and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID:
                 self.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self._mode = msg.custom_mode
                 if not self._asked:
                     self._ask_streams()
             elif kind == "BATTERY_STATUS" and msg.energy_consumed >= 0:
                 self.energy_hj = msg.energy_consumed
+            elif self.rows is not None:
+                self._record(kind, msg)
+        if self.rows is not None and self.transport is not None and self.peer is not None \
+                and time.monotonic() - self._beat_wall >= 0.2:
+            self._beat_wall = time.monotonic()
+            beat = self.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self.transport.sendto(beat.pack(self.mav), self.peer)
         self.changed.set()
+
+    def _record(self, kind: str, msg: Any) -> None:
+        assert self.rows is not None
+        at = {"lat": self._last[0], "lon": self._last[1]}
+        if kind == "EXTENDED_SYS_STATE" and msg.landed_state != self._landed_state:
+            was, self._landed_state = self._landed_state, msg.landed_state
+            if msg.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND and was not in (None,):
+                self.rows.append({"t": self.t, "ev": "landed", **at})
+            elif was == mavlink.MAV_LANDED_STATE_ON_GROUND:
+                self.rows.append({"t": self.t, "ev": "takeoff_started", **at})
+        elif kind == "MISSION_CURRENT" and getattr(msg, "mission_state", 0) == 5 and not self._completed \
+                and any(r["ev"] == "takeoff_started" for r in self.rows):
+            self._completed = True
+            self.rows.append({"t": self.t, "ev": "mission_complete"})
+        elif kind == "STATUSTEXT":
+            self.rows.append({"t": self.t, "ev": "statustext", "text": msg.text})
+
+    def write_trace(self, path: Path) -> None:
+        with path.open("w") as out:
+            for row in self.rows or []:
+                out.write(json.dumps(row) + "\n")
 
     def _ask_streams(self) -> None:
         """ArduPilot sends nothing but heartbeats until asked, per link; PX4 ignores the repeat."""
@@ -136,6 +189,8 @@ class VehicleClock(asyncio.DatagramProtocol):
         for message_id, hz in (
             (mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10),
             (mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 1),
+            (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 4),
+            (mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 4),
         ):
             msg = self.mav.command_long_encode(
                 1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, message_id, 1e6 / hz, 0, 0, 0, 0, 0
@@ -170,7 +225,10 @@ def agent_config(
 
 
 def flavour_speedup(flavour: str, speedup: float) -> float:
-    """The speed-up a flavour is flown at: as asked, but at most ``ARDUPILOT_MAX_SPEEDUP`` for ArduPilot."""
+    """The speed-up a flavour is flown at: as asked, but at most ``ARDUPILOT_MAX_SPEEDUP`` for ArduPilot;
+    a real SITL at ``SITL_SPEEDUP`` (the speed-up its tests fly at)."""
+    if flavour in SITL_FLAVOURS:
+        return SITL_SPEEDUP
     return min(speedup, ARDUPILOT_MAX_SPEEDUP) if flavour == "ardupilot" else speedup
 
 
@@ -239,8 +297,12 @@ class Station:
         self.flights += 1
         return f"exp-{self.name}-{self.flights}"
 
-    async def sim_for(self, flavour: str, speedup: float, seed: int, trace: Path) -> SimHandle:
-        """A simulator of ``flavour`` at ``speedup`` with a fresh vehicle seeded ``seed``, tracing to ``trace``."""
+    async def sim_for(self, flavour: str, speedup: float, seed: int, trace: Path, workdir: Path | None = None,
+                      home: str | None = None) -> SimHandle:
+        """A simulator of ``flavour`` at ``speedup`` with a fresh vehicle seeded ``seed``, tracing to ``trace``
+        (a real SITL: a new one, booted at ``home``, its files in ``workdir``; no trace of its own)."""
+        if flavour in SITL_FLAVOURS:
+            return await self._sitl(SITL_FLAVOURS[flavour], speedup, workdir or trace.parent, home)
         key = (flavour, speedup)
         if self.reuse and self.sim is not None and self._sim_key == key and self.sim.process.returncode is None:
             try:
@@ -263,10 +325,20 @@ class Station:
         self._sim_stack, self._sim_key = stack, key
         return self.sim
 
+    async def _sitl(self, autopilot: str, speedup: float, workdir: Path, home: str | None) -> SimHandle:
+        await self._stop_sim()
+        stack = contextlib.AsyncExitStack()
+        ports = {"api_port": 14540, "gcs_port": 14550} if autopilot == "px4" else {}
+        self.sim = await stack.enter_async_context(
+            running_external(autopilot, speedup=speedup, home=home, workdir=workdir / "sitl",
+                             log=workdir / f"{autopilot}.log", instance=self.flights % 200, **ports))
+        self._sim_stack, self._sim_key = stack, None
+        return self.sim
+
     async def end_flight(self) -> None:
         """After a flight: the trace closed and complete on disk (a reused simulator starts an idle
-        vehicle with no trace; a throw-away one stops)."""
-        if self.reuse and self.sim is not None and self.sim.process.returncode is None:
+        vehicle with no trace; a throw-away one, and a real SITL, stops)."""
+        if self.reuse and self._sim_key is not None and self.sim is not None and self.sim.process.returncode is None:
             try:
                 await self.sim.new_flight(0, None)
                 return
@@ -332,10 +404,15 @@ async def fly(
     assert broker is not None, "fly() needs a started Station"
     vehicle_id = station.next_vehicle_id()
     log.vehicle_id = vehicle_id
-    sim = await station.sim_for(flavour, speedup, seed, trace_file)
+    sitl = flavour in SITL_FLAVOURS
+    home = None
+    if sitl:
+        origin = yaml.safe_load(mission_file.read_text())["origin"]
+        home = f"{origin['lat']},{origin['lon']},{origin.get('alt', 0.0)}"
+    sim = await station.sim_for(flavour, speedup, seed, trace_file, workdir=directory, home=home)
     t = log.mark("sim_start", t)
     loop = asyncio.get_running_loop()
-    clock = VehicleClock()
+    clock = VehicleClock(record=sitl)
     transport, _ = await loop.create_datagram_endpoint(lambda: clock, local_addr=("127.0.0.1", sim.gcs_port))
     try:
         config_file = directory / "agent.json"
@@ -371,6 +448,8 @@ async def fly(
                 t = log.mark("agent_stop", t)
     finally:
         transport.close()
+        if sitl:
+            clock.write_trace(trace_file)
     try:
         log.retained_cleared = await clear_retained(broker, vehicle_id)
     except Exception as exc:  # the next flight has its own topics: say so and go on

@@ -2,7 +2,8 @@
 
 - completed: the trace has ``mission_complete``, the vehicle landed within 5 m of home and
   disarmed, every waypoint was flown past (a track sample within 5 m) and every target serviced;
-- serviced: a target's task action (photo, video start, drop, ROI on it) within 5 m of it;
+- serviced: a target's task action (photo, video start, drop, ROI on it) within 5 m of it; in a
+  real SITL's ground-station record (no camera), the track stopped within 5 m of it;
 - zone incursions: track samples inside any no-fly zone known at that time (in the mission, or
   sent before the sample), the zone grown by its safety margin less 1 m;
 - flown length: the horizontal length of the airborne track;
@@ -72,7 +73,8 @@ def judge(
     airborne = np.array([e.get("alt", 0.0) > 1.0 for e in track], dtype=bool)
     targets = [(t.id, t.at, t.task) for t in spec.targets]
     targets += [(t["id"], tuple(t["at"]), t["task"]) for t in added_targets]
-    serviced = _serviced(trace, frame, targets)
+    from_track = not any(e["ev"] in SERVICE_EVENTS.values() for e in trace) and any("speed" in e for e in track)
+    serviced = _stopped_at(track, frame, targets) if from_track else _serviced(trace, frame, targets)
     missed = [tid for tid, _, _ in targets if tid not in serviced]
     grow = spec.safety_margin_m - MARGIN_SLACK_M
     incursions = _inside(xy[airborne], times[airborne], [(z.id, z.polygon, z.since_t) for z in zones], grow)
@@ -114,6 +116,8 @@ def judge(
         _commands(trace, flavour),
         landed_home,
         _energy_wh(track),
+        ["targets judged serviced where the track stopped within 5 m (no camera in this trace)"] if from_track
+        else [],
     )
 
 
@@ -141,6 +145,24 @@ def _serviced(
             else:
                 where = frame.to_local(e["lat"], e["lon"])
             if math.dist(where, at) <= SERVICE_RADIUS_M:
+                out[tid] = float(e["t"])
+    return out
+
+
+STOPPED_M_S = 1.0  # a photo stop holds a second: slower than this, the vehicle was stopped
+
+
+def _stopped_at(track: list[dict[str, Any]], frame: LocalFrame,
+                targets: list[tuple[str, tuple[float, float], str]]) -> dict[str, float]:
+    """For a trace with no camera (a real SITL's ground-station record): first time the airborne
+    track was stopped within 5 m of each target."""
+    out: dict[str, float] = {}
+    for e in track:
+        if e.get("alt", 0.0) <= 1.0 or e.get("speed", math.inf) > STOPPED_M_S:
+            continue
+        here = frame.to_local(e["lat"], e["lon"])
+        for tid, at, _ in targets:
+            if tid not in out and math.dist(here, at) <= SERVICE_RADIUS_M:
                 out[tid] = float(e["t"])
     return out
 

@@ -7,13 +7,16 @@ Both are wired so the agent connects exactly as to the built-in vehicle
   ``make px4_sitl``), run with the SIH quadrotor (no Gazebo needed). PX4 itself sends to
   14540 (offboard/API link) and 14550 (GCS link); other ports need PX4's own ``mavlink start``
   configuration, so with PX4 ``--api-port``/``--gcs-port`` must stay at their defaults.
-  ``--home`` and ``--speedup`` go through ``PX4_HOME_LAT/LON/ALT`` and ``PX4_SIM_SPEED_FACTOR``.
+  ``--home`` and ``--speedup`` go through ``PX4_HOME_LAT/LON/ALT`` and ``PX4_SIM_SPEED_FACTOR``,
+  ``--param NAME=VALUE`` through ``PX4_PARAM_<NAME>``. The battery gets ``SIM_BAT_DRAIN=1500`` (a
+  25-minute pack) unless given: PX4's own 60 s leave it at 50 % half a minute after arming.
 - ArduPilot: ``$ARDUPILOT_DIR/build/sitl/bin/arducopter`` (``./waf configure --board sitl &&
   ./waf copter``), or ``$ARDUPILOT_BIN``; run with ``--model +``, the copter defaults
   (``Tools/autotest/default_params/copter.parm`` of ``$ARDUPILOT_DIR``, or of the source tree
   ``$ARDUPILOT_BIN`` was built in), a wiped EEPROM, serial0/serial1 as UDP clients to
   API_PORT/GCS_PORT and serial2 closed. ``--instance N`` is its ``-I N`` (its TCP and RC-input
-  ports shift by 10*N: use a different N for each SITL on one host). It runs in ``--workdir``
+  ports shift by 10*N: use a different N for each SITL on one host); ``--param`` values go in a second
+  defaults file. It runs in ``--workdir``
   (eeprom.bin, logs/, terrain/), by default a temporary directory removed when it exits.
 
 Exit codes: the SITL's own, or 3 when it is not installed (one line on stderr says what).
@@ -49,6 +52,14 @@ def px4_command(args: argparse.Namespace) -> tuple[list[str], dict[str, str], st
         return "with --external px4 the ports are PX4's own: 14540 (API) and 14550 (GCS)"
     env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim",
                PX4_SIM_MODEL="sihsim_quadx", PX4_SIM_SPEED_FACTOR=f"{args.speedup:g}")
+    params = _params(args)
+    if "SIM_BAT_DRAIN" not in params:
+        # PX4 SITL's battery_simulator empties its pack to SIM_BAT_MIN_PCT (50 %) 30 s after arming
+        # (SIM_BAT_DRAIN 60 s for 100 %, measured): no mission lasts. A 25-minute pack instead.
+        params["SIM_BAT_DRAIN"] = REALISTIC_BAT_DRAIN_S
+        print(f"umca sim: PX4 SITL battery: SIM_BAT_DRAIN={REALISTIC_BAT_DRAIN_S:g} s (a 25-minute pack; PX4's "
+              f"own 60 s empties it in half a minute: --param SIM_BAT_DRAIN=60 keeps it)", file=sys.stderr, flush=True)
+    env.update({f"PX4_PARAM_{name}": f"{value:g}" for name, value in params.items()})
     if args.home:
         lat, lon, alt = args.home.split(",")
         env.update(PX4_HOME_LAT=lat, PX4_HOME_LON=lon, PX4_HOME_ALT=alt)
@@ -90,13 +101,29 @@ def ardupilot_command(args: argparse.Namespace) -> tuple[list[str], dict[str, st
     if defaults is None:
         return f"ArduPilot copter defaults not found ({COPTER_DEFAULTS}): set ARDUPILOT_DIR to " \
                f"the source tree"
+    workdir = _workdir(args, "ardupilot-sitl-")
+    params = _params(args)
+    if params:  # a second defaults file, after copter.parm: ArduPilot reads them in order
+        extra = Path(workdir) / "umca-params.parm"
+        extra.write_text("".join(f"{name} {value:g}\n" for name, value in params.items()))
+        defaults = f"{defaults},{extra}"
     cmd = [str(binary), "--model", "+", "--speedup", f"{args.speedup:g}", f"-I{args.instance}", "-w",
            "--defaults", str(defaults),
            "--serial0", f"udpclient:127.0.0.1:{args.api_port}",
            "--serial1", f"udpclient:127.0.0.1:{args.gcs_port}", "--serial2", "none"]
     if args.home:
         cmd += ["--home", f"{args.home},0"]
-    return cmd, dict(os.environ), _workdir(args, "ardupilot-sitl-")
+    return cmd, dict(os.environ), workdir
+
+
+REALISTIC_BAT_DRAIN_S = 1500.0
+
+
+def _params(args: argparse.Namespace) -> dict[str, float]:
+    """``--param NAME=VALUE`` as the SITL takes them (PX4: PX4_PARAM_<NAME>; ArduPilot: a defaults file)."""
+    from .sim.config import parse_param
+
+    return dict(parse_param(p) for p in getattr(args, "param", []) or [])
 
 
 def _workdir(args: argparse.Namespace, prefix: str) -> str:
@@ -107,7 +134,11 @@ def _workdir(args: argparse.Namespace, prefix: str) -> str:
 
 
 def launch(args: argparse.Namespace) -> int:
-    made = px4_command(args) if args.external == "px4" else ardupilot_command(args)
+    try:
+        made = px4_command(args) if args.external == "px4" else ardupilot_command(args)
+    except ValueError as exc:  # a bad --param
+        print(f"umca sim: {exc}", file=sys.stderr)
+        return 2
     if isinstance(made, str):
         return _fail(made)
     cmd, env, cwd = made

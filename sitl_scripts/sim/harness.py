@@ -129,7 +129,7 @@ async def _drain(stream: asyncio.StreamReader) -> None:
 async def running_external(autopilot: str, *, speedup: float = 5.0, instance: int = 0,
                            home: str | None = None, api_port: int | None = None,
                            gcs_port: int | None = None, workdir: str | os.PathLike | None = None,
-                           log: str | os.PathLike | None = None,
+                           log: str | os.PathLike | None = None, params: Sequence[str] = (),
                            startup_timeout: float = 10.0) -> AsyncIterator[SimHandle]:
     """Run the real SITL (``umca sim --external px4|ardupilot``) until the block exits.
 
@@ -146,6 +146,8 @@ async def running_external(autopilot: str, *, speedup: float = 5.0, instance: in
         args += ["--home", home]
     if workdir is not None:
         args += ["--workdir", str(workdir)]
+    for param in params:  # NAME=VALUE
+        args += ["--param", param]
     sink = open(log, "ab") if log is not None else open(os.devnull, "wb")  # noqa: SIM115
     proc = await asyncio.create_subprocess_exec(
         *args, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)

@@ -290,3 +290,41 @@ async def test_api_link_drop_is_silent_both_ways_in_vehicle_time(tmp_path):
         finally:
             api.close()
     assert sim.events("link_faults")[0]["drops"] == [[6.0, 10.0]]
+
+
+async def test_ardupilot_in_place_rewrite_keeps_the_running_item_and_jumps_to_the_new_next(tmp_path):
+    """AP_Mission::replace_cmd: "replacing the current active command will have no effect until the
+    command is restarted"; on its completion advance_current_nav_cmd goes on at its index + 1 of what
+    storage holds then. So across an in-place upload MISSION_CURRENT keeps naming the running item's
+    number (now another item's), its MISSION_ITEM_REACHED comes where the *old* item was, and the next
+    current item is the new mission's, whose predecessor was never flown: a jump no index can be
+    trusted across (issue 18: the agent counted T2 done from such a jump, 73 m from it)."""
+    async with running_sim(flavour="ardupilot", speedup=10, trace=tmp_path / "t.jsonl",
+                           extra_args=("--ekf-delay", "0.3", "--arm-refusals", "0")) as sim:
+        gcs = GCS(sim.gcs_port)
+        try:
+            gcs.mav.request_data_stream_send(1, 1, 0, 10, 1)
+            old = [gcs.item(0, 0, 0, alt=488.0, frame=0), gcs.item(1, 0, 0, command=22),
+                   gcs.item(2, 120, 0), gcs.item(3, 240, 0), gcs.item(4, 360, 0)]
+            ack, _ = gcs.upload(old)
+            assert ack.type == 0
+            fly(gcs, "ardupilot")
+            assert gcs.recv("MISSION_CURRENT", 20, lambda m: m.seq == 2) is not None
+            new = [gcs.item(0, 0, 0, alt=488.0, frame=0), gcs.item(1, 0, 0, command=22),
+                   gcs.item(2, 0, 150), gcs.item(3, 0, 300), gcs.item(4, 0, 450)]
+            ack, _ = gcs.upload(new)
+            assert ack.type == 0
+            assert gcs.recv("MISSION_CURRENT", 3).seq == 2  # still the old item 2 running
+            reached = gcs.recv("MISSION_ITEM_REACHED", 30, lambda m: m.seq == 2)
+            assert reached is not None
+            at = gcs.recv("GLOBAL_POSITION_INT", 3)
+            from .mavsdk_util import offset
+            north_120 = offset(120, 0)
+            assert abs(at.lat / 1e7 - north_120[0]) < 5e-5 and abs(at.lon / 1e7 - north_120[1]) < 5e-5, \
+                "reached where the old item was"
+            assert gcs.recv("MISSION_CURRENT", 3, lambda m: m.seq == 3) is not None
+        finally:
+            gcs.close()
+    # The vehicle then flew to the new item 3 (east 300): never to the new item 2 (east 150).
+    track = sim.events("track")
+    assert not any(abs(e["x"] - 150) < 10 and abs(e["y"]) < 10 for e in track)

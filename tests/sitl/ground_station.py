@@ -25,7 +25,12 @@ from umca.modules.geodesy import LocalFrame  # noqa: E402
 
 # ArduCopter custom modes.
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND = 0, 3, 4, 5, 6, 9
-MODE_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+# PX4 custom modes (main << 16 | sub << 24) and what MAV_CMD_DO_SET_MODE takes for them.
+PX4_HOLD, PX4_MISSION = (4 << 16) | (3 << 24), (4 << 16) | (4 << 24)
+PX4_MODE_PARAMS = {PX4_HOLD: (1, 4, 3), PX4_MISSION: (1, 4, 4)}
+MODE_NAMES = {0: "STABILIZE", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND",
+              PX4_HOLD: "AUTO.LOITER", PX4_MISSION: "AUTO.MISSION", (4 << 16) | (5 << 24): "AUTO.RTL",
+              (4 << 16) | (6 << 24): "AUTO.LAND", (4 << 16) | (2 << 24): "AUTO.TAKEOFF"}
 ARMED_FLAG = mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 STREAMS_HZ = {"GLOBAL_POSITION_INT": 10.0, "MISSION_CURRENT": 4.0, "EXTENDED_SYS_STATE": 4.0}
 
@@ -144,8 +149,8 @@ class GroundStation:
         fallback); returns the wall time the autopilot first reported it."""
         asked = time.monotonic()
         end = asked + timeout
-        self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE, mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                     custom_mode)
+        self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE,
+                     *PX4_MODE_PARAMS.get(custom_mode, (mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)))
         while time.monotonic() < end:
             beat = next((b for b in self.beats if b.t >= asked and b.mode == custom_mode), None)
             if beat is not None:
