@@ -65,9 +65,19 @@ def ardupilot_mode_name(custom_mode: int) -> str:
     return ARDUCOPTER_MODES.get(custom_mode, f"MODE_{custom_mode}")
 
 
-def _wire(item: MissionItem, seq: int, current: bool) -> WireItem:
+# PX4 takes a multicopter waypoint as reached only within the item's own acceptance radius
+# (MissionBlock::is_mission_item_reached_or_completed). Measured on PX4 SITL (SIH, speed-up 5): at a
+# 0.5 m corner after a 75-degree turn at 8 m/s it overshot by 4 m and crept on for 45 s of vehicle
+# time without reaching it (the agent's stall supervision replanned). Its stops, at 2 m, never did.
+PX4_MIN_ACCEPTANCE_M = 2.0
+
+
+def _wire(item: MissionItem, seq: int, current: bool, min_acceptance_m: float = 0.0) -> WireItem:
+    param2 = float(item.param2)
+    if item.command == NAV_WAYPOINT and 0.0 < param2 < min_acceptance_m:
+        param2 = min_acceptance_m
     return WireItem(seq=seq, frame=item.frame, command=item.command, current=1 if current else 0,
-                    autocontinue=item.autocontinue, param1=float(item.param1), param2=float(item.param2),
+                    autocontinue=item.autocontinue, param1=float(item.param1), param2=param2,
                     param3=float(item.param3), param4=float(item.param4), x=int(item.x), y=int(item.y),
                     z=float(item.z), mission_type=item.mission_type)
 
@@ -101,6 +111,7 @@ class Dialect:
     # main mode 4, sub mode 4, px4_custom_mode.h), sent by the agent itself and then believed from
     # the heartbeat (MAVSDK's start_mission waits on its own terms; on a refusing PX4 it hung).
     mission_mode_command: tuple[float, ...] = (1.0, 4.0, 4.0)
+    min_acceptance_m: float = PX4_MIN_ACCEPTANCE_M  # a waypoint's acceptance radius, at least
 
     def is_in(self, mode: str, autopilot_mode: str) -> bool:
         """Does the autopilot's mode (its own name) mean the agent's ``mode``?"""
@@ -110,7 +121,7 @@ class Dialect:
                 resume: int | None) -> list[WireItem]:
         # MAVSDK insists on exactly one item flagged current (CURRENT_INVALID otherwise).
         current = 0 if resume is None else resume
-        return [_wire(item, k, k == current) for k, item in enumerate(items)]
+        return [_wire(item, k, k == current, self.min_acceptance_m) for k, item in enumerate(items)]
 
     def fence_to_wire(self, fence: Sequence[MissionItem]) -> list[WireItem]:
         return [_wire(item, k, False) for k, item in enumerate(fence)]
@@ -135,6 +146,7 @@ class ArduPilotDialect(Dialect):
     reports_validity: bool = False  # AP_Mission refuses a bad item at upload (MISSION_ACK), never later
     speaks_events: bool = False  # its STATUSTEXT goes to every link
     mission_mode_command: tuple[float, ...] = (1.0, 3.0)  # ArduCopter AUTO (mode.h)
+    min_acceptance_m: float = 0.0  # ArduCopter ignores the item's radius (WPNAV_RADIUS, notes 7.10)
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:

@@ -204,3 +204,18 @@ async def test_ardupilot_takes_off_in_guided_then_flies_the_mission() -> None:
         async with asyncio.timeout(60):
             await link.take_off_and_start(10.0)
         await until(lambda: any(isinstance(s, PositionSample) and s.rel_alt_m > 9 for s in samples), 10, "airborne")
+
+
+def test_px4_gets_no_waypoint_acceptance_radius_it_cannot_meet() -> None:
+    """Measured on PX4 SITL: a 0.5 m corner after a turn at cruise speed was overshot by 4 m and not
+    reached for 45 s of vehicle time; PX4 uses the item's own radius for a multicopter."""
+    from umca.agent.dialect import DIALECTS, PX4_MIN_ACCEPTANCE_M
+    from umca.modules.mavlink_commands import NAV_WAYPOINT
+    from umca.modules.trajectory import MissionItem
+
+    corner = MissionItem(0, 6, NAV_WAYPOINT, 0.0, 0.5, 0.0, float("nan"), 473977420, 85455940, 25.0)
+    stop = MissionItem(1, 6, NAV_WAYPOINT, 1.0, 3.0, 0.0, float("nan"), 473977420, 85455940, 25.0)
+    wire = DIALECTS["px4"].to_wire([corner, stop], (47.397742, 8.545594, 488.0), None)
+    assert [w.param2 for w in wire] == [PX4_MIN_ACCEPTANCE_M, 3.0]
+    ardupilot = DIALECTS["ardupilot"].to_wire([corner, stop], (47.397742, 8.545594, 488.0), None)
+    assert [w.param2 for w in ardupilot[1:]] == [0.5, 3.0]  # ArduCopter ignores it (WPNAV_RADIUS)

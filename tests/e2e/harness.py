@@ -368,10 +368,12 @@ class Flight:
                                       timeout, "airborne above 10 m with a plan")
 
     async def wait_finished(self, timeout: float = 90.0) -> dict[str, Any]:
-        """Mission finished (status phase) and the vehicle disarmed on the ground."""
+        """Mission finished (status phase) and the vehicle disarmed on the ground. (Disarmed, a
+        multicopter is down; the altitude only rules out a stale status: PX4 SIH's estimate read
+        1.2 m above home after landing, measured.)"""
         await self.wait_status(lambda s: progress(s).get("phase") == "finished", timeout, "phase finished")
         return await self.wait_status(lambda s: s.get("armed") is False
-                                      and (s.get("position") or {}).get("rel_alt_m", 99) < 1.0,
+                                      and (s.get("position") or {}).get("rel_alt_m", 99) < 3.0,
                                       30, "disarmed on the ground")
 
     def current_plan(self) -> dict[str, Any]:

@@ -50,6 +50,9 @@ def assert_flown_home(f: Flight, gcs: GroundStation, targets: list[dict]) -> Non
         closest = gcs.closest(tuple(target["at"]))
         assert closest <= 5.0, f"{target['id']} at {target['at']}: closest pass {closest:.1f} m"
     last = gcs.fixes[-1]
-    assert last.rel_alt < 1.0 and math.dist((last.x, last.y), HOME) < 3.0, f"ended at {last}"
+    # On the ground by the autopilot's own landed state; its altitude estimate may drift (PX4 SIH
+    # read 1.2 m above home after landing, measured).
+    assert gcs.landed and gcs.landed[-1][1] == 1, f"landed state {gcs.landed[-3:]}"
+    assert last.rel_alt < 3.0 and math.dist((last.x, last.y), HOME) < 3.0, f"ended at {last}"
     assert not gcs.beats[-1].armed, "still armed at the end"
     assert f.agent_exits == [0], f.agent_exits
