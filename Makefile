@@ -59,9 +59,10 @@ bench: install
 bench-agent: install
 	$(BIN)/python benchmarks/replan_bench.py && $(BIN)/python benchmarks/agent_bench.py
 
-# The operator console: page load with 2 vehicles and 100-stop plans, server CPU with 20 open pages (~1 min).
+# The operator console: page load with 2 vehicles and 100-stop plans, server CPU with 20 open pages (~1 min);
+# then against a hostile network and broker: guessing rate, slowloris, memory (~1 min).
 bench-console: install
-	$(BIN)/python benchmarks/console_bench.py
+	$(BIN)/python benchmarks/console_bench.py && $(BIN)/python benchmarks/console_hostile_bench.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

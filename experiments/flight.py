@@ -41,8 +41,8 @@ AGENT_NICE = 10
 ARDUPILOT_MAX_SPEEDUP = 20.0
 # The real autopilots (``--flavour px4-sitl|ardupilot-sitl``): a fresh SITL for every flight, at their
 # tested speed-up, judged from the SITL's own ground-station link (its track and mission state),
-# where the simulator's trace has no camera: a target counts as serviced where the vehicle stopped
-# within 5 m of it (every photo stop holds a second). PX4 keeps its own UDP ports: one at a time.
+# where the simulator's trace has no camera: a target counts as serviced where the vehicle came
+# within 5 m of it. PX4 keeps its own UDP ports: one at a time.
 SITL_FLAVOURS = {"px4-sitl": "px4", "ardupilot-sitl": "ardupilot"}
 SITL_SPEEDUP = 5.0
 STRATEGIES: dict[str, dict[str, Any]] = {

@@ -3,7 +3,7 @@
 - completed: the trace has ``mission_complete``, the vehicle landed within 5 m of home and
   disarmed, every waypoint was flown past (a track sample within 5 m) and every target serviced;
 - serviced: a target's task action (photo, video start, drop, ROI on it) within 5 m of it; in a
-  real SITL's ground-station record (no camera), the track stopped within 5 m of it;
+  real SITL's ground-station record (no camera, no servo), the track within 5 m of it;
 - zone incursions: track samples inside any no-fly zone known at that time (in the mission, or
   sent before the sample), the zone grown by its safety margin less 1 m;
 - flown length: the horizontal length of the airborne track;
@@ -74,7 +74,7 @@ def judge(
     targets = [(t.id, t.at, t.task) for t in spec.targets]
     targets += [(t["id"], tuple(t["at"]), t["task"]) for t in added_targets]
     from_track = not any(e["ev"] in SERVICE_EVENTS.values() for e in trace) and any("speed" in e for e in track)
-    serviced = _stopped_at(track, frame, targets) if from_track else _serviced(trace, frame, targets)
+    serviced = _visited(track, frame, targets) if from_track else _serviced(trace, frame, targets)
     missed = [tid for tid, _, _ in targets if tid not in serviced]
     grow = spec.safety_margin_m - MARGIN_SLACK_M
     incursions = _inside(xy[airborne], times[airborne], [(z.id, z.polygon, z.since_t) for z in zones], grow)
@@ -116,7 +116,7 @@ def judge(
         _commands(trace, flavour),
         landed_home,
         _energy_wh(track),
-        ["targets judged serviced where the track stopped within 5 m (no camera in this trace)"] if from_track
+        ["targets judged serviced where the track came within 5 m (no camera or servo in this trace)"] if from_track
         else [],
     )
 
@@ -149,16 +149,14 @@ def _serviced(
     return out
 
 
-STOPPED_M_S = 1.0  # a photo stop holds a second: slower than this, the vehicle was stopped
-
-
-def _stopped_at(track: list[dict[str, Any]], frame: LocalFrame,
-                targets: list[tuple[str, tuple[float, float], str]]) -> dict[str, float]:
-    """For a trace with no camera (a real SITL's ground-station record): first time the airborne
-    track was stopped within 5 m of each target."""
+def _visited(track: list[dict[str, Any]], frame: LocalFrame,
+             targets: list[tuple[str, tuple[float, float], str]]) -> dict[str, float]:
+    """For a trace with no camera or servo in it (a real SITL's ground-station record): first time
+    the airborne track came within 5 m of each target. (Measured on PX4 SITL: a photo stop's hold
+    still drifts at ~1 m/s, and a drop without a hold passes at 2-4 m/s, 0.1-0.7 m from the point.)"""
     out: dict[str, float] = {}
     for e in track:
-        if e.get("alt", 0.0) <= 1.0 or e.get("speed", math.inf) > STOPPED_M_S:
+        if e.get("alt", 0.0) <= 1.0:
             continue
         here = frame.to_local(e["lat"], e["lon"])
         for tid, at, _ in targets:

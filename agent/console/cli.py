@@ -32,14 +32,19 @@ class UsageError(Exception):
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.epilog = (f"Bound to loopback by default; any other --listen address needs ${ENV_PASSWORD}, "
-                     "which the page then asks for.")
+    parser.epilog = (f"Bound to loopback by default; any other --listen address needs ${ENV_PASSWORD} (at least "
+                     "12 characters), which the page then asks for; give --tls-cert/--tls-key (or a TLS proxy, "
+                     "docs/console.md) so that it does not cross the network in the clear.")
     web = parser.add_argument_group("web")
     web.add_argument("--listen", default=DEFAULT_LISTEN, metavar="HOST:PORT",
                      help=f"address of the web page (default {DEFAULT_LISTEN}; port 0: any free port)")
     web.add_argument("--tiles", metavar="URL", help="a map tile URL with {z}, {x}, {y} (default: a local metric "
                                                     "grid, works offline)")
     web.add_argument("--tiles-attribution", metavar="TEXT", help="attribution shown with --tiles")
+    web.add_argument("--tls-cert", metavar="FILE", help="serve HTTPS/WSS with this certificate (PEM; with --tls-key): "
+                                                        "a console on the network then never sends its password in "
+                                                        "the clear")
+    web.add_argument("--tls-key", metavar="FILE", help="the private key of --tls-cert (PEM)")
     broker = parser.add_argument_group("broker (as for umca run)")
     broker.add_argument("--config", metavar="FILE", help="take the mqtt section of this agent configuration")
     broker.add_argument("--mqtt-host", help="MQTT broker host (default localhost)")
@@ -125,8 +130,16 @@ def settings_from_args(args: argparse.Namespace, env: dict[str, str] | None = No
     if not is_loopback(host) and password is None:
         raise UsageError(f"--listen {args.listen}: not a loopback address; set {ENV_PASSWORD} so that the page "
                          f"asks for a password (the console can fly the vehicles)")
-    return ConsoleSettings(mqtt=mqtt_settings(args, env), host=host, port=port, password=password,
-                           tiles=check_tiles(args.tiles), tiles_attribution=args.tiles_attribution)
+    for option in ("tls_cert", "tls_key"):
+        path = getattr(args, option, None)
+        if path is not None and not Path(path).is_file():
+            raise UsageError(f"--{option.replace('_', '-')}: no such file: {path}")
+    try:
+        return ConsoleSettings(mqtt=mqtt_settings(args, env), host=host, port=port, password=password,
+                               tiles=check_tiles(args.tiles), tiles_attribution=args.tiles_attribution,
+                               tls_cert=getattr(args, "tls_cert", None), tls_key=getattr(args, "tls_key", None))
+    except ValueError as exc:  # a weak password on the network, half a TLS pair
+        raise UsageError(str(exc)) from None
 
 
 def missing_extra() -> str | None:

@@ -1,6 +1,7 @@
 """The console's message handling, without a socket: broker messages in, page messages out, and
 page requests turned into the operator events of docs/mqtt.md.
 
+
 The server (``server.py``) is wiring around one :class:`ConsoleHub`: every MQTT message goes
 through :meth:`ConsoleHub.from_broker`, every WebSocket text frame through
 :meth:`ConsoleHub.from_page`, and a page that connects is sent :meth:`ConsoleHub.snapshot`. The
@@ -29,6 +30,14 @@ Page messages (server → page), one JSON object per WebSocket frame:
   "event_id", "vehicle"}``: the answer to one page request
 
 Page requests (page → server): ``{"op": "send", "request": ANY, "vehicle": VID, "event": {...}}``.
+
+Everything read from the broker is held to the agent's own limits on what it reads
+(:mod:`umca.modules.limits`: nesting, strings, numbers) and to sizes per kind of message before it
+is kept; what breaks them is logged as unreadable, named, and kept nowhere. Memory is bounded by
+the number of vehicles, the size of each retained message and the bytes of the log, whatever the
+broker holds. A page may send only to a vehicle id the agent accepts (``[A-Za-z0-9_-]{1,64}``):
+it can never make the console publish on a topic the broker would refuse (which would end the
+console's session for every page); vehicles under other ids are shown, never sent to.
 """
 
 from __future__ import annotations
@@ -42,14 +51,23 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from umca.modules.limits import LimitExceeded, check_document, json_nesting_depth, MAX_NESTING
+
 __all__ = ["ConsoleHub", "Outcome", "PageRequestError"]
 
 PAYLOAD_VERSION = 1
 LOG_SIZE = 300                  # log entries a page opened late is shown
+LOG_BYTES = 4 * 1024 * 1024     # ... and their JSON, at most (the oldest go first)
 MAX_PENDING = 1024              # events awaiting a reply whose send time is kept (for rtt_ms)
+MAX_VEHICLES = 256              # vehicles kept; retained messages of more are logged, not kept
+# The largest message of each kind kept (bytes): the agent's status is ~2 KB, a 100-stop plan
+# with every leg's path ~150 KB, and the agent refuses events over 64 KiB.
+MAX_BYTES = {"status": 64 * 1024, "plan": 1024 * 1024, "event": 64 * 1024, "reply": 64 * 1024,
+             "error": 16 * 1024}
 EXCERPT_CHARS = 200
-# One MQTT topic level: no wildcard, no separator, no white space (and the agent's ids are shorter).
-_TOPIC_LEVEL = re.compile(r"[^/#+\s]{1,128}")
+# A vehicle id as the agent's configuration takes it (agent/config.py): one topic level by
+# construction, printable ASCII, nothing a broker would refuse in a topic.
+_VEHICLE_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 _SUFFIXES = ("status", "plan", "events/reply", "errors", "events")
 _KIND = {"status": "status", "plan": "plan", "events/reply": "reply", "errors": "error", "events": "event"}
 
@@ -88,13 +106,22 @@ class ConsoleHub:
     monotonic: Callable[[], float] = field(default=lambda: 0.0)
     new_id: Callable[[], str] = field(default=lambda: f"console-{uuid.uuid4().hex}")
     log_size: int = LOG_SIZE
+    log_bytes: int = LOG_BYTES
+    max_vehicles: int = MAX_VEHICLES
     vehicles: dict[str, _Vehicle] = field(default_factory=dict)
-    log: collections.deque[dict[str, Any]] = field(init=False)
+    _entries: collections.deque[tuple[dict[str, Any], int]] = field(init=False)  # the log: entry, its JSON size
     broker: dict[str, Any] = field(default_factory=lambda: {"kind": "broker", "connected": False, "error": None})
     _pending: collections.OrderedDict[str, float] = field(default_factory=collections.OrderedDict)
+    _logged_bytes: int = 0
+    _refused_vehicles: int = 0
 
     def __post_init__(self) -> None:
-        self.log = collections.deque(maxlen=self.log_size)
+        self._entries = collections.deque()
+
+    @property
+    def log(self) -> list[dict[str, Any]]:
+        """The log a page opened late is shown, oldest first."""
+        return [entry for entry, _ in self._entries]
 
     # --- broker side ------------------------------------------------------------------------------
 
@@ -118,19 +145,18 @@ class ConsoleHub:
         vehicle, suffix = parsed
         kind = _KIND[suffix]
         if not payload and kind in ("status", "plan"):
-            return self._cleared(vehicle, kind)
-        try:
-            data = _strict_json(payload)
-        except (ValueError, RecursionError) as exc:
-            return self._logged(self._unreadable(vehicle, suffix, payload, f"not JSON: {exc}"))
-        if not isinstance(data, dict):
-            return self._logged(self._unreadable(vehicle, suffix, payload, "not a JSON object"))
+            return self._cleared(vehicle, kind) if vehicle in self.vehicles else None
+        problem = _unreadable_because(payload, MAX_BYTES[kind])
+        if problem is not None:
+            return self._logged(self._unreadable(vehicle, suffix, payload, problem))
+        data = _strict_json(payload)
         message: dict[str, Any] = {"kind": kind, "vehicle": vehicle, "data": data, "rx_t": self.clock()}
-        if kind == "status":
-            self._vehicle(vehicle).status = message
-            return message
-        if kind == "plan":
-            self._vehicle(vehicle).plan = message
+        if kind in ("status", "plan"):
+            if vehicle not in self.vehicles and len(self.vehicles) >= self.max_vehicles:
+                self._refused_vehicles += 1
+                return self._logged(self._unreadable(vehicle, suffix, payload[:0],
+                                                     f"one vehicle too many (the console keeps {self.max_vehicles})"))
+            setattr(self._vehicle(vehicle), kind, message)
             return message
         if kind == "event":
             if data.get("id") in self._pending:
@@ -171,7 +197,30 @@ class ConsoleHub:
         """Everything a page needs when it connects: broker state, each vehicle, the recent log."""
         return {"kind": "snapshot", "broker": self.broker,
                 "vehicles": {vid: {"status": v.status, "plan": v.plan} for vid, v in sorted(self.vehicles.items())},
-                "log": list(self.log)}
+                "log": self.log}
+
+    def snapshot_text(self, extra: dict[str, Any] | None = None) -> str:
+        """The snapshot as the one JSON frame a page gets, each record serialised on its own: a
+        record that cannot be (a bug, whatever a broker held) is left out and named in the log
+        that goes with it, never the page's whole snapshot."""
+        parts: list[str] = []
+        left_out: list[str] = []
+        for vid, v in sorted(self.vehicles.items()):
+            try:
+                parts.append(f"{_dumps(vid)}:{_dumps({'status': v.status, 'plan': v.plan})}")
+            except (ValueError, TypeError, RecursionError):
+                left_out.append(vid)
+        log = []
+        for entry, _ in self._entries:
+            try:
+                log.append(_dumps(entry))
+            except (ValueError, TypeError, RecursionError):
+                left_out.append(f"a log entry of {_safe_id(str(entry.get('vehicle', '?')))}")
+        log += [_dumps({"kind": "error", "vehicle": None, "rx_t": self.clock(),
+                        "data": {"source": "console", "error": f"{what}: left out of this page, unreadable"}})
+                for what in left_out]
+        head = {"kind": "snapshot", "broker": self.broker, **(extra or {})}
+        return (_dumps(head)[:-1] + f',"vehicles":{{{",".join(parts)}}},"log":[{",".join(log)}]}}')
 
     def from_page(self, text: str | bytes) -> Outcome:
         """Turn one page request into the event to publish, or a one-line error for the page."""
@@ -217,8 +266,52 @@ class ConsoleHub:
         return self.vehicles.setdefault(vehicle, _Vehicle())
 
     def _logged(self, message: dict[str, Any]) -> dict[str, Any]:
-        self.log.append(message)
+        """Into the bounded log: at most ``log_size`` entries and ``log_bytes`` of their JSON."""
+        size = len(_dumps(message))
+        self._entries.append((message, size))
+        self._logged_bytes += size
+        while len(self._entries) > self.log_size or (self._logged_bytes > self.log_bytes and len(self._entries) > 1):
+            _, gone = self._entries.popleft()
+            self._logged_bytes -= gone
         return message
+
+    def kept_bytes(self) -> int:
+        """The JSON bytes the hub holds (log and retained messages): what its memory follows."""
+        retained = sum(len(_dumps(m)) for v in self.vehicles.values() for m in (v.status, v.plan) if m)
+        return self._logged_bytes + retained
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(value, separators=(",", ":"), allow_nan=False)
+
+
+def _safe_id(text: str) -> str:
+    """A vehicle id as a page may show it: printable, short (the page renders it as text)."""
+    shown = "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in text[:64])
+    return shown + ("…" if len(text) > 64 else "")
+
+
+def _unreadable_because(payload: bytes, max_bytes: int) -> str | None:
+    """Why a payload is not kept (too large, not strict JSON, not an object, beyond the limits), or None."""
+    if len(payload) > max_bytes:
+        return f"of {len(payload)} bytes, over the {max_bytes} kept for this topic"
+    try:
+        text = payload.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        return f"not UTF-8 (byte {exc.start})"
+    if json_nesting_depth(text) > MAX_NESTING:
+        return f"nested deeper than {MAX_NESTING} levels"
+    try:
+        data = _strict_json(text)
+    except (ValueError, RecursionError) as exc:
+        return f"not JSON: {exc}"
+    if not isinstance(data, dict):
+        return "not a JSON object"
+    try:
+        check_document(data)
+    except LimitExceeded as exc:
+        return f"beyond the limits: {exc}"
+    return None
 
 
 def _finite(text: str) -> float:
@@ -252,8 +345,8 @@ def _send_request(request: dict[str, Any]) -> tuple[str, dict[str, Any]]:
     if op != "send":
         raise PageRequestError(f"op: unknown operation {_shown(op)} (expected send)")
     vehicle = request.get("vehicle")
-    if not isinstance(vehicle, str) or not _TOPIC_LEVEL.fullmatch(vehicle):
-        raise PageRequestError(f"vehicle: expected a vehicle id (one MQTT topic level), got {_shown(vehicle)}")
+    if not isinstance(vehicle, str) or not _VEHICLE_ID.fullmatch(vehicle):
+        raise PageRequestError(f"vehicle: expected a vehicle id ([A-Za-z0-9_-], at most 64), got {_shown(vehicle)}")
     event = request.get("event")
     if not isinstance(event, dict):
         raise PageRequestError(f"event: expected a JSON object, got {_shown(event)}")

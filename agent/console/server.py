@@ -13,8 +13,14 @@ so that an installed wheel serves them as a checkout does.
 Who may use it: bound to loopback with no password, only pages served under a loopback host name
 (a guard against DNS rebinding) and WebSockets whose ``Origin`` is this server (so another web
 site open in the operator's browser cannot send events). With ``UMCA_CONSOLE_PASSWORD`` set —
-required for any other address — every request needs it: a login form sets a session cookie,
-and scripts may use HTTP basic authentication (any user name).
+required, and at least ``MIN_PASSWORD_CHARS`` long, for any other address — every request needs it:
+a login form sets a session cookie (``Secure`` over TLS), and scripts may use HTTP basic
+authentication (any user name). Both share one failure budget (:class:`~.guard.LoginGuard`). With
+a certificate pair (``--tls-cert``/``--tls-key``) the console serves HTTPS and WSS itself.
+
+What an open network may send it is bounded: headers within ``HEADER_TIMEOUT_S`` and a body within
+``BODY_TIMEOUT_S``, connections below the file limit (:class:`~.guard.ConnectionGuard`), each
+page's queue of unsent frames in bytes; every request error is a one-line 4xx, never a traceback.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import json
 import logging
 import mimetypes
 import secrets
+import ssl
 import time
 import uuid
 from collections.abc import Iterator
@@ -42,14 +49,20 @@ import aiomqtt
 from aiohttp import web
 
 from umca.agent.config import MqttConfig
+from umca.agent.console.guard import ConnectionGuard, LoginGuard, connection_limit
 from umca.agent.console.hub import ConsoleHub
 from umca.agent.mqtt import tls_context
 
-__all__ = ["ConsoleServer", "ConsoleSettings", "is_loopback"]
+__all__ = ["MIN_PASSWORD_CHARS", "ConsoleServer", "ConsoleSettings", "is_loopback"]
 
 SESSION_COOKIE = "umca_console_session"
 MAX_PAGE_MESSAGE_BYTES = 256 * 1024  # the agent refuses events over 64 KiB anyway
-CLIENT_QUEUE = 1024                  # messages a slow page may fall behind before it is dropped
+CLIENT_QUEUE = 1024                  # messages a slow page may fall behind before it is dropped ...
+CLIENT_QUEUE_BYTES = 8 * 1024 * 1024  # ... or this many bytes of them
+MIN_PASSWORD_CHARS = 12              # a console on the network flies vehicles: no short password
+HEADER_TIMEOUT_S = 10.0              # a request's headers, from its connection (or its last response)
+BODY_TIMEOUT_S = 10.0                # the login form's body
+KEEPALIVE_S = 15.0
 _RECONNECT_MIN_S, _RECONNECT_MAX_S = 0.5, 10.0
 _LOGIN_FAILURE_DELAY_S = 0.5         # slows password guessing to two tries a second per connection
 _LOOPBACK_NAMES = ("localhost", "127.0.0.1", "[::1]")
@@ -76,29 +89,62 @@ class ConsoleSettings:
     password: str | None = None
     tiles: str | None = None
     tiles_attribution: str | None = None
+    tls_cert: str | None = None  # with tls_key: serve HTTPS/WSS
+    tls_key: str | None = None
 
     def __post_init__(self) -> None:
         if not is_loopback(self.host) and not self.password:
             raise ValueError(f"listening on {self.host} needs a console password (UMCA_CONSOLE_PASSWORD)")
+        if not is_loopback(self.host) and self.password is not None and weak(self.password):
+            raise ValueError(f"listening on {self.host}: UMCA_CONSOLE_PASSWORD is too weak (at least "
+                             f"{MIN_PASSWORD_CHARS} characters, not all blanks or one repeated)")
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("TLS needs both a certificate and its key (--tls-cert and --tls-key)")
+
+
+def weak(password: str) -> bool:
+    """Too short, blank, or one character repeated: guessed in a few tries whatever the budget."""
+    return len(password) < MIN_PASSWORD_CHARS or not password.strip() or len(set(password)) < 3
 
 
 class _Page:
-    """One open page: its socket and a bounded queue, so that one slow page never holds up the rest."""
+    """One open page: its socket and a queue bounded in frames and bytes, so that one slow page (or one
+    that never reads) never holds up the rest, nor holds the console's memory: it is dropped."""
 
-    def __init__(self, socket: web.WebSocketResponse) -> None:
+    def __init__(self, socket: web.WebSocketResponse, transport: asyncio.BaseTransport | None = None) -> None:
         self.socket = socket
+        self.transport = transport
         self.queue: asyncio.Queue[str] = asyncio.Queue(CLIENT_QUEUE)
-        self.too_slow = False
+        self.queued_bytes = 0
+        self.too_slow = asyncio.Event()
 
     def put(self, text: str) -> None:
+        if self.too_slow.is_set():
+            return
+        if self.queued_bytes + len(text) > CLIENT_QUEUE_BYTES:
+            self._drop()
+            return
         try:
             self.queue.put_nowait(text)
         except asyncio.QueueFull:
-            self.too_slow = True
+            self._drop()
+            return
+        self.queued_bytes += len(text)
+
+    def _drop(self) -> None:
+        self.too_slow.set()
+        while not self.queue.empty():  # the frames go now, not when the socket would have taken them
+            self.queue.get_nowait()
+        self.queued_bytes = 0
+        if self.transport is not None:
+            # A page that does not read would keep its send blocked (and its handler open) for ever:
+            # the connection goes; a real page reconnects and gets a fresh snapshot.
+            self.transport.abort()  # type: ignore[attr-defined]
 
     async def pump(self) -> None:
-        while not self.too_slow:
+        while not self.too_slow.is_set():
             text = await self.queue.get()
+            self.queued_bytes -= len(text)
             await self.socket.send_str(text)
         await self.socket.close(code=aiohttp.WSCloseCode.TRY_AGAIN_LATER, message=b"page too slow: reload it")
 
@@ -113,6 +159,9 @@ class ConsoleServer:
         self.pages: set[_Page] = set()
         self._files = dict(_static_files())
         self._sessions: set[str] = set()
+        self.logins = LoginGuard(time.monotonic)
+        self.connections: ConnectionGuard | None = None
+        self._sweeper: asyncio.Task[None] | None = None
         self._client: aiomqtt.Client | None = None
         self._runner: web.AppRunner | None = None
         self._mqtt_task: asyncio.Task[None] | None = None
@@ -125,9 +174,11 @@ class ConsoleServer:
         app.add_routes([web.get("/", self._index), web.get("/static/{path:.+}", self._static),
                         web.get("/ws", self._socket), web.get("/login", self._login_form),
                         web.post("/login", self._login)])
-        self._runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=_SHUTDOWN_S)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=_SHUTDOWN_S,
+                                     keepalive_timeout=KEEPALIVE_S)
         await self._runner.setup()
-        site = web.TCPSite(self._runner, self.settings.host, self.settings.port)
+        ssl_context = _server_tls(self.settings)
+        site = _GuardedSite(self, self._runner, self.settings.host, self.settings.port, ssl_context=ssl_context)
         try:
             await site.start()
         except OSError as exc:
@@ -135,12 +186,25 @@ class ConsoleServer:
             raise OSError(f"cannot listen on {self.settings.host}:{self.settings.port}: {exc.strerror}") from None
         port = self._runner.addresses[0][1]
         host = f"[{self.settings.host}]" if ":" in self.settings.host else self.settings.host
-        self.url = f"http://{host}:{port}/"
-        self._mqtt_task = asyncio.get_running_loop().create_task(self._mqtt_loop(), name="console-mqtt")
+        self.url = f"{'https' if ssl_context else 'http'}://{host}:{port}/"
+        loop = asyncio.get_running_loop()
+        self._mqtt_task = loop.create_task(self._mqtt_loop(), name="console-mqtt")
+        self._sweeper = loop.create_task(self._sweep(), name="console-sweeper")
+        if not is_loopback(self.settings.host) and ssl_context is None:
+            self.log.warning("console: serving %s without TLS: the password crosses the network in the clear "
+                             "(give --tls-cert/--tls-key, or put it behind a TLS proxy: docs/console.md)", self.url)
         return self
+
+    async def _sweep(self) -> None:
+        while True:
+            await asyncio.sleep(1.0)
+            if self.connections is not None:
+                self.connections.sweep()
 
     async def __aexit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                         tb: TracebackType | None) -> None:
+        if self._sweeper is not None:
+            self._sweeper.cancel()
         if self._mqtt_task is not None:
             await _stop(self._mqtt_task)
         closing = [page.socket.close(code=aiohttp.WSCloseCode.GOING_AWAY, message=b"console stopped")
@@ -201,10 +265,14 @@ class ConsoleServer:
     # --- pages ----------------------------------------------------------------------------------
 
     def broadcast(self, message: dict[str, Any]) -> None:
-        """Send one message to every open page (serialised once)."""
+        """Send one message to every open page (serialised once; one that cannot be is logged, dropped)."""
         if not self.pages:
             return
-        text = json.dumps(message, separators=(",", ":"), allow_nan=False)
+        try:
+            text = json.dumps(message, separators=(",", ":"), allow_nan=False)
+        except (ValueError, TypeError, RecursionError) as exc:
+            self.log.error("console: a %s message could not be sent to the pages: %s", message.get("kind"), exc)
+            return
         for page in self.pages:
             page.put(text)
 
@@ -213,9 +281,11 @@ class ConsoleServer:
         if origin is not None and origin.split("://", 1)[-1] != request.host:
             return web.Response(status=403, text="console: WebSocket from another origin refused\n")
         socket = web.WebSocketResponse(heartbeat=20.0, max_msg_size=MAX_PAGE_MESSAGE_BYTES)
+        if self.connections is not None:
+            self.connections.upgraded(request.transport)
         await socket.prepare(request)
-        page = _Page(socket)
-        page.put(json.dumps({**self.hub.snapshot(), "config": self._page_config()}, separators=(",", ":")))
+        page = _Page(socket, request.transport)
+        page.put(self.hub.snapshot_text({"config": self._page_config()}))
         self.pages.add(page)
         pump = asyncio.get_running_loop().create_task(page.pump())
         try:
@@ -272,44 +342,131 @@ class ConsoleServer:
         return self._file("login.html")
 
     async def _login(self, request: web.Request) -> web.StreamResponse:
-        form = await request.post()
+        try:
+            async with asyncio.timeout(BODY_TIMEOUT_S):
+                form = await request.post()
+        except TimeoutError:
+            return _refusal(408, f"the login form did not arrive within {BODY_TIMEOUT_S:g} s")
+        except (ValueError, UnicodeDecodeError, aiohttp.ClientError, web.HTTPException) as exc:
+            return _refusal(400, f"the login form is not readable ({type(exc).__name__})")
         given = form.get("password")
-        if not isinstance(given, str) or not self._password_ok(given):
+        if not isinstance(given, str):
+            return _refusal(400, "the login form has no password field")
+        client = request.remote or "?"
+        wait = self.logins.reserve(client)
+        if wait > 0:
+            return _locked_out(wait)
+        if not self._password_ok(given):
             await asyncio.sleep(_LOGIN_FAILURE_DELAY_S)
             raise web.HTTPFound("/login?failed=1")
+        self.logins.succeeded(client)
         token = secrets.token_urlsafe(32)
         self._sessions.add(token)
         response = web.HTTPFound("/")
-        response.set_cookie(SESSION_COOKIE, token, httponly=True, samesite="Strict", path="/")
+        response.set_cookie(SESSION_COOKIE, token, httponly=True, samesite="Strict", path="/",
+                            secure=request.secure or _proxied_https(request, self.settings))
         raise response
 
     def _password_ok(self, given: str) -> bool:
         wanted = self.settings.password or ""
-        return hmac.compare_digest(given.encode(), wanted.encode())
+        return hmac.compare_digest(given.encode("utf-8", "surrogatepass"), wanted.encode("utf-8", "surrogatepass"))
 
-    def _authorised(self, request: web.Request) -> bool:
+    def _authorised(self, request: web.Request) -> bool | float:
+        """True (a session, or the right password by basic auth), False, or the seconds a client
+        locked out by the failure budget must wait."""
         if request.cookies.get(SESSION_COOKIE) in self._sessions:
             return True
         scheme, _, credentials = request.headers.get("Authorization", "").partition(" ")
-        if scheme.lower() == "basic":
-            with contextlib.suppress(ValueError, UnicodeDecodeError):
-                _user, _, password = base64.b64decode(credentials, validate=True).decode().partition(":")
-                return self._password_ok(password)
+        if scheme.lower() != "basic":
+            return False
+        try:
+            _user, _, password = base64.b64decode(credentials, validate=True).decode().partition(":")
+        except (ValueError, UnicodeDecodeError):
+            return False
+        client = request.remote or "?"
+        wait = self.logins.reserve(client)
+        if wait > 0:
+            return wait
+        if self._password_ok(password):
+            self.logins.succeeded(client)
+            return True
         return False
 
     @web.middleware
     async def _guard(self, request: web.Request, handler: Any) -> web.StreamResponse:
+        if self.connections is not None:
+            self.connections.request_started(request.transport)
+        try:
+            return await self._admit(request, handler)
+        except web.HTTPException:
+            raise  # redirects and aiohttp's own 4xx: already one line
+        except (ValueError, UnicodeDecodeError) as exc:  # a request no handler could read
+            return _refusal(400, f"the request is not readable ({type(exc).__name__})")
+        finally:
+            if self.connections is not None:
+                self.connections.request_done(request.transport)
+
+    async def _admit(self, request: web.Request, handler: Any) -> web.StreamResponse:
         if self.settings.password is None:
             # Loopback without a password: refuse pages reached under another name (DNS rebinding).
             if request.host.rsplit(":", 1)[0] not in (*_LOOPBACK_NAMES, self.settings.host):
                 return web.Response(status=403, text="console: unexpected Host header\n")
             return await handler(request)
-        if request.path == "/login" or request.path.startswith("/static/login") or self._authorised(request):
+        if request.path == "/login" or request.path.startswith("/static/login"):
             return await handler(request)
+        authorised = self._authorised(request)
+        if authorised is True:
+            return await handler(request)
+        if authorised:  # a float: locked out
+            return _locked_out(float(authorised))
         if request.path == "/":
             raise web.HTTPFound("/login")
         return web.Response(status=401, text="console: log in first\n",
                             headers={"WWW-Authenticate": 'Basic realm="umca console"'})
+
+
+class _GuardedSite(web.TCPSite):
+    """aiohttp's TCP site with every connection through the console's :class:`ConnectionGuard`."""
+
+    def __init__(self, console: ConsoleServer, runner: web.AppRunner, host: str, port: int, **kw: Any) -> None:
+        super().__init__(runner, host, port, **kw)
+        self.console = console
+
+    async def start(self) -> None:  # TCPSite.start, with the guard as the protocol factory
+        await web.BaseSite.start(self)
+        server = self._runner.server
+        assert server is not None
+        guard = ConnectionGuard(server, connection_limit(), HEADER_TIMEOUT_S, time.monotonic)
+        self.console.connections = guard
+        self._server = await asyncio.get_running_loop().create_server(
+            guard, self._host, self._port, ssl=self._ssl_context, backlog=self._backlog)
+        self._bound_port = self._server.sockets[0].getsockname()[1] if self._server.sockets else self._port
+
+
+def _server_tls(settings: ConsoleSettings) -> ssl.SSLContext | None:
+    if settings.tls_cert is None or settings.tls_key is None:
+        return None
+    context = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+    try:
+        context.load_cert_chain(settings.tls_cert, settings.tls_key)
+    except (OSError, ssl.SSLError) as exc:
+        raise OSError(f"TLS certificate {settings.tls_cert} / key {settings.tls_key}: {exc}") from None
+    return context
+
+
+def _proxied_https(request: web.Request, settings: ConsoleSettings) -> bool:
+    """Behind a TLS proxy on the same host (the console on loopback), the proxy says so."""
+    return is_loopback(settings.host) and request.headers.get("X-Forwarded-Proto", "").lower() == "https"
+
+
+def _refusal(status: int, reason: str) -> web.Response:
+    return web.Response(status=status, text=f"console: {reason}\n")
+
+
+def _locked_out(wait_s: float) -> web.Response:
+    seconds = max(1, int(wait_s + 0.999))
+    return web.Response(status=429, text=f"console: too many wrong passwords; try again in {seconds} s\n",
+                        headers={"Retry-After": str(seconds)})
 
 
 async def _stop(task: asyncio.Task[None]) -> None:

@@ -72,8 +72,9 @@ def test_other_topics_are_ignored(hub: ConsoleHub, topic: str) -> None:
     assert hub.from_broker(topic, b"{}") is None
 
 
-@pytest.mark.parametrize("payload,problem", [(b"\xff\xfe", "not JSON"), (b"[1, 2]", "not a JSON object"),
-                                             (b"NaN-ish", "not JSON"), (b"[" * 100_000, "not JSON"),
+@pytest.mark.parametrize("payload,problem", [(b"\xff\xfe", "not UTF-8"), (b"[1, 2]", "not a JSON object"),
+                                             (b"NaN-ish", "not JSON"), (b"[" * 100_000, "of 100000 bytes"),
+                                             (b"[" * 1000, "nested deeper than 32 levels"),
                                              (b'{"x": NaN}', "NaN is not JSON"), (b'{"x": -Infinity}', "not JSON"),
                                              (b'{"x": 1e400}', "number out of range: 1e400")])
 def test_unreadable_payloads_become_one_log_entry(hub: ConsoleHub, payload: bytes, problem: str) -> None:
@@ -119,7 +120,7 @@ def test_the_console_judges_nothing_the_agent_would(hub: ConsoleHub) -> None:
     ("[1]", "request is not a JSON object"),
     ('{"op": "delete", "vehicle": "uav1", "event": {}}', 'op: unknown operation "delete" (expected send)'),
     ('{"vehicle": "uav1", "event": {}}', "op: unknown operation null (expected send)"),
-    ('{"op": "send", "event": {}}', "vehicle: expected a vehicle id (one MQTT topic level), got null"),
+    ('{"op": "send", "event": {}}', "vehicle: expected a vehicle id ([A-Za-z0-9_-], at most 64), got null"),
     ('{"op": "send", "vehicle": "uav1/events", "event": {}}', 'got "uav1/events"'),
     ('{"op": "send", "vehicle": "+", "event": {}}', 'got "+"'),
     ('{"op": "send", "vehicle": "#", "event": {}}', 'got "#"'),

@@ -188,7 +188,11 @@ def test_only_loopback_listens_without_a_password() -> None:
     assert not any(is_loopback(h) for h in ("0.0.0.0", "::", "192.168.1.10", "console.example", "10.0.0.1"))
     with pytest.raises(ValueError, match="needs a console password"):
         ConsoleSettings(mqtt=MqttConfig(), host="0.0.0.0")
-    ConsoleSettings(mqtt=MqttConfig(), host="0.0.0.0", password="x")
+    for weak in ("a", " ", " " * 20, "aaaaaaaaaaaaaaaa", "abababababab", "short-pass1"):  # finding 3
+        with pytest.raises(ValueError, match="too weak"):
+            ConsoleSettings(mqtt=MqttConfig(), host="0.0.0.0", password=weak)
+    ConsoleSettings(mqtt=MqttConfig(), host="0.0.0.0", password="correct horse battery")
+    ConsoleSettings(mqtt=MqttConfig(), host="127.0.0.1", password="x")  # loopback: the operator's own
 
 
 async def test_payloads_no_page_could_parse_cost_one_log_line(mqtt_broker: tuple[str, int]) -> None:

@@ -11,7 +11,12 @@
  * origin of the first vehicle seen, and other vehicles are shifted by their origin's offset; with
  * --tiles the map is Web Mercator and local metres are converted through each vehicle's origin.
  *
- * Every string from the broker reaches the page through textContent, never as HTML.
+ * Every string from the broker reaches the page through textContent, never as HTML, and every value
+ * through a coercion by type (str, num, arr, obj): a field holding an object where a string belongs
+ * (even one whose toString is not a function) shows as "–", never throws. Ids are kept in Maps and
+ * Sets, never as keys of a plain object ("constructor", "__proto__" are ids like any other). Each
+ * vehicle and each log entry is drawn on its own: one the page cannot read is shown as unreadable,
+ * and the rest draws.
  */
 "use strict";
 
@@ -45,14 +50,24 @@
       if (key === "class") node.className = value;
       else if (key === "style") node.style.cssText = value;
       else if (key.startsWith("on")) node.addEventListener(key.slice(2), value);
-      else node.setAttribute(key, value);
+      else node.setAttribute(key, str(value, ""));
     }
     for (const child of children) {
       if (child === undefined || child === null) continue;
-      node.append(child instanceof Node ? child : document.createTextNode(String(child)));
+      node.append(child instanceof Node ? child : document.createTextNode(str(child)));
     }
     return node;
   }
+  // A value shown as text: strings as they are, finite numbers and booleans written out, anything
+  // else "–" (an object from the broker may carry a "toString" that is no function).
+  function str(x, missing = "–") {
+    if (typeof x === "string") return x;
+    if ((typeof x === "number" && Number.isFinite(x)) || typeof x === "boolean") return String(x);
+    return missing;
+  }
+  const num = (x) => (typeof x === "number" && Number.isFinite(x) ? x : null);
+  // Own entries of a broker object, as a Map (no prototype: "constructor" is just an id).
+  const entries = (x) => new Map(Object.entries(obj(x)).map(([k, v]) => [k, v]));
   // Broker data is shown, never trusted: whatever a field holds, the page takes lists, objects and
   // points only where they are lists, objects and points.
   const arr = (x) => (Array.isArray(x) ? x : []);
@@ -61,7 +76,7 @@
   const isPoint = (p) => Array.isArray(p) && p.length >= 2 && [p[0], p[1]].every((c) => Number.isFinite(c)
     && Math.abs(c) <= MAX_METRES);
   const fmt = (v, digits = 0) => (typeof v === "number" && isFinite(v) ? v.toFixed(digits) : "–");
-  const clock = (t) => (typeof t === "number" ? new Date(t * 1000).toTimeString().slice(0, 8) : "");
+  const clock = (t) => (num(t) !== null && Math.abs(t) < 1e13 ? new Date(t * 1000).toTimeString().slice(0, 8) : "");
 
   // --- geodesy: local metres <-> lat/lon about an origin (WGS84 radii of curvature) ---------------
 
@@ -257,26 +272,26 @@
     v.card.classList.remove("offline");
     v.lastOnline = s;   // what an offline vehicle's map and tables keep showing
     setField(v, "state", "online", "state-online");
-    setField(v, "mode", `${s.mode ?? "–"}${s.armed ? " · armed" : s.armed === false ? " · disarmed" : ""}`);
+    setField(v, "mode", `${str(s.mode)}${s.armed === true ? " · armed" : s.armed === false ? " · disarmed" : ""}`);
     const control = obj(s.control);
-    setField(v, "control", control.by ? `${control.by} (${control.mode ?? "?"})` : "–",
+    setField(v, "control", str(control.by, "") ? `${str(control.by)} (${str(control.mode, "?")})` : "–",
              control.by === "pilot" ? "control-pilot" : "");
     const battery = obj(s.battery);
-    setField(v, "battery", typeof battery.remaining === "number"
-      ? `${(battery.remaining * 100).toFixed(0)} %` + (typeof battery.drain_per_min === "number"
-        ? ` (−${(battery.drain_per_min * 100).toFixed(1)} %/min)` : "") : "–");
+    setField(v, "battery", num(battery.remaining) !== null
+      ? `${(battery.remaining * 100).toFixed(0)} %` + (num(battery.drain_per_min) !== null
+        ? ` (−${(battery.drain_per_min * 100).toFixed(1)} %/min${str(battery.drain_source, "") ? `, ${battery.drain_source}` : ""})` : "") : "–");
     const p = obj(s.position);
-    setField(v, "position", typeof p.x_m === "number" ? `x ${fmt(p.x_m)} m, y ${fmt(p.y_m)} m, alt ${fmt(p.rel_alt_m, 1)} m` : "–");
+    setField(v, "position", num(p.x_m) !== null ? `x ${fmt(p.x_m)} m, y ${fmt(p.y_m)} m, alt ${fmt(p.rel_alt_m, 1)} m` : "–");
     setField(v, "heading", headingText(v));
     const progress = obj(s.progress);
     // progress.state (mission control's phase: "paused by the operator", ...) where the agent sends it.
-    const phase = typeof progress.state === "string" ? progress.state : progress.phase;
-    setField(v, "mission", progress.mission ? `${progress.mission}: ${phase} (${progress.supervision ?? "–"})`
-      : phase ?? "none");
+    const phase = str(typeof progress.state === "string" ? progress.state : progress.phase, "none");
+    setField(v, "mission", str(progress.mission, "") ? `${progress.mission}: ${phase} (${str(progress.supervision)})`
+      : phase);
     const done = arr(progress.done).length, pending = arr(progress.pending_targets).length;
-    const dropped = Object.keys(obj(progress.dropped)).length;
+    const dropped = entries(progress.dropped).size;
     setField(v, "stops", progress.items !== undefined
-      ? `${done} done, ${pending} targets pending${dropped ? `, ${dropped} dropped` : ""}; item ${progress.current_item ?? "–"}/${progress.items}`
+      ? `${done} done, ${pending} targets pending${dropped ? `, ${dropped} dropped` : ""}; item ${str(progress.current_item)}/${str(progress.items)}`
       : "–");
     if (isPoint([p.x_m, p.y_m])) {
       const last = v.track[v.track.length - 1];
@@ -306,7 +321,7 @@
   function headingText(v) {
     const c = course(v), p = obj(v.status.position);
     if (c === null) return "– (hovering)";
-    return `${c.toFixed(0)}° (course over ground${typeof p.ground_speed_m_s === "number" ? `, ${p.ground_speed_m_s.toFixed(1)} m/s` : ""})`;
+    return `${c.toFixed(0)}° (course over ground${num(p.ground_speed_m_s) !== null ? `, ${p.ground_speed_m_s.toFixed(1)} m/s` : ""})`;
   }
 
   function drawMarker(v) {
@@ -376,14 +391,14 @@
     const plan = v.plan;
     if (!plan) return;
     const m = obj(plan.map);
-    const margin = typeof m.safety_margin_m === "number" ? m.safety_margin_m : null;
+    const margin = num(m.safety_margin_m);
     for (const o of arr(m.obstacles).map(obj)) {
       const ll = polygonLatLngs(v, o.polygon);
       if (ll.length < 3) continue;
       addMargin(v, ll, margin, "#5c6773");
       group.addLayer(L.polygon(ll, { color: "#5c6773", weight: 1, fillColor: "#8a96a3", fillOpacity: 0.45,
                                      className: `obstacle obstacle-${v.id}` })
-        .bindTooltip(el("span", {}, `obstacle ${o.id}${o.height === null || o.height === undefined ? "" : `, ${o.height} m high`}`
+        .bindTooltip(el("span", {}, `obstacle ${str(o.id)}${num(o.height) === null ? "" : `, ${o.height} m high`}`
           + (margin !== null ? `, margin ${margin} m` : ""))));
     }
     for (const z of arr(plan.zones).map(obj)) {
@@ -392,7 +407,7 @@
       addMargin(v, ll, margin, "#c92a2a");
       group.addLayer(L.polygon(ll, { color: "#c92a2a", weight: 2, fillColor: "#fa5252", fillOpacity: 0.25,
                                      className: `zone zone-${v.id}` })
-        .bindTooltip(el("span", {}, `no-fly zone ${z.id} (${v.id})` + (margin !== null ? `, margin ${margin} m` : ""))));
+        .bindTooltip(el("span", {}, `no-fly zone ${str(z.id)} (${v.id})` + (margin !== null ? `, margin ${margin} m` : ""))));
     }
     const route = obj(plan.route);
     const path = [];
@@ -419,12 +434,14 @@
   function stopPositions(v, route) {
     const at = new Map();
     const m = obj(v.plan && v.plan.map);
-    for (const w of arr(m.waypoints).map(obj)) at.set(w.id, { at: w.at, kind: "waypoint" });
-    for (const t of arr(m.targets).map(obj)) at.set(t.id, { at: t.at, kind: "target", task: t.task, priority: t.priority });
+    for (const w of arr(m.waypoints).map(obj)) if (str(w.id, "")) at.set(w.id, { at: w.at, kind: "waypoint" });
+    for (const t of arr(m.targets).map(obj)) {
+      if (str(t.id, "")) at.set(t.id, { at: t.at, kind: "target", task: str(t.task, ""), priority: num(t.priority) });
+    }
     for (const leg of arr(route.legs).map(obj)) {   // an agent without plan.map: the legs' ends
       const path = arr(obj(leg).path);
       const end = path[path.length - 1];
-      if (end && leg.to !== "home" && !at.has(leg.to)) at.set(leg.to, { at: end, kind: "stop" });
+      if (end && typeof leg.to === "string" && leg.to !== "home" && !at.has(leg.to)) at.set(leg.to, { at: end, kind: "stop" });
     }
     return at;
   }
@@ -432,16 +449,16 @@
   function drawStops(v, group, route) {
     const progress = obj(v.lastOnline && v.lastOnline.progress);
     const done = new Set(arr(progress.done));
-    const dropped = Object.assign({}, obj(v.plan && v.plan.dropped), obj(progress.dropped));
-    const order = arr(route.order).filter((id) => id !== "home");
+    const dropped = new Map([...entries(v.plan && v.plan.dropped), ...entries(progress.dropped)]);
+    const order = arr(route.order).filter((id) => typeof id === "string" && id !== "home");
     const positions = stopPositions(v, route);
     const number = new Map(order.map((id, i) => [id, i + 1]));
     for (const [id, info] of positions) {
       if (!isPoint(info.at)) continue;
-      const stateName = done.has(id) ? "done" : id in dropped ? "dropped" : number.has(id) ? "pending" : "unplanned";
+      const stateName = done.has(id) ? "done" : dropped.has(id) ? "dropped" : number.has(id) ? "pending" : "unplanned";
       const label = stateName === "done" ? "✓" : stateName === "dropped" ? "✗" : number.has(id) ? String(number.get(id)) : "·";
       const tip = `${id}${info.task ? ` (${info.task}, priority ${info.priority ?? 0})` : ""}: ${stateName}`
-        + (number.has(id) ? `, stop ${number.get(id)} of ${order.length}` : "") + (id in dropped ? ` — ${dropped[id]}` : "");
+        + (number.has(id) ? `, stop ${number.get(id)} of ${order.length}` : "") + (dropped.has(id) ? ` — ${str(dropped.get(id))}` : "");
       const icon = L.divIcon({ className: "", iconSize: [22, 22], iconAnchor: [11, 11],
         html: el("div", { class: `stop-label ${stateName}${info.kind === "waypoint" ? " waypoint" : ""}`,
                           style: `--colour:${v.colour}`, "data-vehicle": v.id, "data-stop": id,
@@ -495,20 +512,20 @@
     const m = obj(v.plan && v.plan.map);
     const progress = obj(v.lastOnline && v.lastOnline.progress);
     const done = new Set(arr(progress.done));
-    const dropped = obj(progress.dropped);
+    const dropped = entries(progress.dropped);
     const body = $("#targets tbody");
     const typed = new Map([...body.querySelectorAll("input")].filter((i) => i.dataset.dirty)
       .map((i) => [i.dataset.target, i.value]));   // keep what the operator is typing across updates
     const focused = document.activeElement && body.contains(document.activeElement) ? document.activeElement.dataset.target : null;
     $("#offline-note").hidden = online(v) || !v.status;
-    body.replaceChildren(...arr(m.targets).map(obj).map((t) => {
-      const s = done.has(t.id) ? "done" : t.id in dropped ? "dropped" : "pending";
-      const input = el("input", { "data-target": t.id, value: typed.get(t.id) ?? String(t.priority ?? 0),
+    body.replaceChildren(...arr(m.targets).map(obj).filter((t) => str(t.id, "")).map((t) => {
+      const s = done.has(t.id) ? "done" : dropped.has(t.id) ? "dropped" : "pending";
+      const input = el("input", { "data-target": t.id, value: typed.get(t.id) ?? str(t.priority, "0"),
                                   inputmode: "numeric", "aria-label": `priority of ${t.id}` });
       if (typed.has(t.id)) input.dataset.dirty = "1";
       input.addEventListener("input", () => { input.dataset.dirty = "1"; });
       return el("tr", { "data-target": t.id },
-        el("td", {}, t.id), el("td", {}, t.task), el("td", { class: s, title: dropped[t.id] || "" }, s),
+        el("td", {}, t.id), el("td", {}, str(t.task)), el("td", { class: s, title: str(dropped.get(t.id), "") }, s),
         el("td", {}, input),
         el("td", {}, el("button", { title: `remove_target ${t.id}`, "data-remove-target": t.id,
                                     onclick: () => send("remove_target", { target_id: t.id }, `remove_target ${t.id}`) }, "✕")));
@@ -517,7 +534,7 @@
       const input = body.querySelector(`input[data-target="${CSS.escape(focused)}"]`);
       if (input) input.focus();
     }
-    $("#zones").replaceChildren(...arr(v.plan && v.plan.zones).map(obj).map((z) => el("li", { "data-zone": z.id },
+    $("#zones").replaceChildren(...arr(v.plan && v.plan.zones).map(obj).filter((z) => str(z.id, "")).map((z) => el("li", { "data-zone": z.id },
       el("span", {}, z.id),
       el("button", { title: `remove_no_fly_zone ${z.id}`, "data-remove-zone": z.id,
                      onclick: () => send("remove_no_fly_zone", { zone_id: z.id }, `remove_no_fly_zone ${z.id}`) }, "✕"))));
@@ -666,49 +683,56 @@
   }
   function eventSummary(data) {
     const t = data.type;
-    if (t === "add_target" && data.target) return `add_target ${data.target.id} at ${JSON.stringify(data.target.at)}`;
-    if (t === "add_no_fly_zone" && data.zone) return `add_no_fly_zone ${data.zone.id} (${arr(data.zone.polygon).length} vertices)`;
-    if (t === "remove_target") return `remove_target ${data.target_id}`;
-    if (t === "remove_no_fly_zone") return `remove_no_fly_zone ${data.zone_id}`;
-    if (t === "set_priority") return `set_priority ${JSON.stringify(data.priorities)}`;
-    return String(t);
+    const json = (x) => { try { return JSON.stringify(x) ?? "–"; } catch (err) { return "–"; } };
+    if (t === "add_target" && data.target) return `add_target ${str(obj(data.target).id)} at ${json(obj(data.target).at)}`;
+    if (t === "add_no_fly_zone" && data.zone) return `add_no_fly_zone ${str(obj(data.zone).id)} (${arr(obj(data.zone).polygon).length} vertices)`;
+    if (t === "remove_target") return `remove_target ${str(data.target_id)}`;
+    if (t === "remove_no_fly_zone") return `remove_no_fly_zone ${str(data.zone_id)}`;
+    if (t === "set_priority") return `set_priority ${json(data.priorities)}`;
+    return str(t);
   }
   function onEvent(message) {
     const data = obj(message.data);
-    const row = logRow(message, message.ours ? "sent" : "event", `${eventSummary(data)}  [${data.id}]`,
+    const row = logRow(message, message.ours ? "sent" : "event", `${eventSummary(data)}  [${str(data.id)}]`,
                        message.ours ? "ours" : "");
-    row.dataset.eventId = data.id;
+    row.dataset.eventId = str(data.id, "");
     row.querySelector(".text").append(" ", el("span", { class: "reply result result-waiting", "data-result": "waiting" },
                                               "→ waiting for the reply"));
-    state.eventRows.set(data.id, row);
-    if (state.replies.has(data.id)) attachReply(row, state.replies.get(data.id));
+    if (typeof data.id === "string") {
+      state.eventRows.set(data.id, row);
+      if (state.replies.has(data.id)) attachReply(row, state.replies.get(data.id));
+    }
   }
   function replyText(message) {
-    const r = message.data;
-    const parts = [`→ ${r.result}`];
+    const r = obj(message.data);
+    const parts = [`→ ${str(r.result)}`];
     const timing = [];
-    if (typeof r.handled_ms === "number") timing.push(`agent ${r.handled_ms.toFixed(1)} ms`);
-    if (typeof message.rtt_ms === "number") timing.push(`round trip ${message.rtt_ms.toFixed(0)} ms`);
+    if (num(r.handled_ms) !== null) timing.push(`agent ${r.handled_ms.toFixed(1)} ms`);
+    if (num(message.rtt_ms) !== null) timing.push(`round trip ${message.rtt_ms.toFixed(0)} ms`);
     if (timing.length) parts.push(`(${timing.join(", ")})`);
-    if (r.reason) parts.push(`: ${r.reason}`);
-    if (r.dropped) parts.push(` dropped ${Object.keys(r.dropped).join(", ")}`);
+    if (str(r.reason, "")) parts.push(`: ${r.reason}`);
+    const dropped = [...entries(r.dropped).keys()];
+    if (dropped.length) parts.push(` dropped ${dropped.join(", ")}`);
     return parts.join(" ");
   }
+  // A result as a CSS class and data attribute: one of the contract's words, else "other".
+  const RESULTS = new Set(["replanned", "replanned_with_drops", "accepted", "rejected", "failed", "waiting"]);
+  const resultName = (x) => (RESULTS.has(x) ? x : "other");
   function attachReply(row, message) {
     const span = row.querySelector(".reply");
     span.textContent = replyText(message);
-    span.className = `reply result result-${message.data.result}`;
-    span.dataset.result = message.data.result;
+    span.className = `reply result result-${resultName(obj(message.data).result)}`;
+    span.dataset.result = resultName(obj(message.data).result);
   }
   function onReply(message) {
     const r = obj(message.data);
-    state.replies.set(r.id, message);
-    const row = state.eventRows.get(r.id);
+    if (typeof r.id === "string") state.replies.set(r.id, message);
+    const row = typeof r.id === "string" ? state.eventRows.get(r.id) : null;
     if (row) attachReply(row, message);
-    else logRow(message, "reply", `[${r.id}] ${replyText(message)}`);
+    else logRow(message, "reply", `[${str(r.id)}] ${replyText(message)}`);
     for (const [request, info] of state.requests) {
       if (info.eventId === r.id) {
-        showAction(info.summary, replyText(message), r.result);
+        showAction(info.summary, replyText(message), resultName(r.result));
         state.requests.delete(request);
       }
     }
@@ -716,7 +740,15 @@
   function onError(message) {
     const e = obj(message.data);
     logRow(message, e.source === "console" ? "unreadable" : "error",
-           `${e.error}${e.payload_excerpt ? `  payload: ${e.payload_excerpt}` : ""}`, "error");
+           `${str(e.error)}${str(e.payload_excerpt, "") ? `  payload: ${e.payload_excerpt}` : ""}`, "error");
+  }
+  // A record the page could not draw (a bug of ours, or a shape nothing foresaw): said, not thrown.
+  function unreadable(message, err) {
+    const vehicleId = typeof message.vehicle === "string" ? message.vehicle : "";
+    logRow({ rx_t: message.rx_t, vehicle: vehicleId }, "unreadable",
+           `a ${str(message.kind, "message")} the page could not show (${str(err && err.message, "error")})`, "error");
+    const v = state.vehicles.get(vehicleId);
+    if (v) setField(v, "state", "unreadable", "state-offline");
   }
   function onAnswer(message) {
     const info = state.requests.get(message.request);
@@ -755,6 +787,7 @@
       case "snapshot": return onSnapshot(message);
       case "status":
       case "plan":
+        if (typeof message.vehicle !== "string") return undefined;
         if (message.data === null) return onCleared(message);
         return message.kind === "status" ? onStatus(vehicle(message.vehicle), message) : onPlan(vehicle(message.vehicle), message);
       case "event": return onEvent(message);
@@ -779,12 +812,16 @@
     setLink();
     $("#log").replaceChildren();
     state.eventRows.clear();
-    for (const [id, entry] of Object.entries(obj(message.vehicles))) {
-      const v = vehicle(id);
-      if (entry.status) onStatus(v, entry.status);
-      if (entry.plan) onPlan(v, entry.plan);
+    for (const [id, raw] of entries(message.vehicles)) {   // each on its own: one bad record draws nothing else wrong
+      const entry = obj(raw);
+      for (const part of [entry.status, entry.plan]) {
+        if (!part) continue;
+        try { handle(part); } catch (err) { console.warn("console: record not shown", err); unreadable({ ...obj(part), vehicle: id }, err); }
+      }
     }
-    for (const entry of arr(message.log)) handle(entry);
+    for (const entry of arr(message.log)) {
+      try { handle(obj(entry)); } catch (err) { console.warn("console: log entry not shown", err); unreadable(obj(entry), err); }
+    }
   }
 
   function connect(delay = 500) {
@@ -795,7 +832,7 @@
     socket.onmessage = (e) => {
       let message;
       try { message = JSON.parse(e.data); } catch (err) { return; }
-      try { handle(message); } catch (err) { console.error("console: message not shown", err, message); }
+      try { handle(message); } catch (err) { console.warn("console: message not shown", err); unreadable(obj(message), err); }
     };
     socket.onclose = () => {
       state.connected = false;
