@@ -760,6 +760,11 @@ class Agent:
         try:
             event_id, kind = ev.peek_envelope(payload, max_bytes=self.config.agent.max_event_bytes)
         except EventError as exc:
+            if exc.event_id is not None and exc.event_id not in self._pending_ids:
+                # Readable id, unreadable rest (a limit broken, broken JSON further on): its sender
+                # waits on events/reply, so the answer goes there; only an id-less payload goes to errors.
+                await self._reply(exc.event_id, ev.ReplyResult.REJECTED, exc.reason)
+                return
             await self._publish_error(exc.reason, payload)
             return
         if event_id in self._replies:

@@ -30,7 +30,14 @@ from typing import Any, ClassVar, TypeAlias
 
 from umca.agent.errors import EventError
 from umca.modules.geodesy import LocalFrame
-from umca.modules.limits import MAX_EVENT_ID_CHARS, LimitExceeded, check_document, load_json, shown
+from umca.modules.limits import (
+    MAX_EVENT_ID_CHARS,
+    LimitExceeded,
+    check_document,
+    load_json,
+    scan_top_level_id,
+    shown,
+)
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
 from umca.modules.mission_control import Result
 from umca.modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
@@ -221,9 +228,9 @@ def _decode(payload: bytes, max_bytes: int) -> dict[str, Any]:
     try:
         data = load_json(text)
     except LimitExceeded as exc:
-        raise EventError(None, f"payload refused: {exc}") from None
+        raise EventError(_scanned_id(text), f"payload refused: {exc}") from None
     except ValueError as exc:
-        raise EventError(None, f"payload is not JSON: {exc}") from None
+        raise EventError(_scanned_id(text), f"payload is not JSON: {exc}") from None
     if not isinstance(data, dict):
         raise EventError(None, f"payload is not a JSON object but {_json_type(data)}")
     event_id = _readable_id(data)
@@ -232,6 +239,12 @@ def _decode(payload: bytes, max_bytes: int) -> dict[str, Any]:
     except LimitExceeded as exc:
         raise EventError(event_id, str(exc)) from None
     return data
+
+
+def _scanned_id(text: str) -> str | None:
+    """The top-level id of a payload that cannot be decoded in full (too deep, broken further on),
+    read by a bounded scan: the operator who sent it gets a reply, not silence."""
+    return _readable_id({"id": scan_top_level_id(text)})
 
 
 def _readable_id(data: Mapping[str, Any]) -> str | None:

@@ -1,6 +1,7 @@
 """Persistence of the agent's mission state, so a restart (systemd, a crash) loses nothing.
 
-One JSON document in the state directory, replaced atomically (write, fsync, rename) on every
+One JSON document in the state directory, replaced atomically (write, fsync, rename, fsync of the
+directory) on every
 change that matters: the mission as it now stands (events applied), the stops already done, the
 targets dropped, and the phase. A torn or foreign file is reported and ignored, never trusted.
 """
@@ -50,3 +51,19 @@ class StateStore:
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
+        _fsync_directory(self.path.parent)
+
+
+def _fsync_directory(directory: Path) -> None:
+    """The rename itself reaches the disk: without this a power cut may keep the old name
+    (the new state written, and lost). POSIX file systems need the directory synced."""
+    try:
+        fd = os.open(directory, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return  # a platform with no directory descriptors: the rename is as durable as it gets
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        log.warning("state: could not sync %s (%s)", directory, exc)
+    finally:
+        os.close(fd)

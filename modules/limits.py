@@ -82,6 +82,55 @@ def json_nesting_depth(text: str, limit: int = MAX_NESTING) -> int:
     return int(min(np.cumsum(steps).max(initial=0), limit + 1))
 
 
+def scan_top_level_id(text: str, key: str = "id") -> str | None:
+    """The string value of ``key`` at the top level of the JSON object ``text``, found without
+    decoding the document (which may be too deep, too large or broken elsewhere): one linear pass,
+    strings skipped, so a payload refused for its limits can still be answered under its id.
+    None when the text is no object, the key is absent at the top level, or its value is no string."""
+    depth, i, n = 0, 0, len(text)
+    expect_key = False
+    while i < n:
+        c = text[i]
+        if c == '"':
+            match = _JSON_STRING.match(text, i)
+            if match is None:
+                return None
+            token, i = match.group(), match.end()
+            if depth == 1 and expect_key:
+                expect_key = False
+                j = _skip_blanks(text, i)
+                if j < n and text[j] == ":" and _json_string_value(token) == key:
+                    k = _skip_blanks(text, j + 1)
+                    value = _JSON_STRING.match(text, k) if k < n and text[k] == '"' else None
+                    return _json_string_value(value.group()) if value is not None else None
+            continue
+        if c in "{[":
+            depth += 1
+            expect_key = depth == 1 and c == "{"
+        elif c in "}]":
+            depth -= 1
+            if depth <= 0:
+                return None
+        elif c == "," and depth == 1:
+            expect_key = True
+        i += 1
+    return None
+
+
+def _skip_blanks(text: str, i: int) -> int:
+    while i < len(text) and text[i] in " \t\r\n":
+        i += 1
+    return i
+
+
+def _json_string_value(token: str) -> str | None:
+    try:
+        value = json.loads(token)
+    except ValueError:
+        return None
+    return value if isinstance(value, str) else None
+
+
 def yaml_nesting_depth(text: str, limit: int = MAX_NESTING) -> int:
     """How deeply sequences and mappings nest in YAML ``text``, from the parser's event stream
     (the parser keeps its own stack; the composer that builds values recurses). Stops reading

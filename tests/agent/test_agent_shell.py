@@ -206,3 +206,39 @@ async def test_a_pilot_takeover_cancels_the_replan_in_progress(tmp_path: Path) -
         reply = await broker.reply(str(change["id"]), timeout=2.0)
         assert reply["result"] == "failed" and "superseded by pilot has control" in reply["reason"]
         assert agent.authority.pilot_has_control and not vehicle.called("hold")
+
+
+async def test_every_event_with_a_readable_id_is_answered_on_events_reply_whatever_else_it_breaks(
+        tmp_path: Path) -> None:
+    """Issue 20: a payload whose id is a valid string but which breaks a limit elsewhere (a 400-digit
+    integer in a coordinate, nesting past 32 levels, an over-long list, broken JSON further on) was
+    reported on ``errors`` without its id, and its sender waited for nothing. A seeded storm of them:
+    each answered ``rejected`` under its id, naming the field or the limit; an id-less one goes to errors."""
+    import random
+
+    rng = random.Random(20)
+    deep = lambda n: "[" * n + "]" * n  # noqa: E731
+    shapes = [
+        ('{{"v":1,"id":"{id}","type":"add_target","target":{{"id":"T","at":[{big},0],"task":"photo"}}}}',
+         "number out of range"),
+        ('{{"v":1,"id":"{id}","type":"add_no_fly_zone","zone":{{"id":"Z","polygon":{deep}}}}}', "nested deeper"),
+        ('{{"v":1,"id":"{id}","type":"add_no_fly_zone","zone":{{"id":"Z","polygon":[{long}]}}}}', "polygon"),
+        ('{{"v":1,"id":"{id}","type":"add_target","target":{{"id":"T","at":[1,2}}', "not JSON"),
+        ('{{"v":1,"type":"pause","pad":{deep},"id":"{id}"}}', "nested deeper"),
+    ]
+    vehicle = FakeVehicle(in_air=True)
+    async with flying_agent(tmp_path, vehicle) as (_agent, broker):
+        sent: dict[str, str] = {}
+        for k in range(40):
+            shape, why = shapes[rng.randrange(len(shapes))]
+            event_id = f"storm-{k}"
+            text = shape.format(id=event_id, big="9" * 400, deep=deep(rng.randint(33, 60)),
+                                long=",".join(["[0,0]"] * rng.randint(1001, 1500)))
+            broker.inbound.put_nowait(text.encode())
+            sent[event_id] = why
+        broker.inbound.put_nowait(b'{"v":1,"type":"pause","pad":' + deep(40).encode() + b"}")  # no id at all
+        for event_id, why in sent.items():
+            reply = await broker.reply(event_id)
+            assert reply["result"] == "rejected" and why in reply["reason"], (event_id, reply)
+        await until(lambda: any(p.suffix == "errors" for p in broker.published))
+        assert all(len(broker.replies(i)) == 1 for i in sent)
