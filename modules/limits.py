@@ -86,9 +86,11 @@ def scan_top_level_id(text: str, key: str = "id") -> str | None:
     """The string value of ``key`` at the top level of the JSON object ``text``, found without
     decoding the document (which may be too deep, too large or broken elsewhere): one linear pass,
     strings skipped, so a payload refused for its limits can still be answered under its id.
-    None when the text is no object, the key is absent at the top level, or its value is no string."""
+    None when the text is no object, the key is absent at the top level (or there twice: which
+    would the sender mean?), or its value is no string."""
     depth, i, n = 0, 0, len(text)
     expect_key = False
+    found: list[str | None] = []
     while i < n:
         c = text[i]
         if c == '"':
@@ -102,7 +104,9 @@ def scan_top_level_id(text: str, key: str = "id") -> str | None:
                 if j < n and text[j] == ":" and _json_string_value(token) == key:
                     k = _skip_blanks(text, j + 1)
                     value = _JSON_STRING.match(text, k) if k < n and text[k] == '"' else None
-                    return _json_string_value(value.group()) if value is not None else None
+                    found.append(_json_string_value(value.group()) if value is not None else None)
+                    if len(found) > 1:
+                        return None
             continue
         if c in "{[":
             depth += 1
@@ -110,11 +114,11 @@ def scan_top_level_id(text: str, key: str = "id") -> str | None:
         elif c in "}]":
             depth -= 1
             if depth <= 0:
-                return None
+                break
         elif c == "," and depth == 1:
             expect_key = True
         i += 1
-    return None
+    return found[0] if len(found) == 1 else None
 
 
 def _skip_blanks(text: str, i: int) -> int:

@@ -79,8 +79,9 @@ REJECTED: list[tuple[Any, str | None, str]] = [
     (b"\xff\xfe{}", None, "not UTF-8"),
     (b"{not json", None, "not JSON"),
     (b'{"v": 1, "id": "a", "id": "b", "type": "pause"}', None, "duplicate key"),
-    (b'{"v": 1, "id": "a", "type": "pause", "t": NaN}', None, "NaN"),
+    (b'{"v": 1, "id": "a", "type": "pause", "t": NaN}', "a", "NaN"),  # the id is readable: answered under it
     (b"[" * 5000, None, "nested deeper than 32 levels"),
+    (b'{"v": 1, "id": "deep", "pad": ' + b"[" * 40 + b"]" * 40 + b"}", "deep", "nested deeper than 32 levels"),
     (b'["v", 1]', None, "not a JSON object"),
     (b'"pause"', None, "not a JSON object"),
     ({"v": 1, "type": "pause"}, None, "id: missing"),
