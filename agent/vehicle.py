@@ -59,8 +59,8 @@ STREAM_RATE_HZ = 4.0
 STREAM_SILENCE_S = 3.0  # no GLOBAL_POSITION_INT for this long while heartbeats arrive: ask again
 REBOOT_BACKSTEP_S = 1.0  # the vehicle's boot time going back by more than this is a reboot
 # Between attempts to arm or take off while the vehicle is not ready. Short: ArduPilot disarms ~10 s
-# after an idle arming (notes 7.2) and refuses take-off for ~3 s after arming (7.11), so a slow retry
-# (and a simulator at speed-up) can chase the disarm forever.
+# after an idle arming (notes 7.2) and may be armed before it has a position for GUIDED (notes 7.13),
+# so a slow retry (and a simulator at speed-up) can chase the disarm.
 RETRY_PERIOD_S = 0.2
 TAKEN_OFF_M = 1.5  # above this (relative altitude, armed) the vehicle has taken off
 STATUSTEXT_SETTLE_S = 0.15  # the autopilot's STATUSTEXT explaining a refusal follows its COMMAND_ACK

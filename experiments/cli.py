@@ -13,9 +13,12 @@ import asyncio
 import json
 import os
 import resource
+import signal
 import sys
 import time
+from collections.abc import Coroutine
 from pathlib import Path
+from typing import Any
 
 CAMPAIGN_RUNS = {"paper": 50, "large": 1000}
 CAMPAIGN_STRATEGIES = {"paper": "ours,fixed,regenerate,distance", "large": "ours"}
@@ -90,7 +93,20 @@ def run(args: argparse.Namespace) -> int:
     ):
         print("umca experiment: --runs and --jobs must be >= 1, speed-ups in (0, 100]", file=sys.stderr)
         return 2
-    return asyncio.run(_experiment(args, runs, strategies))
+    try:
+        return asyncio.run(_terminable(_experiment(args, runs, strategies)))
+    except asyncio.CancelledError:
+        print(f"umca experiment: terminated; the runs flown so far are kept in {args.out} "
+              f"(the same command resumes)", file=sys.stderr)
+        return 128 + signal.SIGTERM
+
+
+async def _terminable(work: Coroutine[Any, Any, int]) -> int:
+    """``work``, cancelled by SIGTERM as Ctrl-C cancels it: its flights' agents, simulators, SITLs
+    and brokers are stopped on the way out (the default SIGTERM left them running)."""
+    task = asyncio.ensure_future(work)
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, task.cancel)
+    return await task
 
 
 def _cpu_used() -> dict[str, float]:

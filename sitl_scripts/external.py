@@ -16,7 +16,9 @@ Both are wired so the agent connects exactly as to the built-in vehicle
   ``$ARDUPILOT_BIN`` was built in), a wiped EEPROM, serial0/serial1 as UDP clients to
   API_PORT/GCS_PORT and serial2 closed. ``--instance N`` is its ``-I N`` (its TCP and RC-input
   ports shift by 10*N: use a different N for each SITL on one host); ``--param`` values go in a second
-  defaults file. It runs in ``--workdir``
+  defaults file. The battery monitor gets ``BATT_CAPACITY=12500`` (mAh: a 25-minute pack at the
+  SITL's hover current) unless given: copter.parm's 3300 mAh last ~7 minutes (measured: 14.8 %/min
+  in the air), shorter than the paper's basic missions. It runs in ``--workdir``
   (eeprom.bin, logs/, terrain/), by default a temporary directory removed when it exits.
 
 Exit codes: the SITL's own, or 3 when it is not installed (one line on stderr says what).
@@ -103,6 +105,11 @@ def ardupilot_command(args: argparse.Namespace) -> tuple[list[str], dict[str, st
                f"the source tree"
     workdir = _workdir(args, "ardupilot-sitl-")
     params = _params(args)
+    if "BATT_CAPACITY" not in params:
+        params["BATT_CAPACITY"] = REALISTIC_BATT_CAPACITY_MAH
+        print(f"umca sim: ArduPilot SITL battery: BATT_CAPACITY={REALISTIC_BATT_CAPACITY_MAH:g} mAh (a 25-minute "
+              f"pack; copter.parm's 3300 mAh lasts ~7 minutes: --param BATT_CAPACITY=3300 keeps it)",
+              file=sys.stderr, flush=True)
     if params:  # a second defaults file, after copter.parm: ArduPilot reads them in order
         extra = Path(workdir) / "umca-params.parm"
         extra.write_text("".join(f"{name} {value:g}\n" for name, value in params.items()))
@@ -117,6 +124,9 @@ def ardupilot_command(args: argparse.Namespace) -> tuple[list[str], dict[str, st
 
 
 REALISTIC_BAT_DRAIN_S = 1500.0
+# Measured on ArduCopter SITL (copter.parm, speed-up 5, the paper campaign's basic-0001, 2026-12-22):
+# 14.8 %/min of BATT_CAPACITY 3300 mAh in the air, ~490 mAh/min; 25 minutes need ~12 200 mAh.
+REALISTIC_BATT_CAPACITY_MAH = 12500.0
 
 
 def _params(args: argparse.Namespace) -> dict[str, float]:

@@ -45,12 +45,18 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--battery-wh", type=float, default=80.0, metavar="WH",
                         help="battery energy (default 80 Wh, about 25 min hover)")
     parser.add_argument("--ekf-delay", type=float, default=None, metavar="SECONDS",
-                        help="simulated seconds until the position estimate is ready and arming "
-                             "is allowed (default px4 1 s, ardupilot 3 s; a real ArduPilot "
-                             "takes ~40 s)")
+                        help="simulated seconds until the estimate has its origin and arming "
+                             "is allowed (default px4 1 s, ardupilot 3 s; a real ArduCopter SITL "
+                             "took ~20 s)")
+    parser.add_argument("--position-lag-s", type=float, default=None, metavar="SECONDS",
+                        help="ardupilot: simulated seconds from the estimate's origin to a position "
+                             "the GPS modes (GUIDED, AUTO, LOITER, RTL) accept; meanwhile arming in "
+                             "STABILIZE works and GUIDED is refused (default 2 s; a real ArduCopter "
+                             "SITL took ~20 s)")
     parser.add_argument("--takeoff-refusal-s", type=float, default=None, metavar="SECONDS",
-                        help="take-off commands are refused (FAILED) for about this long after "
-                             "arming, seeded +-25%% (default ardupilot 3 s as measured, px4 0)")
+                        help="a fault to inject: take-off commands refused (FAILED) for about this long "
+                             "after every arming, seeded +-25%% (default 0: neither autopilot does "
+                             "this; ArduCopter refuses a take-off by its mode and estimate)")
     parser.add_argument("--arm-refusals", type=int, default=None, metavar="N",
                         help="arm commands refused once the position estimate is first reported "
                              "(default ardupilot 1 as measured, px4 0)")
@@ -118,6 +124,8 @@ def _config(args: argparse.Namespace):
         raise ValueError(f"--ekf-delay must be >= 0, got {args.ekf_delay}")
     if args.trace_hz <= 0:
         raise ValueError(f"--trace-hz must be positive, got {args.trace_hz}")
+    if args.position_lag_s is not None and args.position_lag_s < 0:
+        raise ValueError(f"--position-lag-s must be >= 0, got {args.position_lag_s}")
     if args.takeoff_refusal_s is not None and args.takeoff_refusal_s < 0:
         raise ValueError(f"--takeoff-refusal-s must be >= 0, got {args.takeoff_refusal_s}")
     if args.arm_refusals is not None and args.arm_refusals < 0:
@@ -145,6 +153,7 @@ def _config(args: argparse.Namespace):
                      gps_noise_m=args.gps_noise, battery_wh=args.battery_wh,
                      ekf_delay_s=args.ekf_delay, trace_hz=args.trace_hz, world=world,
                      world_file=args.world, takeoff_refusal_s=args.takeoff_refusal_s,
+                     position_lag_s=args.position_lag_s,
                      arm_refusals=args.arm_refusals, loss_pct=args.loss,
                      latency_ms=args.latency, link_drops=drops,
                      uplink_drop_on_upload_s=args.uplink_drop_on_upload,

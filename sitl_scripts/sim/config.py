@@ -22,7 +22,8 @@ class SimConfig:
     battery_wh: float = 80.0
     hover_power_w: float = 180.0
     ekf_delay_s: float | None = None  # None: the flavour default (PX4 1 s, ArduPilot 3 s)
-    takeoff_refusal_s: float | None = None  # None: the flavour default (ArduPilot ~3 s, PX4 0)
+    position_lag_s: float | None = None  # None: the flavour default (ArduPilot 2 s, PX4 0)
+    takeoff_refusal_s: float | None = None  # an injected fault: refused this long after every arm (default 0)
     arm_refusals: int | None = None         # None: the flavour default (ArduPilot 1, PX4 0)
     # API link faults (per direction, seeded): drop probability, added delay, silent windows
     loss_pct: float = 0.0

@@ -123,10 +123,26 @@ class Flavour:
     # MISSION_CURRENT. PX4 sends its CRC32s since v1.14 (PX4-Autopilot#21839); ArduPilot does not
     # (GCS_MAVLINK::send_mission_current fills seq, total, state, mode; ardupilot#20834 is open).
     plan_ids: bool = True
-    # Seconds after arming during which a NAV_TAKEOFF command is refused, and arm commands
-    # refused once the position estimate is first reported (notes 7.5, 7.11).
+    # Seconds after arming during which a NAV_TAKEOFF command is refused: no autopilot does this
+    # (an injected fault only, --takeoff-refusal-s). Arm commands refused once the estimate is
+    # first reported (notes 7.5, 7.11).
     default_takeoff_refusal_s: float = 0.0
     default_arm_refusals: int = 0
+    # Two stages of the estimate (ArduCopter, measured on its SITL in the paper campaign of
+    # 2026-12-22: "EKF3 IMU0 origin set", "Arming motors", then "Mode change to GUIDED failed:
+    # requires position" until "EKF3 IMU0 is using GPS" ~20 s of vehicle time later). From the
+    # origin, arming in a mode that needs no position works (AP_Arming_Copter::mandatory_gps_checks:
+    # the position is checked only when the mode requires GPS, or ARMING_NEED_LOC); a position for
+    # the GPS modes comes this much later (Copter::set_mode: requires_GPS && !position_ok ->
+    # "requires position"). The default compresses the measured 20 s as default_ekf_delay_s does.
+    default_position_lag_s: float = 0.0
+    arm_needs_position_in_any_mode: bool = True
+    origin_text: str = ""
+    position_text: str = "GPS fix acquired, position estimate ready"
+    # NAV_TAKEOFF as a command only in a mode with a user take-off (ArduCopter
+    # Mode::do_user_takeoff_U_m: armed, landed, has_user_takeoff, above the vehicle), refused
+    # without a STATUSTEXT; PX4 switches to AUTO.TAKEOFF from any mode.
+    takeoff_needs_user_takeoff_mode: bool = False
     # GLOBAL_POSITION_INT at lat = lon = 0 until the position estimate is ready (ArduCopter streams
     # it so until its EKF has an origin, measured in tests/sitl; PX4 sends none then).
     zero_position_before_ekf: bool = False
@@ -307,8 +323,9 @@ class ArduPilotFlavour(Flavour):
             flight_sw_version=(4 << 24) | (7 << 16) | (0 << 8) | 0,
             streams_on_by_default=False, home_is_item0=True, atomic_upload=False,
             arm_refused_result=FAILED, default_ekf_delay_s=3.0, storage=ARDUPILOT_STORAGE,
-            plan_ids=False, default_takeoff_refusal_s=3.0,
-            default_arm_refusals=1,
+            plan_ids=False, default_arm_refusals=1, default_position_lag_s=2.0,
+            arm_needs_position_in_any_mode=False, origin_text="EKF3 IMU0 origin set",
+            position_text="EKF3 IMU0 is using GPS", takeoff_needs_user_takeoff_mode=True,
         )
 
     def mode_from_command(self, param2: float, param3: float) -> Mode | None:

@@ -102,7 +102,10 @@ class Vehicle:
         self.home_set = False
         self.ekf_delay = (config.ekf_delay_s if config.ekf_delay_s is not None
                           else flavour.default_ekf_delay_s)
-        self.ekf_ready = False
+        self.ekf_ready = False  # the estimate has its origin (health bits, a position streamed)
+        self.position_lag = (config.position_lag_s if config.position_lag_s is not None
+                             else flavour.default_position_lag_s)
+        self.position_ready = False  # a position the GPS modes accept (ArduCopter's position_ok)
         self.next_prearm_text = 0.0
         self.takeoff_refusal_s = (config.takeoff_refusal_s if config.takeoff_refusal_s is not None
                                   else flavour.default_takeoff_refusal_s)
@@ -196,7 +199,7 @@ class Vehicle:
 
     @property
     def position_ok(self) -> bool:
-        return self.ekf_ready
+        return self.ekf_ready and self.position_ready
 
     def reported_battery_fraction(self) -> float:
         """What the battery monitor reports: the charge, less the voltage sag of a take-off
@@ -321,7 +324,8 @@ class Vehicle:
             return ACCEPTED
         if not force:
             reason = None
-            if not self.position_ok:
+            needs_position = self.fl.arm_needs_position_in_any_mode or self.mode.behaviour != "manual"
+            if not (self.position_ok if needs_position else self.ekf_ready):
                 reason = ("Arm: Need Position Estimate" if self.fl.name == "ardupilot"
                           else "Arming denied: GPS fix / position estimate not ready")
             elif self.arm_refusals_left > 0:
@@ -405,12 +409,11 @@ class Vehicle:
             self.say(CRITICAL, "Takeoff denied: disarmed")
             return DENIED if self.fl.name == "px4" else FAILED
         if self.t < self.takeoff_refused_until and not self.airborne:
-            # notes 7.11: refused (FAILED) twice within ~3 s of arming. ArduCopter's
-            # Mode::do_user_takeoff fails silently, so no STATUSTEXT: the trace says why.
-            self.record("takeoff_refused", reason="just armed",
+            # an injected fault (--takeoff-refusal-s), refused without a word like ArduCopter's
+            self.record("takeoff_refused", reason="just armed (injected)",
                         armed_for=round(self.t - self.armed_since, 2))
             return FAILED
-        if self.fl.name == "px4":
+        if not self.fl.takeoff_needs_user_takeoff_mode:
             alt = (alt_param7 - self.home_alt if math.isfinite(alt_param7)
                    else self.param("MIS_TAKEOFF_ALT"))
             alt = max(alt, 1.0)
@@ -419,7 +422,8 @@ class Vehicle:
             self.record("mode", mode=self.mode.name, previous="", reason="takeoff command")
             return ACCEPTED
         if self.mode.behaviour not in ("guided", "hold"):
-            self.say(CRITICAL, f"Takeoff: mode {self.mode.name} has no user takeoff")
+            # Mode::do_user_takeoff_U_m: no user take-off in this mode, refused without a word
+            self.record("takeoff_refused", reason=f"mode {self.mode.name} has no user take-off")
             return FAILED
         if self.airborne:
             return FAILED
@@ -526,7 +530,7 @@ class Vehicle:
         self.boot_at = self.t
         self.record("reboot", **self.where())
         self.mode = self.fl.mode(self.fl.boot_mode)
-        self.ekf_ready = False
+        self.ekf_ready = self.position_ready = False
         self.next_prearm_text = self.t
         self.home_set = False
         self.arm_refusals_left = self.arm_refusals
@@ -1061,10 +1065,13 @@ class Vehicle:
             self.say(CRITICAL, "PreArm: Need Position Estimate")
         if not self.ekf_ready and self.since_boot >= self.ekf_delay:
             self.ekf_ready = True
-            self.say(INFO, "EKF3 IMU0 is using GPS" if self.fl.name == "ardupilot"
-                     else "GPS fix acquired, position estimate ready")
+            if self.fl.origin_text:
+                self.say(INFO, self.fl.origin_text)
             if not self.home_set:
                 self._set_home(self.pos[0], self.pos[1], 0.0)
+        if self.ekf_ready and not self.position_ready and self.since_boot >= self.ekf_delay + self.position_lag:
+            self.position_ready = True
+            self.say(INFO, self.fl.position_text)
         if self.mission_check_at is not None and self.t >= self.mission_check_at:
             self._run_mission_check()
         self._repeat_reached()

@@ -153,3 +153,39 @@ def test_flavour_both_flies_the_ardupilot_flavour(tmp_path: Path) -> None:
     assert runs["ardupilot"]["commands"] == runs["px4"]["commands"]
     modes = {e.get("mode") for e in read_trace(str(out / runs["ardupilot"]["trace_file"])) if e["ev"] == "mode"}
     assert {"GUIDED", "AUTO"} <= modes
+
+
+def test_sigterm_stops_the_flight_in_progress_and_leaves_no_process(tmp_path: Path) -> None:
+    """A SIGTERM (systemd, a cluster's scheduler, kill) stops the campaign as Ctrl-C does: the
+    agent, simulator and broker of the flight in progress go with it (they used to be left running:
+    an ArduPilot SITL kept flying after its campaign was killed)."""
+    import os
+    import signal
+    import time
+
+    import psutil
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "umca.agent.cli", "experiment", "--campaign", "paper", "--missions", "basic-0002",
+         "--strategies", "ours", "--speedup", "5", "--out", str(out)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    me = psutil.Process(proc.pid)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any(
+                "umca.agent.cli" in " ".join(c.cmdline()) and " run " in f" {' '.join(c.cmdline())} "
+                for c in me.children(recursive=True) if c.is_running()):
+            time.sleep(0.2)
+        children = me.children(recursive=True)
+        assert len(children) >= 3, [c.cmdline() for c in children]  # broker, simulator, agent
+        time.sleep(1.0)
+        os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM
+    assert "terminated" in err and "resumes" in err
+    _gone, alive = psutil.wait_procs(children, timeout=10)
+    assert not alive, [c.cmdline() for c in alive]

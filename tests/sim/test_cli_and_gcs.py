@@ -54,6 +54,40 @@ def test_external_sitl_not_installed_is_a_clear_error():
         assert len(done.stderr.strip().splitlines()) == 1
 
 
+def _sitl_args(tmp_path, *params: str):
+    import argparse
+    return argparse.Namespace(api_port=14540, gcs_port=14550, speedup=5.0, home="47.4,8.5,488",
+                              instance=0, workdir=str(tmp_path / "work"), param=list(params))
+
+
+def test_real_sitls_get_a_25_minute_battery_unless_told(tmp_path, monkeypatch):
+    """PX4 SITL's 60 s pack (SIM_BAT_DRAIN) and copter.parm's 3300 mAh (~7 min in the air,
+    measured) end a paper mission early; each SITL gets a 25-minute pack unless --param says."""
+    from umca.sitl_scripts import external
+
+    px4 = tmp_path / "PX4"
+    (px4 / "build" / "px4_sitl_default" / "bin").mkdir(parents=True)
+    (px4 / "build" / "px4_sitl_default" / "bin" / "px4").write_text("")
+    monkeypatch.setenv("PX4_AUTOPILOT_DIR", str(px4))
+    _cmd, env, _cwd = external.px4_command(_sitl_args(tmp_path))
+    assert env["PX4_PARAM_SIM_BAT_DRAIN"] == "1500"
+    _cmd, env, _cwd = external.px4_command(_sitl_args(tmp_path, "SIM_BAT_DRAIN=60"))
+    assert env["PX4_PARAM_SIM_BAT_DRAIN"] == "60"
+
+    tree = tmp_path / "ardupilot"
+    (tree / "build" / "sitl" / "bin").mkdir(parents=True)
+    (tree / "build" / "sitl" / "bin" / "arducopter").write_text("")
+    (tree / external.COPTER_DEFAULTS).parent.mkdir(parents=True)
+    (tree / external.COPTER_DEFAULTS).write_text("BATT_CAPACITY 3300\n")
+    monkeypatch.delenv("ARDUPILOT_BIN", raising=False)
+    monkeypatch.setenv("ARDUPILOT_DIR", str(tree))
+    for given, held in (((), "BATT_CAPACITY 12500"), (("BATT_CAPACITY=3300",), "BATT_CAPACITY 3300")):
+        cmd, _env, cwd = external.ardupilot_command(_sitl_args(tmp_path, *given))
+        defaults = cmd[cmd.index("--defaults") + 1].split(",")
+        assert defaults[0].endswith("copter.parm")  # read first, then ours over it
+        assert Path(defaults[1]).read_text().splitlines() == [held]
+
+
 def test_umca_cli_dispatches_sim():
     done = subprocess.run([sys.executable, "-m", "umca.agent.cli", "sim", "--help"], cwd=REPO_ROOT,
                           capture_output=True, text=True, timeout=30)

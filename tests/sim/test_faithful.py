@@ -5,6 +5,8 @@ Every test talks to the simulator over real UDP with a plain pymavlink client.
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import math
 import struct
 import time
@@ -172,25 +174,59 @@ async def test_ground_station_mode_switch_holds_until_switched_back(flavour, tmp
     assert [m["reason"] for m in modes][-2:] == ["SET_MODE", "command"]
 
 
-async def test_ardupilot_refuses_arm_once_and_take_off_right_after_arming(tmp_path):
+async def test_ardupilot_takes_off_at_once_when_ready_in_guided_and_arms_before_a_position(tmp_path):
+    """notes 7.13 and the ArduCopter SITL of the paper campaign (2026-12-22): GUIDED set on a ready
+    vehicle, ARM, NAV_TAKEOFF at once: accepted the first time. Before the position, arming in
+    STABILIZE works and GUIDED is refused ("requires position")."""
     async with running_sim(flavour="ardupilot", speedup=5, trace=tmp_path / "t.jsonl",
-                           extra_args=("--ekf-delay", "1")) as sim:
+                           extra_args=("--ekf-delay", "1", "--position-lag-s", "5")) as sim:
         gcs = GCS(sim.gcs_port)
         try:
-            time.sleep(0.6)  # 3 s of vehicle time: the estimate is reported by now
-            assert gcs.command(176, 1, 4) == 0  # GUIDED
-            assert gcs.command(400, 1) == 4     # once more: MAV_RESULT_FAILED
+            time.sleep(0.4)  # 2 s of vehicle time: the origin, not yet a position
+            assert gcs.command(400, 1) == 4     # MAV_RESULT_FAILED once (notes 7.11)
             assert gcs.recv("STATUSTEXT", 2).text == "Arm: Need Position Estimate"
-            assert gcs.command(400, 1) == 0
-            armed_at = time.monotonic()
-            refused = take_off_when_allowed(gcs, 10.0)
-            waited = (time.monotonic() - armed_at) * 5  # vehicle seconds
-            assert refused >= 2 and 2.0 < waited < 4.5
+            assert gcs.command(400, 1) == 0     # STABILIZE needs no position
+            assert gcs.command(176, 1, 4) == 4  # GUIDED: FAILED
+            assert gcs.recv("STATUSTEXT", 2, lambda m: "GUIDED" in m.text).text == \
+                "Mode change to GUIDED failed: requires position"
+            assert gcs.command(22, 0, 0, 0, 0, 0, 0, 10.0) == 4  # STABILIZE: no user take-off
+            assert gcs.command(400, 0) == 0
+            assert gcs.recv("STATUSTEXT", 3, lambda m: m.text == "EKF3 IMU0 is using GPS")
+            assert gcs.command(176, 1, 4) == 0  # GUIDED now
+            assert gcs.command(400, 1) == 0 and gcs.command(22, 0, 0, 0, 0, 0, 0, 10.0) == 0
             time.sleep(1.0)  # streams are off on this link: the trace has the climb
         finally:
             gcs.close()
-    assert len(sim.events("takeoff_refused")) == refused
+    assert [e["reason"] for e in sim.events("takeoff_refused")] == ["mode STABILIZE has no user take-off"]
     assert max(e["alt"] for e in sim.events("track")) > 3.0
+
+
+@pytest.mark.parametrize("speedup", [1, 5, 20])
+async def test_a_standard_client_loop_takes_off_at_any_speedup(tmp_path, speedup):
+    """issue 20: MAVSDK 4's arm() then takeoff() at once, again every 2 s of wall time (a common retry
+    loop), from boot. ArduCopter refuses by mode and estimate, not for a while after each arming
+    (notes 7.13: the real SITL at speed-up 5 flew on the third try); with DISARM_DELAY, a refusal
+    window after every arm would refuse such a loop for ever above speed-up ~5."""
+    from mavsdk.plugins.action import ActionError
+
+    from .mavsdk_util import connect
+
+    async with running_sim(flavour="ardupilot", speedup=speedup, trace=tmp_path / "t.jsonl") as sim:
+        async with connect(sim) as drone:
+            await drone.request_streams()
+            tries = 0
+            for tries in range(1, 16):
+                with contextlib.suppress(ActionError):
+                    await drone.action.arm()
+                try:
+                    await drone.action.takeoff()
+                    break
+                except ActionError:
+                    await asyncio.sleep(2.0)
+            else:
+                raise AssertionError(f"15 tries over 30 s at speed-up {speedup}: never took off")
+            await drone.wait_altitude(1.5, timeout=30.0)
+    assert sim.events("takeoff") and tries <= 5
 
 
 async def test_ardupilot_disarms_when_armed_on_the_ground_without_take_off(tmp_path):

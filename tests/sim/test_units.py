@@ -45,8 +45,10 @@ def local_item(v: Vehicle, seq: int, east: float, north: float, alt: float = 20.
 
 
 def make(flavour: str = "px4", **cfg) -> Vehicle:
-    """A vehicle; the arm refusal after the estimate (notes 7.11) only where a test asks for it."""
+    """A vehicle; the arm refusal after the estimate (notes 7.11) and ArduCopter's wait from the
+    estimate's origin to a position only where a test asks for them."""
     cfg.setdefault("arm_refusals", 0)
+    cfg.setdefault("position_lag_s", 0.0)
     return Vehicle(SimConfig(flavour=flavour, home=HOME, **cfg), make_flavour(flavour))
 
 
@@ -223,35 +225,57 @@ def test_ardupilot_refuses_arming_until_position_estimate():
     assert v.arm() == ACCEPTED and v.armed
 
 
-def test_ardupilot_refuses_takeoff_right_after_arming():
-    v = make("ardupilot", ekf_delay_s=0.5, seed=7)
+def test_ardupilot_refuses_takeoff_by_its_mode_and_estimate_not_a_window_after_arming():
+    """Measured on ArduCopter SITL (2026-12-22, the paper campaign; notes 7.13): "EKF3 IMU0 origin
+    set", then arming in STABILIZE accepted, "Mode change to GUIDED failed: requires position" until
+    "EKF3 IMU0 is using GPS"; a vehicle ready and in GUIDED takes off at once after arming."""
+    v = make("ardupilot", ekf_delay_s=0.5, position_lag_s=2.0)
+    run(v, 0.7)
+    assert "EKF3 IMU0 origin set" in texts(v) and not v.position_ok
+    assert v.mode.name == "STABILIZE" and v.arm() == ACCEPTED  # no position needed in STABILIZE
+    v.outbox.clear()
+    assert v.set_mode(v.fl.mode("GUIDED"), "test") == FAILED
+    assert texts(v) == ["Mode change to GUIDED failed: requires position"]
+    v.outbox.clear()
+    assert v.takeoff(10.0) == FAILED and texts(v) == []  # STABILIZE has no user take-off: no word
+    assert v.disarm() == ACCEPTED
+    run(v, 2.0)
+    assert "EKF3 IMU0 is using GPS" in texts(v) and v.position_ok
+    assert v.set_mode(v.fl.mode("GUIDED"), "test") == ACCEPTED
+    assert v.arm() == ACCEPTED and v.takeoff(10.0) == ACCEPTED  # at once after arming
+    run(v, 20.0, until=lambda v: v.pos[2] > 9.5)
+    assert v.pos[2] > 9.5
+
+
+def test_ardupilot_guided_asked_before_the_origin_stays_stabilize_and_never_takes_off():
+    """notes 7.13: GUIDED requested before the EKF origin: the mode stays STABILIZE, arming works,
+    and every NAV_TAKEOFF is FAILED (140 s measured) until someone asks for GUIDED again."""
+    v = make("ardupilot", ekf_delay_s=0.5, position_lag_s=1.0)
+    assert v.set_mode(v.fl.mode("GUIDED"), "test") == FAILED
+    run(v, 2.0)
+    assert v.position_ok and v.mode.name == "STABILIZE" and v.arm() == ACCEPTED
+    for _ in range(5):
+        assert v.takeoff(10.0) == FAILED
+        run(v, 1.0)
+    assert v.set_mode(v.fl.mode("GUIDED"), "test") == ACCEPTED and v.takeoff(10.0) == ACCEPTED
+
+
+def test_an_injected_takeoff_refusal_after_arming_and_none_by_default():
+    v = make("ardupilot", ekf_delay_s=0.5, takeoff_refusal_s=3.0, seed=7)
     run(v, 1.0)
     v.set_mode(v.fl.mode("GUIDED"), "test")
     assert v.arm() == ACCEPTED
     window = v.takeoff_refused_until - v.armed_since
-    assert 0.75 * 3.0 <= window <= 1.25 * 3.0  # default ~3 s (notes 7.11), seeded
+    assert 0.75 * 3.0 <= window <= 1.25 * 3.0  # seeded
     assert v.takeoff(10.0) == FAILED
-    run(v, 1.0)
-    assert v.takeoff(10.0) == FAILED
-    run(v, window - 1.0 + 0.1)
+    run(v, window + 0.1)
     assert v.takeoff(10.0) == ACCEPTED
-    run(v, 20.0, until=lambda v: v.pos[2] > 9.5)
-    assert v.pos[2] > 9.5
-    same = make("ardupilot", ekf_delay_s=0.5, seed=7)
-    run(same, 1.0)
-    same.set_mode(same.fl.mode("GUIDED"), "test")
-    same.arm()
-    assert same.takeoff_refused_until - same.armed_since == window  # reproducible per seed
-
-
-def test_takeoff_refusal_can_be_switched_off_and_px4_has_none():
-    v = make("ardupilot", ekf_delay_s=0.5, takeoff_refusal_s=0.0)
-    run(v, 1.0)
-    v.set_mode(v.fl.mode("GUIDED"), "test")
-    assert v.arm() == ACCEPTED and v.takeoff(10.0) == ACCEPTED
-    p = make("px4")
-    run(p, 1.5)
-    assert p.arm() == ACCEPTED and p.takeoff(float("nan")) == ACCEPTED
+    for flavour in ("ardupilot", "px4"):
+        d = make(flavour, ekf_delay_s=0.5)
+        run(d, 1.5)
+        if flavour == "ardupilot":
+            d.set_mode(d.fl.mode("GUIDED"), "test")
+        assert d.arm() == ACCEPTED and d.takeoff(float("nan") if flavour == "px4" else 10.0) == ACCEPTED
 
 
 def test_ardupilot_arm_then_auto_sits_and_disarms():
