@@ -283,7 +283,7 @@ class VehicleLink:
         self.heartbeat_armed: bool | None = None  # HEARTBEAT.base_mode's armed flag: the vehicle's word
         self._next_heartbeat = asyncio.Event()  # set (and replaced) by each heartbeat of the autopilot
         self._beats = 0  # heartbeats of the autopilot so far: its clock, at 1 Hz
-        self._texts: collections.deque[tuple[int, str]] = collections.deque(maxlen=32)
+        self._texts: collections.deque[tuple[int, str, bool]] = collections.deque(maxlen=32)
         self.health_problems: tuple[str, ...] = ()  # PX4's latest health and arming report, its words
         self._text_count = 0
         self._streams = StreamWatch()
@@ -416,7 +416,12 @@ class VehicleLink:
             tries += 1
 
     def _texts_since(self, mark: int) -> list[str]:
-        return [text for n, text in self._texts if n > mark]
+        """The autopilot's words since ``mark``: its warnings and worse where it said any, else all.
+        A refusal's reason is a warning; an INFO that came meanwhile ("EKF3 IMU0 is using GPS",
+        measured right after "Mode change to GUIDED failed: requires position") is not one."""
+        since = [(text, serious) for n, text, serious in self._texts if n > mark]
+        serious = [text for text, grave in since if grave]
+        return serious or [text for text, _ in since]
 
     async def _arm_once(self) -> int | None:
         return await self._attempt(MAV_CMD["MAV_CMD_COMPONENT_ARM_DISARM"], 1.0)
@@ -873,11 +878,11 @@ class VehicleLink:
         return StatusSample(armed=self.armed)
 
     def _status_text(self, status) -> StatusTextSample:  # type: ignore[no-untyped-def]
-        return self._record_text(status.text)
+        return self._record_text(status.text, _serious(status.type))
 
-    def _record_text(self, text: str) -> StatusTextSample:
+    def _record_text(self, text: str, serious: bool = True) -> StatusTextSample:
         self._text_count += 1
-        self._texts.append((self._text_count, text))
+        self._texts.append((self._text_count, text, serious))
         return StatusTextSample(text)
 
     def _mission_current(self, message) -> MissionCurrentSample | None:  # type: ignore[no-untyped-def]
@@ -905,7 +910,7 @@ class VehicleLink:
             self.health_problems = tuple(p.message for p in report.all_problems if p.message)
 
     def _event(self, event) -> StatusTextSample:  # type: ignore[no-untyped-def]
-        return self._record_text(str(event.message))
+        return self._record_text(str(event.message), _serious(event.log_level))
 
     def _item_reached(self, message) -> ItemReachedSample | None:  # type: ignore[no-untyped-def]
         if message.system_id != self.target[0]:
@@ -989,6 +994,16 @@ def _accepted_opaque_id(message, system_id: int) -> int | None:  # type: ignore[
             int(fields.get("mission_type", MISSION_TYPE_MISSION)) != MISSION_TYPE_MISSION:
         return None
     return int(fields.get("opaque_id", 0) or 0)
+
+
+SERIOUS_LEVELS = frozenset({"WARNING", "ERROR", "CRITICAL", "ALERT", "EMERGENCY"})
+
+
+def _serious(level: object) -> bool:
+    """A STATUSTEXT severity or an event's log level (MAVSDK enums) of a warning or worse; unknown
+    counts as serious, so that nothing the autopilot said is hidden for want of a level."""
+    name = getattr(level, "name", None)
+    return name is None or str(name).upper() in SERIOUS_LEVELS
 
 
 def _global_position(message) -> PositionSample | None:  # type: ignore[no-untyped-def]

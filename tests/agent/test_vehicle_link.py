@@ -219,3 +219,25 @@ def test_px4_gets_no_waypoint_acceptance_radius_it_cannot_meet() -> None:
     assert [w.param2 for w in wire] == [PX4_MIN_ACCEPTANCE_M, 3.0]
     ardupilot = DIALECTS["ardupilot"].to_wire([corner, stop], (47.397742, 8.545594, 488.0), None)
     assert [w.param2 for w in ardupilot[1:]] == [0.5, 3.0]  # ArduCopter ignores it (WPNAV_RADIUS)
+
+
+def test_a_refusal_is_explained_by_the_autopilots_warning_not_an_info_that_came_after() -> None:
+    """Measured on ArduCopter SITL: "Mode change to GUIDED failed: requires position" (WARNING), then
+    "EKF3 IMU0 is using GPS" (INFO) before the agent looked; the agent said the take-off was refused
+    because "EKF3 IMU0 is using GPS"."""
+    from mavsdk.plugins.events import Event, LogLevel
+    from mavsdk.plugins.telemetry import StatusText, StatusTextType
+
+    link = VehicleLink("udpin://0.0.0.0:1")
+    mark = link._text_count
+    link._status_text(StatusText(StatusTextType.WARNING, "Mode change to GUIDED failed: requires position"))
+    link._status_text(StatusText(StatusTextType.INFO, "EKF3 IMU0 is using GPS"))
+    assert link._texts_since(mark) == ["Mode change to GUIDED failed: requires position"]
+    assert link._words(mark, "FAILED").startswith("Mode change to GUIDED failed")
+    mark = link._text_count
+    link._status_text(StatusText(StatusTextType.INFO, "Arming motors"))
+    assert link._texts_since(mark) == ["Arming motors"]  # nothing graver said: what was said
+    mark = link._text_count
+    link._event(Event(1, "Preflight Fail: heading estimate not stable", "", LogLevel.CRITICAL, "px4", "x"))
+    link._event(Event(1, "Armed by external command", "", LogLevel.INFO, "px4", "y"))
+    assert link._texts_since(mark) == ["Preflight Fail: heading estimate not stable"]
