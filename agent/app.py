@@ -33,7 +33,7 @@ from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import Any
 
-from umca.agent import events as ev
+from umca.modules import contract as ev
 from umca.agent.config import AgentConfig
 from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError, MissionInvalid
 from umca.agent.mqtt import MqttLink

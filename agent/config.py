@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from umca.agent.errors import ConfigError
+from umca.modules import contract
 
 __all__ = [
     "AgentConfig",
@@ -96,7 +97,7 @@ class MqttConfig:
     password: str | None = field(default=None, repr=False)
     client_id: str = "umca-uav1"
     keepalive_s: int = 30
-    prefix: str = "umca"
+    prefix: str = contract.PREFIX
     reconnect_min_s: float = 0.5
     reconnect_max_s: float = 30.0
 

@@ -28,6 +28,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from umca.modules import contract
+
+DEMO_VEHICLE = "demo1"
+
 DEFAULT_MISSION = "dynamic.yaml"
 SPEEDUP, CONSOLE_SPEEDUP = 20.0, 5.0  # with the console a newcomer needs time to watch and act
 TIMEOUT_S, CONSOLE_TIMEOUT_S = 240.0, 900.0
@@ -209,7 +213,7 @@ async def _agent(stack: contextlib.AsyncExitStack, args: argparse.Namespace, mis
     state = stack.enter_context(tempfile.TemporaryDirectory(prefix="umca-demo-"))
     config = Path(state) / "agent.yaml"
     config.write_text(json.dumps({
-        "vehicle": {"url": url, "id": "demo1", "connect_timeout_s": 30},
+        "vehicle": {"url": url, "id": DEMO_VEHICLE, "connect_timeout_s": 30},
         "mqtt": {"host": host, "port": port, "keepalive_s": 10},
         "agent": {"state_dir": str(Path(state) / "state"), "status_interval_s": 0.5},
     }))
@@ -232,7 +236,7 @@ async def _stop_agent(proc: asyncio.subprocess.Process) -> None:
 async def _mqtt_client(host: str, port: int):  # type: ignore[no-untyped-def]
     import aiomqtt
     async with aiomqtt.Client(host, port=port, identifier=f"umca-demo-operator-{os.getpid()}") as client:
-        await client.subscribe("umca/demo1/#", qos=1)
+        await client.subscribe(f"{contract.PREFIX}/{DEMO_VEHICLE}/#", qos=1)
         yield client
 
 
@@ -242,22 +246,22 @@ async def _watch(client, observer: Observer) -> None:  # type: ignore[no-untyped
             data = json.loads(message.payload)
         except ValueError:
             continue
-        topic = str(message.topic)
-        if topic.endswith("/status"):
+        suffix = (contract.Topics.split(str(message.topic), contract.PREFIX) or ("", ""))[1]
+        if suffix == contract.STATUS:
             observer.status = data
-        elif topic.endswith("/plan"):
+        elif suffix == contract.PLAN:
             observer.plans.append(data.get("plan", {}))
-        elif topic.endswith("/events/reply"):
+        elif suffix == contract.REPLY:
             observer.replies[data.get("id")] = data
             observer.reply_at[data.get("id")] = time.monotonic()
-        elif topic.endswith("/errors"):
+        elif suffix == contract.ERRORS:
             observer.errors.append(data)
         observer.changed.set()
 
 
 async def _send(client, observer: Observer, event: dict[str, Any], timeout: float = 20.0) -> dict[str, Any]:  # type: ignore[no-untyped-def]
     observer.sent_at[event["id"]] = time.monotonic()
-    await client.publish("umca/demo1/events", json.dumps(event), qos=1)
+    await client.publish(contract.Topics.for_vehicle(contract.PREFIX, DEMO_VEHICLE).events, json.dumps(event), qos=1)
     deadline = time.monotonic() + timeout
     while event["id"] not in observer.replies:
         if time.monotonic() > deadline:
@@ -344,20 +348,20 @@ class _Script:
             self.step = 1
             target = {"id": "T-new", "at": self._free_point(plan), "task": "photo", "priority": 0}
             self.added_targets.append(target)
-            return {"v": 1, "id": "demo-new-target", "type": "add_target", "target": target}
+            return contract.envelope("demo-new-target", "add_target", target=target)
         if self.step == 1 and len(done) >= 2:
             zone = self._zone_ahead(plan, observer)
             if zone is None:
                 return None
             self.step = 2
-            return {"v": 1, "id": "demo-no-fly-zone", "type": "add_no_fly_zone", "zone": zone}
+            return contract.envelope("demo-no-fly-zone", "add_no_fly_zone", zone=zone)
         if self.step == 2 and len(done) >= 3:
             pending = observer.progress().get("pending_targets", [])
             if not pending:
                 self.step = 3
                 return None
             self.step = 3
-            return {"v": 1, "id": "demo-priority", "type": "set_priority", "priorities": {pending[-1]: 10}}
+            return contract.envelope("demo-priority", "set_priority", priorities={pending[-1]: 10})
         return None
 
     def _free_point(self, plan: dict[str, Any]) -> list[float]:

@@ -7,8 +7,6 @@
     ├── LinkError                 a link to the outside world (autopilot, broker) misbehaves
     │   ├── LinkTimeout           a bounded wait on the link ran out
     │   └── LinkLost              the link went away (socket closed, heartbeat stopped)
-    ├── EventError(event_id, reason)
-    │                             an inbound MQTT event cannot be accepted as written
     ├── CommandRejected(result, origin, params)
     │   │                         the autopilot answered a command with something other than success
     │   └── MissionInvalid        it took an upload, then found the mission not valid (PX4's check)
@@ -19,14 +17,16 @@ the cause (``raise LinkLost(...) from exc``), so nothing above ``agent/`` needs 
 library is underneath. Recoverable link failures are handled inside their adapter's reconnect
 loop; only what the agent cannot work around reaches the root task group.
 
-Planning failures are not exceptions: the planners return a result with a reason.
+Planning failures are not exceptions: the planners return a result with a reason. An inbound event
+that cannot be accepted is the contract's :class:`~umca.modules.contract.EventError` (a ValueError,
+re-exported here), not an AgentError: it is answered, never raised to the top.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-from umca.modules.limits import one_line
+from umca.modules.contract import EventError
 
 __all__ = [
     "AgentError",
@@ -59,20 +59,6 @@ class LinkTimeout(LinkError):
 
 class LinkLost(LinkError):
     """The peer went away: the connection closed or its heartbeat stopped."""
-
-
-class EventError(AgentError):
-    """An inbound event that cannot be accepted.
-
-    ``event_id`` is the event's id when it could be read from the payload, so the rejection can
-    be sent as a reply the operator can correlate; it is None when the payload was too broken to
-    carry one, and the rejection then goes to the errors topic instead.
-    """
-
-    def __init__(self, event_id: str | None, reason: str) -> None:
-        self.event_id = event_id
-        self.reason = one_line(reason)  # it quotes the payload: one printable line, whatever that held
-        super().__init__(reason if event_id is None else f"event {event_id}: {reason}")
 
 
 class CommandRejected(AgentError):

@@ -35,7 +35,7 @@ import aiomqtt
 
 from umca.agent.config import MqttConfig, TlsConfig
 from umca.agent.errors import LinkTimeout
-from umca.agent.events import Topics, offline_payload
+from umca.modules.contract import Topics, offline_payload
 
 __all__ = ["MqttLink", "MqttLinkState", "tls_context"]
 

@@ -49,13 +49,14 @@ sys.path.insert(0, str(ROOT))
 import aiomqtt  # noqa: E402
 import shapely  # noqa: E402
 
+from umca.modules import contract  # noqa: E402
 from umca.modules.scenarios import zone_across  # noqa: E402
 from umca.sitl_scripts.broker import embedded_broker, find_mosquitto, mosquitto_broker  # noqa: E402
 from umca.sitl_scripts.sim.harness import running_sim  # noqa: E402
 from umca.sitl_scripts.sim.trace import read_trace  # noqa: E402
 
 VID = "bench1"
-PREFIX = f"umca/{VID}"
+TOPICS = contract.Topics.for_vehicle(contract.PREFIX, VID)
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE_KIB = os.sysconf("SC_PAGE_SIZE") // 1024
 LOG_TIME = r"(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d{3})"
@@ -177,7 +178,7 @@ def cpu_ticks(pid: int) -> int:
 def mem_kib(pid: int) -> dict[str, int]:
     out = {}
     with contextlib.suppress(OSError):
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        for line in (Path("/proc") / str(pid) / "status").read_text().splitlines():
             key, _, value = line.partition(":")
             if key in ("VmRSS", "VmHWM"):
                 out[key] = int(value.split()[0])
@@ -241,12 +242,12 @@ class Operator:
             except ValueError:
                 continue
             topic = str(message.topic)
-            if topic == f"{PREFIX}/status" and data.get("state") == "online":
+            if topic == TOPICS.status and data.get("state") == "online":
                 self.status = data
                 self.battery.append((time.monotonic(), data.get("battery")))
-            elif topic == f"{PREFIX}/plan":
+            elif topic == TOPICS.plan:
                 self.plan = data.get("plan") or {}
-            elif topic == f"{PREFIX}/events/reply":
+            elif topic == TOPICS.reply:
                 self.replies[data.get("id")] = (now, data)
             async with self.changed:
                 self.changed.notify_all()
@@ -262,12 +263,12 @@ class Operator:
 
     async def send(self, event: dict[str, Any], timeout: float) -> tuple[float | None, dict[str, Any] | None]:
         """Publish (QoS 1) and wait for the reply: (latency ms or None on timeout, reply)."""
-        event = {"v": 1, "id": f"bench-{event['type']}-{uuid.uuid4().hex[:8]}", **event}
+        event = {**contract.envelope(f"bench-{event['type']}-{uuid.uuid4().hex[:8]}", event["type"]), **event}
         event["_sent_epoch"] = time.time()  # for matching the agent's log timestamps; popped below
         sent_epoch = event.pop("_sent_epoch")
         self.sent_epoch[event["id"]] = sent_epoch
         t0 = time.perf_counter()
-        await self.client.publish(f"{PREFIX}/events", json.dumps(event), qos=1)
+        await self.client.publish(TOPICS.events, json.dumps(event), qos=1)
         try:
             t1, reply = await self.wait(lambda: self.replies.get(event["id"]), timeout, f"reply to {event['id']}")
         except RuntimeError:
@@ -358,7 +359,7 @@ async def run_flavour(
         config = d / "agent.yaml"
         config.write_text(AGENT_CONFIG.format(url=sim.connection_url, vid=VID, host=host, port=port, state=d / "state"))
         async with aiomqtt.Client(host, port=port, identifier=f"bench-{uuid.uuid4().hex[:8]}") as client:
-            await client.subscribe(f"{PREFIX}/#", qos=1)
+            await client.subscribe(f"{contract.PREFIX}/{VID}/#", qos=1)
             op = Operator(client)
             op.added_targets = []  # type: ignore[attr-defined]
             listener = asyncio.create_task(op.listen())

@@ -40,6 +40,7 @@ sys.path.insert(0, str(REPO / "tests"))
 
 from console.support import CHROMIUM_FLAGS, find_chromium  # noqa: E402
 
+from umca.modules import contract  # noqa: E402
 from umca.modules.mission import GeoPoint, VehicleLimits  # noqa: E402
 from umca.modules.mission_schema import mission_to_dict  # noqa: E402
 from umca.modules.scenarios import ScenarioKind, random_mission  # noqa: E402
@@ -88,9 +89,10 @@ async def wait_plans(broker: MosquittoBroker, timeout_s: float = 90.0) -> dict[s
     """Both agents' retained plans (the 100-stop routes) once both are on the broker."""
     plans: dict[str, dict[str, Any]] = {}
     async with aiomqtt.Client(broker.host, broker.port) as client, asyncio.timeout(timeout_s):
-        await client.subscribe("umca/+/plan", qos=1)
+        await client.subscribe(contract.Topics.every_vehicle(contract.PREFIX, contract.PLAN), qos=1)
         async for message in client.messages:
-            plans[str(message.topic).split("/")[1]] = {"bytes": len(message.payload), **json.loads(message.payload)}
+            vehicle, _ = contract.Topics.split(str(message.topic), contract.PREFIX) or ("", "")
+            plans[vehicle] = {"bytes": len(message.payload), **json.loads(message.payload)}
             if set(plans) == set(VEHICLES):
                 return plans
     raise AssertionError("unreachable")

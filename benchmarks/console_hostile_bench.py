@@ -41,6 +41,7 @@ import psutil
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
+from umca.modules import contract  # noqa: E402
 from umca.sitl_scripts.broker import MosquittoBroker  # noqa: E402
 from umca.sitl_scripts.sim.harness import terminate  # noqa: E402
 
@@ -145,23 +146,25 @@ async def slowloris(url: str, count: int = 1100) -> dict[str, object]:
 async def memory(url: str, broker: MosquittoBroker, process: psutil.Process) -> dict[str, object]:
     rss = lambda: round(process.memory_info().rss / 2**20, 1)  # noqa: E731
     out: dict[str, object] = {"rss_start_mib": rss()}
-    huge_status = b'{"v": 1, "state": "online", "pad": "' + b"x" * 6_800_000 + b'"}'
-    huge_event = b'{"v": 1, "id": "e", "type": "pause", "pad": "' + b"y" * 1_360_000 + b'"}'
+    huge_status = json.dumps({"v": contract.PAYLOAD_VERSION, "state": "online", "pad": "x" * 6_800_000}).encode()
+    huge_event = json.dumps({**contract.envelope("e", "pause"), "pad": "y" * 1_360_000}).encode()
     legs = [{"to": f"T{i}", "path": [[k * 1.5, k * 2.5] for k in range(150)]} for i in range(450)]
-    plan = json.dumps({"v": 1, "plan": {"generation": 1, "route": {"legs": legs}}}).encode()
+    plan = json.dumps({"v": contract.PAYLOAD_VERSION, "plan": {"generation": 1, "route": {"legs": legs}}}).encode()
+    big = [contract.Topics.for_vehicle(contract.PREFIX, f"big{k}") for k in range(4)]
+    uav1 = contract.Topics.for_vehicle(contract.PREFIX, "uav1")
     async with aiomqtt.Client(broker.host, broker.port) as agent:
-        for k in range(4):
-            await agent.publish(f"umca/big{k}/status", huge_status, qos=1, retain=True)
+        for topics in big:
+            await agent.publish(topics.status, huge_status, qos=1, retain=True)
         await asyncio.sleep(1.0)
         out["rss_after_4_statuses_of_6_8_mb_mib"] = rss()
         for _ in range(40):
-            await agent.publish("umca/uav1/events", huge_event, qos=1)
+            await agent.publish(uav1.events, huge_event, qos=1)
         await asyncio.sleep(1.0)
         out["rss_after_40_events_of_1_36_mb_mib"] = rss()
         stalled = _never_reading(url)
         await asyncio.sleep(0.5)
         for _ in range(200):
-            await agent.publish("umca/uav1/plan", plan, qos=1, retain=True)
+            await agent.publish(uav1.plan, plan, qos=1, retain=True)
         await asyncio.sleep(3.0)
         out["plan_bytes"] = len(plan)
         out["rss_after_200_plans_to_a_page_that_never_reads_mib"] = rss()
@@ -173,9 +176,9 @@ async def memory(url: str, broker: MosquittoBroker, process: psutil.Process) -> 
             dropped = True
         out["non_reading_page_dropped"] = dropped
         stalled.close()
-        for k in range(4):
-            await agent.publish(f"umca/big{k}/status", b"", qos=1, retain=True)
-        await agent.publish("umca/uav1/plan", b"", qos=1, retain=True)
+        for topics in big:
+            await agent.publish(topics.status, b"", qos=1, retain=True)
+        await agent.publish(uav1.plan, b"", qos=1, retain=True)
     t = time.monotonic()
     async with aiohttp.ClientSession() as http, http.get(url, headers=basic(PASSWORD)) as r:
         await r.read()

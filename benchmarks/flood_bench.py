@@ -33,11 +33,12 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import aiomqtt  # noqa: E402
-from agent_bench import AGENT_CONFIG, MISSION, PREFIX, VID, machine_info  # noqa: E402
+from agent_bench import AGENT_CONFIG, MISSION, TOPICS, VID, machine_info  # noqa: E402
 from hostile import hostile_events  # noqa: E402
 
 from umca.agent.errors import EventError  # noqa: E402
-from umca.agent.events import parse_event  # noqa: E402
+from umca.modules import contract  # noqa: E402
+from umca.modules.contract import parse_event  # noqa: E402
 from umca.modules.geodesy import LocalFrame  # noqa: E402
 from umca.modules.mission import GeoPoint  # noqa: E402
 from umca.sitl_scripts.broker import mosquitto_broker  # noqa: E402
@@ -54,8 +55,8 @@ asyncio.run(main(*sys.argv[1:]))
 
 
 def flood(count: int) -> tuple[list[bytes], dict[str, float]]:
-    valid = [json.dumps({"v": 1, "id": f"flood-{k}", "type": "add_target",
-                         "target": {"id": f"F{k}", "at": [150 + k % 40, 150 + k // 40], "task": "photo"}}).encode()
+    valid = [json.dumps(contract.envelope(f"flood-{k}", "add_target", target={
+                 "id": f"F{k}", "at": [150 + k % 40, 150 + k // 40], "task": "photo"})).encode()
              for k in range(count // 2)]
     hostile = [p for p in hostile_events(7, count * 2) if b"fz-" in p and not _valid(p)][: count - len(valid)]
     payloads = [p for pair in itertools.zip_longest(valid, hostile) for p in pair if p is not None]
@@ -87,15 +88,15 @@ async def run(args: argparse.Namespace) -> int:
         config.write_text(AGENT_CONFIG.format(url=sim.connection_url, vid=VID, host=host, port=port,
                                               state=work / "state"))
         async with aiomqtt.Client(host, port=port, identifier=f"obs-{uuid.uuid4().hex[:6]}") as client:
-            await client.subscribe(f"{PREFIX}/status", qos=1)
-            await client.subscribe(f"{PREFIX}/events/reply", qos=1)
+            await client.subscribe(TOPICS.status, qos=1)
+            await client.subscribe(TOPICS.reply, qos=1)
 
             async def listen() -> None:
                 async for m in client.messages:
                     data = json.loads(bytes(m.payload))  # type: ignore[arg-type]
-                    if str(m.topic).endswith("/status") and data.get("state") == "online":
+                    if str(m.topic) == TOPICS.status and data.get("state") == "online":
                         statuses.append(data)
-                    elif str(m.topic).endswith("/reply"):
+                    elif str(m.topic) == TOPICS.reply:
                         replies.setdefault(data["id"], (time.monotonic(), data))
             listener = asyncio.create_task(listen())
             with (work / "agent.log").open("w") as log:
@@ -111,16 +112,15 @@ async def run(args: argparse.Namespace) -> int:
                 path.write_bytes(b"".join(p + b"\0\n" for p in payloads))
                 started = time.monotonic()
                 flooder = await asyncio.create_subprocess_exec(sys.executable, "-c", FLOODER, host,
-                                                               str(port), f"{PREFIX}/events", str(path))
+                                                               str(port), TOPICS.events, str(path))
                 async with asyncio.timeout(60):
                     while not any("busy" in (r.get("reason") or "") for _, r in replies.values()):
                         await asyncio.sleep(0.01)
                 home_sent = time.monotonic()
-                await client.publish(f"{PREFIX}/events", json.dumps({"v": 1, "id": "home", "type": "return_home"}),
-                                     qos=1)
+                await client.publish(TOPICS.events, json.dumps(contract.envelope("home", "return_home")), qos=1)
                 await flooder.wait()
                 sent_done = time.monotonic()
-                ids = {json.loads(p)["id"] for p in payloads if p.startswith(b'{"v": 1, "id": "flood-')}
+                ids = {json.loads(p)["id"] for p in payloads if b'"id": "flood-' in p[:40]}
                 async with asyncio.timeout(120):
                     while not (ids <= set(replies) and "home" in replies):
                         await asyncio.sleep(0.1)

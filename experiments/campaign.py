@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from umca.modules import contract
 from umca.modules.domain import Domain
 from umca.modules.mission import MissionSpec, NoFlyZone, Point, Target
 from umca.modules.planning import Plan, PlanningFailure, VehicleSituation, plan_mission
@@ -202,7 +203,7 @@ def _dynamic_case(case_id: str, seed: int, spec: MissionSpec, domain: Domain, un
         events.append(priority)
     events.sort(key=lambda e: e.t_s)
     events = [
-        dataclasses.replace(e, payload={"v": 1, "id": f"{case_id}-e{k + 1}-{e.type}", **e.payload})
+        dataclasses.replace(e, payload={"v": contract.PAYLOAD_VERSION, "id": f"{case_id}-e{k + 1}-{e.type}", **e.payload})
         for k, e in enumerate(events)
     ]
     bad_notes = [e.note for e in events if not e.solvable]

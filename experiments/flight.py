@@ -30,6 +30,7 @@ from typing import Any
 import yaml
 from pymavlink.dialects.v20 import common as mavlink
 
+from umca.modules import contract
 from umca.sitl_scripts.broker import MosquittoBroker
 from umca.sitl_scripts.sim.harness import SimHandle, running_external, running_sim
 
@@ -362,7 +363,7 @@ async def clear_retained(broker: MosquittoBroker, vehicle_id: str, timeout_s: fl
     cleared: list[str] = []
     marker = f"umca/{vehicle_id}/_experiment/marker"
     async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-clear-{vehicle_id}") as client:
-        await client.subscribe(f"umca/{vehicle_id}/#", qos=1)
+        await client.subscribe(f"{contract.PREFIX}/{vehicle_id}/#", qos=1)
         await client.publish(marker, b"x", qos=1)
         async with asyncio.timeout(timeout_s):
             async for message in client.messages:
@@ -474,7 +475,7 @@ async def _operate(
     import aiomqtt
 
     async with aiomqtt.Client(broker.host, port=broker.port, identifier=f"umca-exp-op-{vehicle_id}") as client:
-        await client.subscribe(f"umca/{vehicle_id}/#", qos=1)
+        await client.subscribe(f"{contract.PREFIX}/{vehicle_id}/#", qos=1)
         watcher = asyncio.create_task(_watch(client, log, clock))
         try:
             await _script(client, clock, agent, events, log, speedup, budget_s, vehicle_id)
@@ -510,7 +511,7 @@ async def _script(
         due = log.takeoff_t + float(event["t_s"])
         await clock.wait(lambda due=due: clock.t >= due or not clock.armed, wall(event["t_s"]))
         payload = event["payload"]
-        await client.publish(f"umca/{vehicle_id}/events", json.dumps(payload), qos=1)
+        await client.publish(contract.Topics.for_vehicle(contract.PREFIX, vehicle_id).events, json.dumps(payload), qos=1)
         log.sent.append(
             {
                 "id": payload["id"],
@@ -550,14 +551,14 @@ async def _watch(client: Any, log: FlightLog, clock: VehicleClock) -> None:
             data = json.loads(message.payload)
         except ValueError:
             continue
-        topic = str(message.topic)
-        if topic.endswith("/plan") and log.plans_file is not None:
+        suffix = (contract.Topics.split(str(message.topic), contract.PREFIX) or ("", ""))[1]
+        if suffix == contract.PLAN and log.plans_file is not None:
             # For the post-mortem of a run: the route the agent planned, beside what was flown.
             with log.plans_file.open("a") as f:
                 f.write(json.dumps({"wall": time.monotonic(), "vehicle_t": clock.t, "plan": data}) + "\n")
-        elif topic.endswith("/events/reply"):
+        elif suffix == contract.REPLY:
             log.replies[data.get("id")] = {**data, "_wall": time.monotonic()}
-        elif topic.endswith("/status") and data.get("state") == "online":
+        elif suffix == contract.STATUS and data.get("state") == "online":
             log.last_status_wall = time.monotonic()
             last = (data.get("progress") or {}).get("last_replan")
             if last:

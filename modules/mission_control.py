@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from umca.modules.feasibility import EnergyBudget, infeasibility
+from umca.modules.contract import Result
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
 from umca.modules.mission import Finish, MissionSpec, Point
@@ -408,16 +409,6 @@ Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | ItemReache
 
 
 # -- commands --------------------------------------------------------------------------------------
-
-
-class Result(enum.StrEnum):
-    """What became of an event: the ``result`` of its reply (docs/mqtt.md)."""
-
-    REPLANNED = "replanned"                        # new plan uploaded, every target kept
-    REPLANNED_WITH_DROPS = "replanned_with_drops"  # new plan uploaded; ``dropped`` names the rest
-    ACCEPTED = "accepted"                          # done without a new plan (pause, resume, ...)
-    REJECTED = "rejected"                          # not acted on: the event is invalid or unsafe
-    FAILED = "failed"                              # valid, but carrying it out failed (``reason``)
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from umca.agent.errors import EventError
-from umca.agent.events import EVENT_TYPES, PAYLOAD_VERSION, Topics, validate_event
+from umca.modules.contract import EVENT_TYPES, PAYLOAD_VERSION, PREFIX, Topics, validate_event
 
 # --type -> (argument dest, event field, how to read it) for the types that carry a body
 _BODIES: dict[str, tuple[str, str, str]] = {
@@ -47,7 +47,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     broker.add_argument("--mqtt-host", default="localhost", help="broker host (default localhost)")
     broker.add_argument("--mqtt-port", type=int, default=1883, help="broker port (default 1883)")
     broker.add_argument("--vehicle-id", default="uav1", help="vehicle id in the topics (default uav1)")
-    broker.add_argument("--prefix", default="umca", help="topic prefix (default umca)")
+    broker.add_argument("--prefix", default=PREFIX, help=f"topic prefix (default {PREFIX})")
     broker.add_argument("--username", default=None, help="broker user (default $UMCA_MQTT_USERNAME)")
     broker.add_argument("--password", default=None, help="broker password (default $UMCA_MQTT_PASSWORD)")
     broker.add_argument("--tls", action="store_true", help="connect with TLS")

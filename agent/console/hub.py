@@ -51,11 +51,11 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from umca.modules.limits import LimitExceeded, check_document, json_nesting_depth, MAX_NESTING
+from umca.modules.contract import ERRORS, EVENTS, PAYLOAD_VERSION, PLAN, PREFIX, REPLY, STATUS, SUFFIXES, Topics
+from umca.modules.limits import MAX_NESTING, LimitExceeded, check_document, json_nesting_depth
 
 __all__ = ["ConsoleHub", "Outcome", "PageRequestError"]
 
-PAYLOAD_VERSION = 1
 LOG_SIZE = 300                  # log entries a page opened late is shown
 LOG_BYTES = 4 * 1024 * 1024     # ... and their JSON, at most (the oldest go first)
 MAX_PENDING = 1024              # events awaiting a reply whose send time is kept (for rtt_ms)
@@ -68,8 +68,7 @@ EXCERPT_CHARS = 200
 # A vehicle id as the agent's configuration takes it (agent/config.py): one topic level by
 # construction, printable ASCII, nothing a broker would refuse in a topic.
 _VEHICLE_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
-_SUFFIXES = ("status", "plan", "events/reply", "errors", "events")
-_KIND = {"status": "status", "plan": "plan", "events/reply": "reply", "errors": "error", "events": "event"}
+_KIND = {STATUS: "status", PLAN: "plan", REPLY: "reply", ERRORS: "error", EVENTS: "event"}  # the page's names
 
 
 class PageRequestError(ValueError):
@@ -101,7 +100,7 @@ class ConsoleHub:
     """The console's state and protocol. ``clock`` is wall time (``t``, ``rx_t``), ``monotonic``
     measures round trips; ``new_id`` makes event ids (fresh for every event: QoS 1 redelivers)."""
 
-    prefix: str = "umca"
+    prefix: str = PREFIX
     clock: Callable[[], float] = field(default=lambda: 0.0)
     monotonic: Callable[[], float] = field(default=lambda: 0.0)
     new_id: Callable[[], str] = field(default=lambda: f"console-{uuid.uuid4().hex}")
@@ -127,7 +126,7 @@ class ConsoleHub:
 
     def subscriptions(self) -> list[str]:
         """The topics the console reads: every vehicle's retained state, replies, errors, events."""
-        return [f"{self.prefix}/+/{suffix}" for suffix in _SUFFIXES]
+        return [Topics.every_vehicle(self.prefix, suffix) for suffix in SUFFIXES]
 
     def broker_state(self, connected: bool, error: str | None = None) -> dict[str, Any]:
         self.broker = {"kind": "broker", "connected": connected, "error": error}
@@ -139,7 +138,7 @@ class ConsoleHub:
         A payload that is not a JSON object becomes an ``error`` entry naming the topic: a broken
         publisher must show on the page, not break it.
         """
-        parsed = self._split(topic)
+        parsed = Topics.split(topic, self.prefix)
         if parsed is None:
             return None
         vehicle, suffix = parsed
@@ -175,15 +174,6 @@ class ConsoleHub:
         if state.status is None and state.plan is None:
             del self.vehicles[vehicle]
         return {"kind": kind, "vehicle": vehicle, "data": None, "rx_t": self.clock()}
-
-    def _split(self, topic: str) -> tuple[str, str] | None:
-        head = self.prefix + "/"
-        if not topic.startswith(head):
-            return None
-        vehicle, _, suffix = topic[len(head):].partition("/")
-        if not vehicle or suffix not in _KIND:
-            return None
-        return vehicle, suffix
 
     def _unreadable(self, vehicle: str, suffix: str, payload: bytes, problem: str) -> dict[str, Any]:
         excerpt = payload[: EXCERPT_CHARS * 4].decode("utf-8", errors="replace")[:EXCERPT_CHARS]
@@ -239,7 +229,8 @@ class ConsoleHub:
         except ValueError as exc:  # unreachable from JSON text, but never let it escape
             return Outcome(answer=_answer(request_id, error=f"event: cannot be sent as JSON: {exc}"))
         return Outcome(answer=_answer(request_id, event_id=event_id, vehicle=vehicle),
-                       publish=(f"{self.prefix}/{vehicle}/events", payload), event=wire, vehicle=vehicle)
+                       publish=(Topics.for_vehicle(self.prefix, vehicle).events, payload), event=wire,
+                       vehicle=vehicle)
 
     def sending(self, outcome: Outcome) -> None:
         """``outcome``'s event is about to be published: its round trip starts now."""

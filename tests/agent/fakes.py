@@ -15,6 +15,7 @@ from typing import Any
 
 from umca.agent.dialect import DIALECTS, Dialect
 from umca.agent.errors import LinkError
+from umca.modules import contract
 from umca.agent.vehicle import MissionCurrentSample, PositionSample, Sample, StatusSample
 from umca.modules.trajectory import MissionItem
 
@@ -189,7 +190,7 @@ class FakeBroker:
         self._changed.set()
 
     def replies(self, event_id: str | None = None) -> list[dict[str, Any]]:
-        return [p.payload for p in self.published if p.suffix == "events/reply"
+        return [p.payload for p in self.published if p.suffix == contract.REPLY
                 and (event_id is None or p.payload.get("id") == event_id)]
 
     async def reply(self, event_id: str, timeout: float = 10.0) -> dict[str, Any]:

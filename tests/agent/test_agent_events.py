@@ -9,7 +9,7 @@ from typing import Any
 import pytest
 
 from umca.agent.errors import EventError
-from umca.agent.events import (
+from umca.modules.contract import (
     AddNoFlyZone,
     AddTarget,
     Pause,

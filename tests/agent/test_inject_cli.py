@@ -13,7 +13,7 @@ import aiomqtt
 import pytest
 
 from umca.agent.errors import EventError
-from umca.agent.events import RemoveTarget, error_payload, parse_event, reply_payload
+from umca.modules.contract import RemoveTarget, error_payload, parse_event, reply_payload
 from umca.sitl_scripts.broker import free_port
 
 REPO = Path(__file__).resolve().parents[2]

@@ -15,7 +15,7 @@ import aiomqtt
 import pytest
 
 from umca.agent.config import MqttConfig
-from umca.agent.events import reply_payload, status_payload
+from umca.modules.contract import reply_payload, status_payload
 from umca.agent.mqtt import MqttLink
 from umca.sitl_scripts.broker import MosquittoBroker, free_port
 

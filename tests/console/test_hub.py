@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from umca.agent.console.hub import ConsoleHub
-from umca.agent.events import validate_event
+from umca.modules.contract import validate_event
 
 
 class Clock:

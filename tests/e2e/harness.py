@@ -33,6 +33,7 @@ import aiomqtt
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 
+from umca.modules import contract
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import GeoPoint
 from umca.sitl_scripts.broker import MosquittoBroker
@@ -40,7 +41,7 @@ from umca.sitl_scripts.sim.harness import SimHandle, running_sim
 from umca.sitl_scripts.sim.trace import read_trace
 
 VID = "uav1"
-PREFIX = f"umca/{VID}"
+TOPICS = contract.Topics.for_vehicle(contract.PREFIX, VID)
 ORIGIN = {"lat": 47.397742, "lon": 8.545594, "alt": 488.0}  # the simulator's default home
 SPEEDUP = 20.0
 FRAME = LocalFrame(GeoPoint(ORIGIN["lat"], ORIGIN["lon"], ORIGIN["alt"]))
@@ -134,9 +135,10 @@ class Observer:
     """Records every message under ``umca/VID/#`` (default ``umca/uav1``); publishes events; reconnects
     by itself. ``events`` keeps the raw payloads seen on the events topic (ours and anyone else's)."""
 
-    def __init__(self, host: str, port: int, prefix: str = PREFIX) -> None:
+    def __init__(self, host: str, port: int, vehicle_id: str = VID) -> None:
         self.host, self.port = host, port
-        self.prefix = prefix
+        self.vehicle_id = vehicle_id
+        self.topics = contract.Topics.for_vehicle(contract.PREFIX, vehicle_id)
         self.events: list[bytes] = []
         self.replies: dict[str, dict[str, Any]] = {}
         self.reply_counts: collections.Counter[str] = collections.Counter()  # replies per event id
@@ -165,7 +167,7 @@ class Observer:
             try:
                 async with aiomqtt.Client(self.host, port=self.port, identifier=f"e2e-{uuid.uuid4().hex[:8]}",
                                           keepalive=5) as client:
-                    await client.subscribe(f"{self.prefix}/#", qos=1)
+                    await client.subscribe(f"{contract.PREFIX}/{self.vehicle_id}/#", qos=1)
                     self._client = client
                     self.connects += 1
                     self._connected.set()
@@ -179,7 +181,7 @@ class Observer:
             await asyncio.sleep(0.2)
 
     async def _record(self, topic: str, payload: bytes) -> None:
-        if topic == f"{self.prefix}/events":
+        if topic == self.topics.events:
             self.events.append(payload)  # not parsed: often our own hostile test payloads
             async with self._changed:
                 self._changed.notify_all()
@@ -189,15 +191,15 @@ class Observer:
         except (ValueError, RecursionError):
             return
         data["_wall"] = time.monotonic()
-        suffix = topic[len(self.prefix) + 1:]
-        if suffix == "events/reply":
+        suffix = (contract.Topics.split(topic, contract.PREFIX) or ("", ""))[1]
+        if suffix == contract.REPLY:
             self.replies[data.get("id")] = data
             self.reply_counts[data.get("id")] += 1
-        elif suffix == "errors":
+        elif suffix == contract.ERRORS:
             self.errors.append(data)
-        elif suffix == "status":
+        elif suffix == contract.STATUS:
             self.statuses.append(data)
-        elif suffix == "plan":
+        elif suffix == contract.PLAN:
             self.plans.append(data)
         async with self._changed:
             self._changed.notify_all()
@@ -219,7 +221,7 @@ class Observer:
                 if client is None:
                     continue
                 try:
-                    await client.publish(f"{self.prefix}/events", payload, qos=1)
+                    await client.publish(self.topics.events, payload, qos=1)
                     return
                 except aiomqtt.MqttError:
                     await asyncio.sleep(0.1)
@@ -320,7 +322,7 @@ class Flight:
 
     async def send(self, event: dict[str, Any], timeout: float = 20.0) -> dict[str, Any]:
         """Publish an event (``v`` and a fresh ``id`` added unless given) and return its reply."""
-        event = {"v": 1, **event}
+        event = {"v": contract.PAYLOAD_VERSION, **event}
         event.setdefault("id", self.new_id(event.get("type", "ev")))
         await self.send_raw(json.dumps(event).encode())
         return await self.reply(event["id"], timeout)
@@ -421,7 +423,7 @@ async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None =
         vehicle_cm = contextlib.nullcontext(vehicle) if vehicle is not None else running_sim(
             flavour=flavour, speedup=speedup, trace=directory / "trace.jsonl", extra_args=sim_args)
         async with vehicle_cm as sim:
-            observer = Observer(broker.host, broker.port, f"umca/{vehicle_id}")
+            observer = Observer(broker.host, broker.port, vehicle_id)
             await observer.start()
             f = Flight(directory, flavour, broker, sim, observer, mission_file, directory / "state", config,
                        directory / "agent.log", vehicle_id=vehicle_id)

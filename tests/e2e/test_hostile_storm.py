@@ -23,10 +23,10 @@ import pytest
 from hostile import hostile_events
 
 from umca.agent.errors import EventError
-from umca.agent.events import parse_event, peek_envelope
+from umca.modules.contract import parse_event, peek_envelope
 
 from .checks import HOME, assert_completed_at_home, assert_no_breach
-from .harness import FRAME, PREFIX, Flight, flight, of
+from .harness import FRAME, TOPICS, Flight, flight, of
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 
@@ -80,7 +80,7 @@ async def publish_all(f: Flight, payloads: list[bytes]) -> None:
     path = f.directory / f"flood-{uuid.uuid4().hex[:8]}.bin"
     path.write_bytes(b"".join(p + b"\0\n" for p in payloads))
     proc = await asyncio.create_subprocess_exec(sys.executable, "-c", FLOODER, f.broker.host, str(f.broker.port),
-                                                f"{PREFIX}/events", str(path))
+                                                TOPICS.events, str(path))
     assert await proc.wait() == 0
 
 

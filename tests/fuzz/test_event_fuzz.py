@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from umca.agent.errors import EventError
-from umca.agent.events import EVENT_TYPES, Event, parse_event, peek_envelope, validate_event
+from umca.modules.contract import EVENT_TYPES, Event, parse_event, peek_envelope, validate_event
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import GeoPoint
 

@@ -69,6 +69,16 @@ class GCS:
             time.sleep(0.1)
         raise AssertionError("vehicle never armed")
 
+    def mode_when_ready(self, *params: float, timeout: float = 10.0) -> None:
+        """MAV_CMD_DO_SET_MODE, retried while refused: ArduCopter refuses GUIDED until it has a
+        position ("requires position"), which comes after the estimate's origin (notes 7.13)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if self.command(176, *params) == 0:
+                return
+            time.sleep(0.1)
+        raise AssertionError(f"mode {params} never accepted")
+
     def item(self, seq: int, north: float, east: float, alt: float = 20.0, command: int = 16,
              frame: int = 6, mission_type: int = 0, p1: float = 0.0):
         lat, lon = offset(north, east)

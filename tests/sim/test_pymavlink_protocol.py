@@ -31,7 +31,7 @@ def fly(gcs: GCS, flavour: str) -> None:
         gcs.arm_when_ready()
         assert gcs.command(176, 1, 4, 4) == 0
     else:
-        assert gcs.command(176, 1, 4) == 0              # GUIDED
+        gcs.mode_when_ready(1, 4)                       # GUIDED, once it has a position
         gcs.arm_when_ready()
         take_off_when_allowed(gcs, 10.0)
         assert gcs.recv("GLOBAL_POSITION_INT", 10, lambda m: m.relative_alt > 8000)

@@ -1,4 +1,7 @@
-"""The MQTT contract, version 1: inbound operator events and the payloads the agent publishes.
+"""The MQTT contract, version 1: topics, inbound operator events, results and the payloads the agent
+publishes. The one place it is declared: the agent, the console, ``umca inject``, the simulator's
+harnesses, the benchmarks and the tests import it (``tests/test_contract.py`` greps for a second
+declaration of a topic or the version).
 
 Topics, under a configurable prefix (default ``umca``) and the vehicle id ``VID``:
 
@@ -13,7 +16,7 @@ topic                          dir   QoS/ret.  payload
 =============================  ====  ========  ==================================================
 
 ``parse_event`` turns a payload into one of the typed, frozen event classes below or raises
-:class:`~agent.errors.EventError`; target and zone entries are held to the mission file's own
+:class:`EventError`; target and zone entries are held to the mission file's own
 rules (:mod:`umca.modules.mission_schema`), so an event can never carry what a file could not.
 ``config/schemas/events.v1.json`` is the same contract as a JSON Schema, for other tools.
 The outbound builders are pure: they take the time ``t`` (seconds since the Unix epoch) from
@@ -22,42 +25,52 @@ the caller and return plain dicts ready for ``json.dumps``.
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any, ClassVar, TypeAlias
 
-from umca.agent.errors import EventError
 from umca.modules.geodesy import LocalFrame
 from umca.modules.limits import (
     MAX_EVENT_ID_CHARS,
     LimitExceeded,
     check_document,
     load_json,
+    one_line,
     scan_top_level_id,
     shown,
 )
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
-from umca.modules.mission_control import Result
 from umca.modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
 
 __all__ = [
+    "ERRORS",
+    "EVENTS",
     "EVENT_TYPES",
     "PAYLOAD_VERSION",
+    "PLAN",
+    "PREFIX",
+    "REPLY",
     "SAFETY_EVENT_TYPES",
+    "STATUS",
+    "SUFFIXES",
     "AddNoFlyZone",
     "AddTarget",
     "Event",
+    "EventError",
     "Pause",
     "RemoveNoFlyZone",
     "RemoveTarget",
     "ReplyResult",
+    "Result",
     "Resume",
     "ReturnHome",
     "SetPriority",
     "StartMission",
     "Topics",
+    "envelope",
     "error_payload",
     "event_to_dict",
     "offline_payload",
@@ -75,12 +88,14 @@ MAX_ID_CHARS = MAX_EVENT_ID_CHARS
 EXCERPT_CHARS = 200
 PRIORITY_RANGE = (-1000, 1000)  # the mission file's range for targets[].priority
 
+PREFIX = "umca"  # the default topic prefix (``mqtt.prefix``)
 # Topic suffixes below {prefix}/{vehicle id}/
 EVENTS = "events"
 REPLY = "events/reply"
 ERRORS = "errors"
 STATUS = "status"
 PLAN = "plan"
+SUFFIXES = (STATUS, PLAN, REPLY, ERRORS, EVENTS)  # longest match first: "events/reply" before "events"
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +113,44 @@ class Topics:
         base = f"{prefix}/{vehicle_id}"
         return cls(events=f"{base}/{EVENTS}", reply=f"{base}/{REPLY}", errors=f"{base}/{ERRORS}",
                    status=f"{base}/{STATUS}", plan=f"{base}/{PLAN}")
+
+    @staticmethod
+    def every_vehicle(prefix: str, suffix: str) -> str:
+        """The subscription to ``suffix`` of every vehicle under ``prefix`` (``umca/+/status``)."""
+        return f"{prefix}/+/{suffix}"
+
+    @staticmethod
+    def split(topic: str, prefix: str) -> tuple[str, str] | None:
+        """``(vehicle id, suffix)`` of a topic of this contract under ``prefix``, else None."""
+        head = f"{prefix}/"
+        if not topic.startswith(head):
+            return None
+        vehicle, sep, suffix = topic[len(head):].partition("/")
+        return (vehicle, suffix) if sep and vehicle and suffix in SUFFIXES else None
+
+
+class EventError(ValueError):
+    """An inbound event that cannot be accepted.
+
+    ``event_id`` is the event's id when it could be read from the payload, so the rejection can
+    be sent as a reply the operator can correlate; it is None when the payload was too broken to
+    carry one, and the rejection then goes to the errors topic instead.
+    """
+
+    def __init__(self, event_id: str | None, reason: str) -> None:
+        self.event_id = event_id
+        self.reason = one_line(reason)  # it quotes the payload: one printable line, whatever that held
+        super().__init__(reason if event_id is None else f"event {event_id}: {reason}")
+
+
+class Result(enum.StrEnum):
+    """What became of an event: the ``result`` of its reply (docs/mqtt.md)."""
+
+    REPLANNED = "replanned"                        # new plan uploaded, every target kept
+    REPLANNED_WITH_DROPS = "replanned_with_drops"  # new plan uploaded; ``dropped`` names the rest
+    ACCEPTED = "accepted"                          # done without a new plan (pause, resume, ...)
+    REJECTED = "rejected"                          # not acted on: the event is invalid or unsafe
+    FAILED = "failed"                              # valid, but carrying it out failed (``reason``)
 
 
 # --- inbound events -------------------------------------------------------------------------------
@@ -445,6 +498,12 @@ def validate_event(payload: bytes, *, max_bytes: int = 65536) -> Event:
     return parse_event(payload, max_bytes=max_bytes, frame=frame)
 
 
+def envelope(event_id: str, event_type: str, **body: Any) -> dict[str, Any]:
+    """An operator event as a client sends it: the envelope (version, id, type) and its body fields,
+    e.g. ``envelope("e1", "add_target", target={...})``. Nothing is checked: the agent judges."""
+    return {"v": PAYLOAD_VERSION, "id": event_id, "type": event_type, **body}
+
+
 def event_to_dict(event: Event) -> dict[str, Any]:
     """The wire form of an event (inverse of ``parse_event``, entries as they were received)."""
     data: dict[str, Any] = {"v": PAYLOAD_VERSION, "id": event.id, "type": event.type}
@@ -467,7 +526,7 @@ def event_to_dict(event: Event) -> dict[str, Any]:
 
 # --- outbound payloads ----------------------------------------------------------------------------
 
-ReplyResult = Result  # mission control decides the outcome; the contract's names are its names
+ReplyResult = Result  # the name the payload builders have always used
 
 
 def reply_payload(event_id: str, result: ReplyResult | str, *, t: float, reason: str | None = None,
