@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from umca.experiments.flight import SITL_FLAVOURS
+
 PAPER = {
     "completion": 0.94,
     "planning_s": 1.8,
@@ -399,9 +401,30 @@ def _speedups(meta: dict[str, Any]) -> str:
 def _reuse(meta: dict[str, Any]) -> str:
     if meta.get("reuse") is None:
         return ""
+    sitl = [f for f in meta.get("flavours", []) if f in SITL_FLAVOURS]
+    if sitl:
+        return (", one broker per job, a fresh real SITL for every flight (" + ", ".join(sitl) + ": judged "
+                "from the SITL's ground-station link, targets where the track came within 5 m)")
     if meta["reuse"]:
         return ", one broker and one simulator per job kept from flight to flight (a fresh vehicle each flight)"
     return ", a new broker and simulator for every flight"
+
+
+def _disturbances(meta: dict[str, Any]) -> str:
+    d = meta["disturbances"]
+    simulated = (f"wind {d['wind_m_s']} m/s from {d['wind_from_deg']}°, gusts {d['gusts_m_s']} m/s, "
+                 f"GPS noise {d['gps_noise_m']} m")
+    if all(f in SITL_FLAVOURS for f in meta.get("flavours", [])):
+        return "Disturbances: the SITL's own (its estimator's noise; no wind)"
+    if any(f in SITL_FLAVOURS for f in meta.get("flavours", [])):
+        return f"Disturbances: {simulated} for the built-in simulator, the SITL's own for a real SITL"
+    return f"Disturbances: {simulated}"
+
+
+def _judged_from(meta: dict[str, Any]) -> str:
+    if all(f in SITL_FLAVOURS for f in meta.get("flavours", [])):
+        return "the SITL's ground-station link (its position, landed state and mission state)"
+    return "the simulator's trace"
 
 
 def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict[str, Any]) -> str:
@@ -414,11 +437,9 @@ def render_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s: dict
         "",
         f"{len([r for r in records if not r.get('tag')])} flown runs ({meta['runs_requested']} missions x "
         f"{', '.join(strategies)} x {', '.join(meta['flavours'])}) at speed-up {_speedups(meta)}; "
-        f"{_wall(meta)}{_reuse(meta)}. Disturbances: "
-        f"wind {meta['disturbances']['wind_m_s']} m/s from {meta['disturbances']['wind_from_deg']}°, gusts "
-        f"{meta['disturbances']['gusts_m_s']} m/s, GPS noise {meta['disturbances']['gps_noise_m']} m; the agent "
+        f"{_wall(meta)}{_reuse(meta)}. {_disturbances(meta)}; the agent "
         "pinned to one core at nice 10 (its threads too: the affinity is set before exec). "
-        "Every verdict is from the simulator's trace; planning times and "
+        f"Every verdict is from {_judged_from(meta)}; planning times and "
         "latencies are the agent's own clock and the operator's. Intervals: 95 % Wilson (rates), 95 % bootstrap "
         "of the median (times, ratios).",
         "",

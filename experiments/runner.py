@@ -248,7 +248,8 @@ def build_record(
         "failure": failure,
         "planning_ms": {k: v for k, v in (initial or {}).get("stage_ms", {}).items()},
         "tree": {"depth": plan0.get("tree_levels"), "nodes": plan0.get("tree_nodes")},
-        "commands": verdict.commands,
+        # the vehicle's count where the trace has it (the simulator's), else the agent's plan (a SITL's link)
+        "commands": verdict.commands if verdict.commands is not None else plan0.get("items"),
         "replans": replans,
         "flown_m": round(verdict.flown_m, 2),
         "optimum_m": case.optimum_m,
