@@ -28,7 +28,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import Any
@@ -540,15 +540,7 @@ class Agent:
         resume_now = None if resume is None else \
             (lambda: mc.resume_after_transfer(self.control, command.items, resume, new_mission=new_mission))
         if command.restore:
-            if vehicle is not None:
-                with contextlib.suppress(LinkError, CommandRejected):
-                    await vehicle.cancel_upload()  # a transfer cut short by a cancel must not block this one
-                    confirmation = await vehicle.upload(command.items, command.fence, resume=command.resume,
-                                                        in_flight=True, resume_now=resume_now)
-                    resumed_at = getattr(confirmation, "resumed_at", None)
-                    self.log.warning("upload failed; previous mission restored at item %s",
-                                     command.resume if resumed_at is None else resumed_at)
-                    await self._feed(mc.Restored())
+            await self._restore_previous(command, resume_now)
             return
         job = command.job
         assert job is not None
@@ -615,9 +607,9 @@ class Agent:
         record = self._records.get(id(job))
         if record is not None:
             record.upload_ms = (self._now() - t1) * 1e3
-        mission_id = getattr(confirmation, "mission_id", None) or None
+        mission_id = (confirmation.mission_id if confirmation is not None else None) or None
         await self._feed(mc.Uploaded(job, command.plan, attempt, mission_id=mission_id, vehicle=self._estimate(),
-                                     resumed_at=getattr(confirmation, "resumed_at", None)))
+                                     resumed_at=confirmation.resumed_at if confirmation is not None else None))
 
     async def _select_mode(self, command: mc.SelectMode) -> None:
         """Mission control chose the mode (only ever while the agent has control). The mission (a
@@ -676,6 +668,24 @@ class Agent:
         except (LinkError, CommandRejected) as exc:
             # Not fatal: ArduPilot refuses it outside AUTO/GUIDED, and the mission keeps its own.
             self.log.warning("upload: speed command refused (%s); the mission keeps its own", exc)
+
+    async def _restore_previous(self, command: mc.Upload, resume_now: Callable[[], int] | None) -> None:
+        """Put the previous mission back after a failed upload; mission control hears how it went (a
+        failed restore leaves the vehicle with a mission nobody planned: never a silent outcome)."""
+        vehicle = self.vehicle
+        try:
+            if vehicle is None:
+                raise LinkError("no vehicle connected")
+            await vehicle.cancel_upload()  # a transfer cut short by a cancel must not block this one
+            confirmation = await vehicle.upload(command.items, command.fence, resume=command.resume,
+                                                in_flight=True, resume_now=resume_now)
+        except (LinkError, CommandRejected) as exc:
+            await self._feed(mc.Restored(error=str(exc), vehicle=self._estimate()))
+            return
+        resumed_at = confirmation.resumed_at if confirmation is not None else None
+        self.log.warning("upload failed; previous mission restored at item %s",
+                         command.resume if resumed_at is None else resumed_at)
+        await self._feed(mc.Restored(vehicle=self._estimate()))
 
     async def _set_current(self, command: mc.SetCurrent) -> None:
         if self.vehicle is None or self.control.generation != command.generation:

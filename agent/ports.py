@@ -12,7 +12,8 @@ from contextlib import AbstractAsyncContextManager
 from typing import Any, Protocol
 
 from umca.agent.dialect import Dialect
-from umca.agent.vehicle import Sample
+from umca.agent.vehicle import Sample, UploadConfirmation
+from umca.modules.fence_status import FenceStatus
 from umca.modules.trajectory import MissionItem
 
 WaitCurrent = Callable[[int, int | None], Awaitable[None]]
@@ -32,15 +33,16 @@ class Vehicle(Protocol):
     @property
     def waiting(self) -> str | None: ...
     @property
-    def fence(self) -> Any: ...  # FenceStatus: .enforced, .why
+    def fence(self) -> FenceStatus: ...  # whether the autopilot enforces the uploaded zones, and why
     @property
-    def confirmation(self) -> Any: ...  # UploadConfirmation | None
+    def confirmation(self) -> UploadConfirmation | None: ...  # how the last upload was confirmed
 
     async def stream(self, sink: Callable[[Sample], None]) -> None: ...
     async def upload(self, items: Sequence[MissionItem], fence: Sequence[MissionItem], *, resume: int | None,
                      in_flight: bool, wait_current: WaitCurrent | None = None,
-                     resume_now: Callable[[], int] | None = None) -> Any: ...  # UploadConfirmation
+                     resume_now: Callable[[], int] | None = None) -> UploadConfirmation: ...
     async def cancel_upload(self) -> None: ...
+    async def set_current(self, index: int) -> None: ...  # our item ``index`` becomes the current one
     def transferred_invalid(self) -> str | None: ...  # why the vehicle found that transfer not valid
     async def upload_fence(self, fence: Sequence[MissionItem]) -> None: ...
     async def take_off_and_start(self, altitude_m: float, *, start_mission: Callable[[], bool]) -> None: ...

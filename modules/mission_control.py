@@ -151,6 +151,7 @@ class MissionState:
     # confirmed upload (its item numbers are then another mission's).
     reached_pending: frozenset[str] = frozenset()
     launch_reply: Reply | None = None  # a start's answer, sent once the take-off has ended one way or the other
+    restore_failures: int = 0  # restores of the previous mission that failed since the last confirmed upload
 
     @property
     def phase(self) -> Phase:
@@ -391,7 +392,11 @@ class FenceRestored:
 
 @dataclass(frozen=True, slots=True)
 class Restored:
-    """The previous mission is back on a vehicle that tore it (the restore :class:`Upload` was confirmed)."""
+    """The restore :class:`Upload` of the previous mission, on a vehicle a failed upload may have torn:
+    confirmed (``error`` None), or failed with ``error`` (the vehicle may hold a mission nobody sent)."""
+
+    error: str | None = None
+    vehicle: VehicleState | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -1049,7 +1054,7 @@ def _on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionS
     plan = u.plan
     escaping = set(plan.reach.escape.inside) if plan.reach.escape else set()
     new = replace(state, items=plan.flight.items, uploading=False, reported=False, plan=plan, unconfirmed=(),
-                  sending=(), reached_pending=frozenset(),
+                  sending=(), reached_pending=frozenset(), restore_failures=0,
                   visited=frozenset() if job.new_mission else state.visited,
                   mission_id=u.mission_id, generation=state.generation + u.attempts,
                   supervisor=TaskSupervisor(stalls=state.supervisor.stalls),
@@ -1212,9 +1217,28 @@ def _lead_in_overrun(plan: Plan, vehicle: VehicleState | None) -> float | None:
     return past if past > LEAD_IN_OVERRUN_M else None
 
 
+RESTORE_REPLANS = 2  # failed restores in a row answered by a fresh plan; after that the vehicle holds
+
+
 def _on_restored(state: MissionState, r: Restored, now: float) -> tuple[MissionState, Out]:
-    """The vehicle holds the previous mission again, whole: its item numbers are that mission's."""
-    return replace(state, unconfirmed=(), reached_pending=frozenset()), []
+    """Confirmed: the vehicle holds the previous mission again, whole, numbered as it was. Failed: it
+    may hold a torn mix that nobody planned (ArduPilot writes uploads in place), so it must not fly
+    on in it: hold where the agent has control, and plan again from there (a whole new upload; its
+    confirmation selects the mission again), at most ``RESTORE_REPLANS`` times in a row, then hold
+    for the operator. A pilot's mode is left alone; on the ground nothing flies."""
+    if r.error is None:
+        return replace(state, unconfirmed=(), reached_pending=frozenset(), restore_failures=0), []
+    failures = state.restore_failures + 1
+    new = replace(state, restore_failures=failures)
+    what = f"the previous mission could not be put back ({r.error}): the vehicle may hold a torn mission"
+    if state.authority.pilot_has_control or not state.in_air:
+        why = state.authority.describe() if state.authority.pilot_has_control else "on the ground"
+        return replace(new, last_decision=f"restore failed: {r.error}"), [Log("error", f"{what}; {why}")]
+    new, hold = _select(replace(new, last_decision=f"hold: restore failed: {r.error}"), HOLD)
+    if failures > RESTORE_REPLANS or r.vehicle is None or state.world is None:
+        return new, [Log("error", f"{what}; holding for the operator ({failures} restores failed)"), *hold]
+    return new, [Log("error", f"{what}; holding and planning again from where it is"), *hold,
+                 UnderLock(Replan("restore failed", None, now, r.vehicle))]
 
 
 def _on_set_current_failed(state: MissionState, e: SetCurrentFailed, now: float) -> tuple[MissionState, Out]:

@@ -14,9 +14,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from umca.agent.dialect import DIALECTS, Dialect
-from umca.agent.errors import LinkError
+from umca.agent.errors import CommandRejected, LinkError
+from umca.agent.vehicle import MissionCurrentSample, PositionSample, Sample, StatusSample, UploadConfirmation
 from umca.modules import contract
-from umca.agent.vehicle import MissionCurrentSample, PositionSample, Sample, StatusSample
+from umca.modules.fence_status import FenceStatus
 from umca.modules.trajectory import MissionItem
 
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -44,7 +45,8 @@ class FakeVehicle:
     are recorded with the loop time they were *sent* (before any acknowledgement).
     """
 
-    def __init__(self, *, in_air: bool = False, dialect: str = "px4", uploads: Sequence[UploadStep] = ()) -> None:
+    def __init__(self, *, in_air: bool = False, dialect: str = "px4", uploads: Sequence[UploadStep] = (),
+                 set_current_refused: bool = False) -> None:
         self.dialect: Dialect = DIALECTS[dialect]
         self.autopilot = dialect
         self.autopilot_mode = ""
@@ -52,8 +54,9 @@ class FakeVehicle:
         self.target = (1, 1)
         self.fence_zones = 0
         self.waiting: str | None = None
-        self.fence = _Fence()
-        self.confirmation = None
+        self.fence = FenceStatus(None, "fake")
+        self.confirmation: UploadConfirmation | None = None
+        self.set_current_refused = set_current_refused  # scripted: MISSION_SET_CURRENT refused
         self.transferred: int | None = None  # as VehicleLink: an acknowledged transfer not confirmed yet
         self.invalid_reason: str | None = None  # scripted: the vehicle found that transfer not valid
         self.in_air = in_air
@@ -94,21 +97,29 @@ class FakeVehicle:
             await asyncio.sleep(0.05)
 
     async def upload(self, items: Sequence[MissionItem], fence: Sequence[MissionItem], *, resume: int | None,
-                     in_flight: bool, wait_current: Any = None, resume_now: Any = None) -> None:
+                     in_flight: bool, wait_current: Any = None, resume_now: Any = None) -> UploadConfirmation:
         self._record("upload", len(items), resume)
         step = self.uploads.pop(0) if self.uploads else UploadStep()
         await asyncio.sleep(step.seconds)
         if step.fails:
             raise LinkError("upload: timeout (no MISSION_ACK)")
+        self.confirmation = UploadConfirmation("readback", None)
         if in_flight and resume is not None:
             # MISSION_CURRENT at the resume item comes after the agent started waiting for it.
             current = MissionCurrentSample(resume + self.dialect.offset, len(items) + self.dialect.offset, 3)
             asyncio.get_running_loop().call_later(0.01, self.emit, current)
             if wait_current is not None:
                 await wait_current(resume + self.dialect.offset, None)
+        return self.confirmation
 
     async def cancel_upload(self) -> None:
         self._record("cancel_upload")
+
+    async def set_current(self, index: int) -> None:
+        self._record("set_current", index)
+        if self.set_current_refused:
+            raise CommandRejected("DENIED", "set_current_mission_item", (index,))
+        self.emit(MissionCurrentSample(index + self.dialect.offset, 0, 3))
 
     async def upload_fence(self, fence: Sequence[MissionItem]) -> None:
         self._record("upload_fence", len(fence))
@@ -139,12 +150,6 @@ class FakeVehicle:
 
     async def set_speed(self, speed_m_s: float) -> None:
         self._record("set_speed", speed_m_s)
-
-
-@dataclass
-class _Fence:
-    enforced: bool | None = None
-    why: str = "fake"
 
 
 @dataclass

@@ -242,3 +242,43 @@ async def test_every_event_with_a_readable_id_is_answered_on_events_reply_whatev
             assert reply["result"] == "rejected" and why in reply["reason"], (event_id, reply)
         await until(lambda: any(p.suffix == "errors" for p in broker.published))
         assert all(len(broker.replies(i)) == 1 for i in sent)
+
+
+async def test_a_failed_restore_of_the_previous_mission_holds_and_plans_again(tmp_path: Path) -> None:
+    """ArduPilot writes an upload in place: after a failed in-flight upload the previous mission is
+    put back. When that restore fails too, the vehicle may hold a torn mission nobody planned; the
+    shell used to swallow the failure (nothing logged, mission control never told). Now mission
+    control hears it: the vehicle holds, a fresh plan is uploaded, and its confirmation flies on."""
+    vehicle = FakeVehicle(dialect="ardupilot")
+    async with flying_agent(tmp_path, vehicle, upload_retries=2) as (agent, broker):
+        before = len(vehicle.called("upload"))
+        vehicle.uploads = [UploadStep(0.05, fails=True)] * 3  # both attempts, then the restore
+        change = event("add_target", target=ADD)
+        broker.send(change)
+        assert (await broker.reply(str(change["id"])))["result"] == "failed"
+        await until(lambda: vehicle.called("hold"), timeout=5)
+        await until(lambda: vehicle.called("resume"), timeout=5)  # the fresh plan confirmed: on it flies
+        hold, resume = vehicle.called("hold")[0], vehicle.called("resume")[0]
+        uploads = vehicle.called("upload")[before:]
+        assert len(uploads) == 4 and hold.t < uploads[-1].t < resume.t  # 2 attempts, the restore, the new plan
+        assert agent.control.restore_failures == 0 and not agent.paused
+
+
+@pytest.mark.parametrize("refused", [False, True])
+async def test_set_current_goes_to_the_vehicle_and_a_refusal_is_planned_around(tmp_path: Path, refused: bool) -> None:
+    """SetCurrent (resume at the lead-in item ahead) reaches the vehicle port, in our numbering;
+    refused, mission control hears SetCurrentFailed and plans again from where the vehicle is."""
+    from umca.modules import mission_control as mc
+
+    vehicle = FakeVehicle(dialect="ardupilot", set_current_refused=refused)
+    async with flying_agent(tmp_path, vehicle) as (agent, broker):
+        before = len(vehicle.called("upload"))
+        await agent._carry_out(mc.SetCurrent(2, agent.control.generation))
+        assert [c.args for c in vehicle.called("set_current")] == [(2,)]
+        if refused:
+            await until(lambda: len(vehicle.called("upload")) > before, timeout=5)
+        else:
+            await asyncio.sleep(0.3)
+            assert len(vehicle.called("upload")) == before
+        await agent._carry_out(mc.SetCurrent(3, agent.control.generation - 1))  # an older plan's: ignored
+        assert len(vehicle.called("set_current")) == 1

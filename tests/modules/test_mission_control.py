@@ -1058,6 +1058,29 @@ def test_an_upload_to_an_atomic_autopilot_is_never_taken_for_torn() -> None:
     assert new.unconfirmed == ()
 
 
+def test_a_failed_restore_holds_plans_again_a_bounded_number_of_times_and_leaves_a_pilot_alone() -> None:
+    """issue 20: the vehicle may hold a torn mission nobody planned; it must not fly on in it."""
+    state = flying(atomic_upload=False, unconfirmed=(AIR_PLAN.flight.items,))
+    failed = mc.Restored(error="upload: timeout (no MISSION_ACK)", vehicle=vehicle())
+    for attempt in range(1, mc.RESTORE_REPLANS + 1):
+        state, out = mc.step(state, failed, NOW)
+        assert only(out, mc.SelectMode).mode == HOLD and state.authority.commanded == HOLD
+        replan = only(out, mc.UnderLock).input
+        assert isinstance(replan, mc.Replan) and replan.reason == "restore failed"
+        assert state.restore_failures == attempt and "restore failed" in state.last_decision
+        assert any(isinstance(c, mc.Log) and c.level == "error" and "torn" in c.message for c in out)
+        state = replace(state, authority=Authority(commanded=MISSION, mode=MISSION))
+    state, out = mc.step(state, failed, NOW)  # one too many: hold for the operator
+    assert kinds(out) == ["Log", "SelectMode"] and "holding for the operator" in out[0].message
+    # A pilot's mode is never overridden; on the ground nothing flies: said, nothing commanded.
+    for other in (flying(authority=pilot()), flying(in_air=False)):
+        new, out = mc.step(other, failed, NOW)
+        assert kinds(out) == ["Log"] and new.restore_failures == 1
+    # A confirmed restore, or a confirmed upload, starts the count again.
+    back, _ = mc.step(replace(state, restore_failures=2), mc.Restored(vehicle=vehicle()), NOW)
+    assert back.restore_failures == 0 and back.unconfirmed == ()
+
+
 def test_progress_during_an_upload_that_may_tear_counts_what_either_mission_would_have_done() -> None:
     state, job, plan = replan(flying(atomic_upload=False))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
