@@ -517,7 +517,7 @@ class Agent:
         t0 = self._now()
         try:
             plan, times = timed_plan(job.spec, self.domain, job.situation, space=self._space_for(job.world.spec),
-                                     drop_unreachable=not job.home, ordering=self.config.planning.ordering)
+                                     drop_unreachable=job.drop_unreachable, ordering=self.config.planning.ordering)
         except PlanningFailure as failure:
             plan, reason = None, failure.reason
         else:
@@ -576,7 +576,7 @@ class Agent:
                     if attempt < attempts:
                         await asyncio.sleep(UPLOAD_BACKOFF_S * attempt)
                         # In flight the vehicle flew on: mission control plans the next attempt from here.
-                        retry = command.in_flight
+                        retry = command.plan_each_retry
                         if retry:
                             break
             else:

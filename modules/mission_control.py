@@ -346,6 +346,12 @@ class PlanJob:
     home_reply: tuple[str, str] | None = None  # (result, reason prefix) to answer once home is decided
     attempts_before: int = 0  # upload attempts that failed in flight: planned again for the next one
 
+    @property
+    def drop_unreachable(self) -> bool:
+        """Targets no path reaches are dropped and named in the reply; the way home drops nothing
+        (it has no targets, and a home it cannot reach is a failure to report, not to plan around)."""
+        return not self.home
+
 
 @dataclass(frozen=True, slots=True)
 class Planned:
@@ -439,7 +445,14 @@ class Upload:
     fence: tuple[MissionItem, ...]
     resume: int | None
     in_flight: bool
-    restore: bool = False  # putting the previous mission back after a torn upload (no outcome fed back)
+    restore: bool = False  # putting the previous mission back after a torn upload (fed back: Restored)
+
+    @property
+    def plan_each_retry(self) -> bool:
+        """In flight a failed attempt is fed back (``Uploaded.retry``) and the next one planned again
+        from where the vehicle is by then: on a lossy link an attempt takes seconds, and the vehicle
+        flies on (a stale plan flew stops twice). On the ground the same plan is simply sent again."""
+        return self.in_flight
 
 
 @dataclass(frozen=True, slots=True)

@@ -1292,3 +1292,13 @@ def _seg(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float])
     span = dx * dx + dy * dy
     t = 0.0 if span == 0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / span))
     return math.hypot(p[0] - a[0] - t * dx, p[1] - a[1] - t * dy)
+
+
+def test_the_shell_takes_its_retry_and_drop_policy_from_the_commands() -> None:
+    """issue 20: the shell decides no flight policy; it reads it from what step returned."""
+    state, job, plan = replan(flying())
+    assert job.drop_unreachable and not replace(job, home=True).drop_unreachable
+    _, out = mc.step(state, mc.Planned(job, plan), NOW)
+    upload = only(out, mc.Upload)
+    assert upload.in_flight and upload.plan_each_retry
+    assert not replace(upload, in_flight=False).plan_each_retry
