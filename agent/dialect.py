@@ -25,7 +25,7 @@ from umca.modules.fence_status import (
     px4_fence_enable,
     px4_fence_status,
 )
-from umca.modules.mavlink_commands import FRAME_GLOBAL, NAV_WAYPOINT
+from umca.modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4, FRAME_GLOBAL, NAV_WAYPOINT
 from umca.modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, ReadbackRules
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN
 from umca.modules.trajectory import MissionItem
@@ -112,6 +112,7 @@ class Dialect:
     # the heartbeat (MAVSDK's start_mission waits on its own terms; on a refusing PX4 it hung).
     mission_mode_command: tuple[float, ...] = (1.0, 4.0, 4.0)
     min_acceptance_m: float = PX4_MIN_ACCEPTANCE_M  # a waypoint's acceptance radius, at least
+    mav_autopilot: int = AUTOPILOT_PX4  # MAV_AUTOPILOT: a QGroundControl plan's firmwareType
 
     def is_in(self, mode: str, autopilot_mode: str) -> bool:
         """Does the autopilot's mode (its own name) mean the agent's ``mode``?"""
@@ -147,6 +148,7 @@ class ArduPilotDialect(Dialect):
     speaks_events: bool = False  # its STATUSTEXT goes to every link
     mission_mode_command: tuple[float, ...] = (1.0, 3.0)  # ArduCopter AUTO (mode.h)
     min_acceptance_m: float = 0.0  # ArduCopter ignores the item's radius (WPNAV_RADIUS, notes 7.10)
+    mav_autopilot: int = AUTOPILOT_ARDUPILOTMEGA
 
     def to_wire(self, items: Sequence[MissionItem], home: tuple[float, float, float],
                 resume: int | None) -> list[WireItem]:

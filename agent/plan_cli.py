@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     from umca.agent.planner import timed_plan
     from umca.modules.domain import DomainError
     from umca.modules.feasibility import EnergyBudget, infeasibility
-    from umca.modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4
+    from umca.agent.dialect import DIALECTS
     from umca.modules.mission_schema import MissionError
     from umca.modules.plan_export import plan_report, qgc_plan
     from umca.modules.planning import PlanningFailure
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     if beyond is not None:
         return _infeasible(out, spec.name, "feasibility", beyond, {}, plan.tree.to_dict())
     (out / "failure.json").unlink(missing_ok=True)
-    firmware = AUTOPILOT_ARDUPILOTMEGA if args.autopilot == "ardupilot" else AUTOPILOT_PX4
+    firmware = DIALECTS[args.autopilot].mav_autopilot
     _write_atomic(out / "mission.plan", json.dumps(qgc_plan(plan, firmware_type=firmware), indent=2).encode())
     _write_atomic(out / "plan.json", json.dumps(plan_report(plan, times.as_dict()), indent=2).encode())
     _write_atomic(out / "tree.dot", plan.tree.to_dot().encode())

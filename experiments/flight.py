@@ -32,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from umca.modules import contract
 from umca.sitl_scripts.broker import MosquittoBroker
+from umca.sitl_scripts.external import FIXED_PORTS
 from umca.sitl_scripts.sim.harness import SimHandle, running_external, running_sim
 
 AGENT_NICE = 10
@@ -329,7 +330,7 @@ class Station:
     async def _sitl(self, autopilot: str, speedup: float, workdir: Path, home: str | None) -> SimHandle:
         await self._stop_sim()
         stack = contextlib.AsyncExitStack()
-        ports = {"api_port": 14540, "gcs_port": 14550} if autopilot == "px4" else {}
+        ports = FIXED_PORTS.get(autopilot, {})
         self.sim = await stack.enter_async_context(
             running_external(autopilot, speedup=speedup, home=home, workdir=workdir / "sitl",
                              log=workdir / f"{autopilot}.log", instance=self.flights % 200, **ports))

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from umca.agent.dialect import DIALECTS
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import MissionSpec
 
@@ -196,7 +197,8 @@ def _commands(trace: list[dict[str, Any]], flavour: str) -> int | None:
     """Mission items of the first mission the vehicle accepted (ArduPilot's home placeholder not counted)."""
     for e in trace:
         if e["ev"] == "upload" and e.get("mission_type") == 0 and e.get("accepted"):
-            return int(e["count"]) - (1 if flavour == "ardupilot" else 0)
+            dialect = DIALECTS.get(flavour)
+            return int(e["count"]) - (dialect.offset if dialect else 0)  # ArduPilot's home placeholder
     return None
 
 

@@ -36,6 +36,9 @@ import tempfile
 from pathlib import Path
 
 NOT_INSTALLED = 3
+# PX4 SITL's links are its own startup script's (14540 API, 14550 ground station): other ports
+# need PX4's mavlink start lines changed. ArduPilot's follow the caller's.
+FIXED_PORTS: dict[str, dict[str, int]] = {"px4": {"api_port": 14540, "gcs_port": 14550}}
 
 
 def _fail(text: str) -> int:
@@ -50,7 +53,7 @@ def px4_command(args: argparse.Namespace) -> tuple[list[str], dict[str, str], st
     binary = Path(root) / "build" / "px4_sitl_default" / "bin" / "px4"
     if not binary.is_file():
         return f"PX4 SITL not built: {binary} missing (run 'make px4_sitl' in {root})"
-    if (args.api_port, args.gcs_port) != (14540, 14550):
+    if {"api_port": args.api_port, "gcs_port": args.gcs_port} != FIXED_PORTS["px4"]:
         return "with --external px4 the ports are PX4's own: 14540 (API) and 14550 (GCS)"
     env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim",
                PX4_SIM_MODEL="sihsim_quadx", PX4_SIM_SPEED_FACTOR=f"{args.speedup:g}")
@@ -143,9 +146,12 @@ def _workdir(args: argparse.Namespace, prefix: str) -> str:
     return tempfile.mkdtemp(prefix=prefix)
 
 
+LAUNCHERS = {"px4": px4_command, "ardupilot": ardupilot_command}
+
+
 def launch(args: argparse.Namespace) -> int:
     try:
-        made = px4_command(args) if args.external == "px4" else ardupilot_command(args)
+        made = LAUNCHERS[args.external](args)
     except ValueError as exc:  # a bad --param
         print(f"umca sim: {exc}", file=sys.stderr)
         return 2

@@ -10,6 +10,7 @@ Modes are named as the autopilot names them; each maps to one *behaviour* the ph
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 # MAV_PARAM_TYPE
@@ -165,6 +166,73 @@ class Flavour:
     # says NO_MISSION and Mission cannot run (see the Vehicle's mission check). ArduPilot: none.
     checks_mission: bool = False
     preflight_disarm_text: str = "Disarming motors"
+    # What a refused command answers (PX4 commander: DENIED; ArduPilot's GCS_MAVLINK handlers
+    # return FAILED for a refusal by state: mode change, disarm in flight, reboot armed).
+    refused_result: int = DENIED
+    # The autopilot's own words (STATUSTEXT), by what happened; ``{}`` fields are filled in.
+    texts: dict[str, str] = field(default_factory=dict)
+    # Physical quantities read from parameters: (parameter, factor to SI). PX4 keeps m and m/s,
+    # ArduCopter cm and cm/s (its parameter docs).
+    quantities: dict[str, tuple[str, float]] = field(default_factory=dict)
+    usb_ids: tuple[int, int] = (0x1209, 0x5740)  # AUTOPILOT_VERSION vendor/product (ArduPilot's pid.codes ids)
+    # Behaviours, each with its source:
+    sets_home_on_arming: bool = False       # PX4 Commander: home set at arming (MAV_CMD_DO_SET_HOME none)
+    resets_mission_on_disarm: bool = False  # PX4 navigator: a disarmed vehicle's mission starts over
+    # ArduCopter's arming refuses RTL/LAND, and AUTO without AUTO_OPTIONS bit 0 (AP_Arming_Copter,
+    # Mode::allows_arming); PX4 arms in any of its modes here.
+    checks_mode_at_arming: bool = False
+    # ArduCopter refuses AUTO on the ground armed unless the current item is a take-off
+    # ("Auto: Missing Takeoff Cmd", ModeAuto::init); PX4 takes off implicitly (below).
+    auto_needs_takeoff_item_on_ground: bool = False
+    # PX4 navigator: a mission started on the ground whose item is no take-off climbs to
+    # MIS_TAKEOFF_ALT first (MissionBase: "takeoff needed"); ArduCopter does not.
+    implicit_takeoff: bool = False
+    # ArduCopter's NAV_TAKEOFF item on the ground waits for the pilot's throttle unless
+    # AUTO_OPTIONS bit 1 (ModeAuto::takeoff_start); notes 7.2: arm then AUTO sits and disarms.
+    auto_takeoff_waits_for_throttle: bool = False
+    # PX4: reposition (DO_REPOSITION) holds at the point in its hold mode, refused on the ground;
+    # ArduCopter flies there in GUIDED (changing mode only when asked, param2 bit 0).
+    reposition_in_hold_mode: bool = False
+    # PX4 pauses by switching to its hold mode (MAV_CMD_DO_PAUSE_CONTINUE -> AUTO.LOITER); ArduCopter
+    # pauses inside AUTO (ModeAuto::pause) and refuses outside it.
+    pauses_by_mode: bool = False
+    # ArduCopter refuses MISSION_CLEAR_ALL while armed in AUTO (GCS_MAVLINK::handle_mission_clear_all).
+    clear_denied_in_auto: bool = False
+    # What the vehicle does when its mission ends or is cleared in flight: PX4 switches to its hold
+    # mode (navigator); ArduCopter brakes and stays in AUTO.
+    holds_by_mode_after_mission: bool = False
+    # PX4's guidance aims at the leg's line only while "turning" (PositionSmoothing::_isTurning);
+    # ArduCopter's AC_WPNav follows the line all along.
+    aims_at_line_only_while_turning: bool = False
+    honours_autocontinue: bool = False      # PX4 waits at an item with autocontinue=0; ArduPilot ignores it
+    # ArduPilot's AP_Arming reports a failing pre-arm check every 30 s while disarmed; PX4: none.
+    prearm_text_period_s: float = 0.0
+    strict_frames: bool = False             # PX4's parser refuses a positional item in a non-global frame
+    # NAV_TAKEOFF's param7: PX4 takes it as AMSL (MAVLink common.xml; a relative frame converted),
+    # ArduCopter as metres above home (GCS_MAVLINK_Copter::handle_MAV_CMD_NAV_TAKEOFF).
+    takeoff_altitude_amsl: bool = False
+
+    def text(self, key: str, **fields: object) -> str:
+        return self.texts[key].format(**fields)
+
+    def quantity(self, name: str, param: Callable[[str], float]) -> float:
+        """``name`` in SI units from the vehicle's parameters (``param(NAME)``)."""
+        param_name, factor = self.quantities[name]
+        return param(param_name) * factor
+
+    def disarm_delay(self, param: Callable[[str], float], flown: bool) -> float:
+        """Seconds on the ground, armed, before the autopilot disarms itself."""
+        raise NotImplementedError
+
+    def fence_action(self, param: Callable[[str], float]) -> str:
+        """What a geofence breach does: none, warn, report, hold, rtl or land."""
+        raise NotImplementedError
+
+    def battery_failsafe_action(self, param: Callable[[str], float]) -> str:
+        raise NotImplementedError
+
+    def battery_warning_fraction(self, param: Callable[[str], float]) -> float:
+        raise NotImplementedError
 
     def mode(self, name: str) -> Mode:
         for m in self.modes:
@@ -257,7 +325,47 @@ class PX4Flavour(Flavour):
             checks_mission=True,
             # Commander::arm_disarm_reason_str (preflight_inaction), as PX4 logs it.
             preflight_disarm_text="Disarmed by auto preflight disarming",
+            refused_result=DENIED,
+            texts={
+                "no_position": "Arming denied: GPS fix / position estimate not ready",
+                "position_settling": "Arming denied: position estimate not settled",
+                "battery_low": "Arming denied: low battery",
+                "armed": "Armed by external command",
+                "disarmed": "Disarmed by {reason}",
+                "mission_finished": "Mission finished",
+                "fence_breached": "Geofence breached",
+                "reboot_armed": "Reboot denied: disarm first",
+                "upload_timeout": "Operation timeout",
+            },
+            quantities={
+                "cruise_speed": ("MPC_XY_CRUISE", 1.0), "accel": ("MPC_ACC_HOR", 1.0),
+                "climb": ("MPC_Z_VEL_MAX_UP", 1.0), "descent": ("MPC_Z_VEL_MAX_DN", 1.0),
+                "land_speed": ("MPC_LAND_SPEED", 1.0), "acceptance_radius": ("NAV_ACC_RAD", 1.0),
+                "rtl_altitude": ("RTL_RETURN_ALT", 1.0), "battery_critical": ("BAT_CRIT_THR", 1.0),
+            },
+            usb_ids=(0x26AC, 0x0011),  # PX4 FMU (3D Robotics' vendor id), as PX4 reports it
+            sets_home_on_arming=True, resets_mission_on_disarm=True, implicit_takeoff=True,
+            reposition_in_hold_mode=True, pauses_by_mode=True, holds_by_mode_after_mission=True,
+            aims_at_line_only_while_turning=True, honours_autocontinue=True, strict_frames=True,
+            takeoff_altitude_amsl=True,
         )
+
+    def disarm_delay(self, param: Callable[[str], float], flown: bool) -> float:
+        # Commander: COM_DISARM_LAND after a landing; COM_DISARM_PRFLT (plus the spool-up time it
+        # waits on top) when never flown
+        return param("COM_DISARM_LAND") if flown else param("COM_DISARM_PRFLT") + param("COM_SPOOLUP_TIME")
+
+    def fence_action(self, param: Callable[[str], float]) -> str:
+        # GF_ACTION: 0 none, 1 warning, 2 hold, 3 return, 4 terminate (landed here), 5 land
+        return {0: "none", 1: "warn", 2: "hold", 3: "rtl", 4: "land", 5: "land"}.get(int(param("GF_ACTION")), "warn")
+
+    def battery_failsafe_action(self, param: Callable[[str], float]) -> str:
+        # COM_LOW_BAT_ACT: 0 warning, 1 return, 2 land, 3 return at critical then land (returns here)
+        act = int(param("COM_LOW_BAT_ACT"))
+        return "none" if not act else ("rtl" if act in (2, 3) else "land")
+
+    def battery_warning_fraction(self, param: Callable[[str], float]) -> float:
+        return param("BAT_LOW_THR")
 
     def mode_from_command(self, param2: float, param3: float) -> Mode | None:
         main, sub = int(param2), int(param3)
@@ -326,7 +434,48 @@ class ArduPilotFlavour(Flavour):
             plan_ids=False, default_arm_refusals=1, default_position_lag_s=2.0,
             arm_needs_position_in_any_mode=False, origin_text="EKF3 IMU0 origin set",
             position_text="EKF3 IMU0 is using GPS", takeoff_needs_user_takeoff_mode=True,
+            refused_result=FAILED,
+            texts={
+                "no_position": "Arm: Need Position Estimate",
+                "position_settling": "Arm: Need Position Estimate",  # notes 7.11: refused once more
+                "battery_low": "Arm: Battery below minimum",
+                "mode_not_armable": "Arm: Mode not armable ({mode})",
+                "prearm": "PreArm: Need Position Estimate",
+                "armed": "Arming motors",
+                "disarmed": "Disarming motors",
+                "mission_finished": "Mission complete",
+                "fence_breached": "Fence Breached",
+                "reboot_armed": "Disarm before reboot",
+                "upload_timeout": "Mission upload timeout",
+                "missing_takeoff": "Auto: Missing Takeoff Cmd",
+            },
+            quantities={
+                "cruise_speed": ("WPNAV_SPEED", 0.01), "accel": ("WPNAV_ACCEL", 0.01),
+                "climb": ("WPNAV_SPEED_UP", 0.01), "descent": ("WPNAV_SPEED_DN", 0.01),
+                "land_speed": ("LAND_SPEED", 0.01), "acceptance_radius": ("WPNAV_RADIUS", 0.01),
+                "rtl_altitude": ("RTL_ALT", 0.01), "battery_critical": ("BATT_LOW_PCT", 0.01),
+            },
+            checks_mode_at_arming=True, auto_needs_takeoff_item_on_ground=True,
+            auto_takeoff_waits_for_throttle=True, clear_denied_in_auto=True, prearm_text_period_s=30.0,
         )
+
+    def disarm_delay(self, param: Callable[[str], float], flown: bool) -> float:
+        # AP_Arming / Copter::auto_disarm_check: 2 s after a landing, DISARM_DELAY when never flown (notes 7.2)
+        return 2.0 if flown else param("DISARM_DELAY")
+
+    def fence_action(self, param: Callable[[str], float]) -> str:
+        if int(param("FENCE_ENABLE")) != 1:
+            return "none"
+        # measured on Copter SITL: FENCE_ACTION=1 (RTL or land) landed on a polygon breach
+        return {0: "report", 1: "land", 2: "land", 3: "rtl", 4: "hold", 5: "land"}.get(
+            int(param("FENCE_ACTION")), "report")
+
+    def battery_failsafe_action(self, param: Callable[[str], float]) -> str:
+        # BATT_FS_LOW_ACT: 0 none, 1 land, 2 RTL (others: RTL here)
+        return {0: "none", 1: "land", 2: "rtl"}.get(int(param("BATT_FS_LOW_ACT")), "rtl")
+
+    def battery_warning_fraction(self, param: Callable[[str], float]) -> float:
+        return param("BATT_LOW_PCT") / 100.0 + 0.05  # the sim's stand-in: a warning 5 % above the failsafe
 
     def mode_from_command(self, param2: float, param3: float) -> Mode | None:
         return self.mode_from_custom(int(param2))

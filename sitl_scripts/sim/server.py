@@ -393,7 +393,7 @@ class SimServer:
             uid = (self.cfg.seed * 2654435761 + 0x5EED) & 0xFFFFFFFFFFFFFFFF
             return mav.autopilot_version_encode(
                 fl.capabilities, fl.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                0x26AC if fl.name == "px4" else 0x1209, 0x0011 if fl.name == "px4" else 0x5740,
+                *fl.usb_ids,
                 uid)
         return None
 
@@ -492,7 +492,7 @@ class SimServer:
             return v.arm(force) if ip(p[0]) == 1 else v.disarm(force)
         if command == 22:
             alt = p[6]
-            if frame is not None and frame in M.RELATIVE_FRAMES and fl.name == "px4":
+            if frame is not None and frame in M.RELATIVE_FRAMES and fl.takeoff_altitude_amsl:
                 alt = alt + v.home_alt
             return v.takeoff(alt)
         if command == 300:
@@ -666,11 +666,8 @@ class SimServer:
         if mtype not in (M.MISSION, M.FENCE, M.RALLY):
             self._mission_ack(link, msg, mtype, M.UNSUPPORTED)
             return
-        if (self.flavour.name == "ardupilot" and mtype == M.MISSION and msg.count == 0
-                and self.vehicle.mode.behaviour == "mission" and self.vehicle.armed):
-            pass  # an empty upload is allowed in AUTO (unlike a clear)
         up = M.Upload(mtype, msg.count, (msg.get_srcSystem(), msg.get_srcComponent()),
-                      time.monotonic(), strict_frames=self.flavour.name == "px4",
+                      time.monotonic(), strict_frames=self.flavour.strict_frames,
                       policy=self.flavour.storage)
         link.upload = up
         link.last_done = None
@@ -728,8 +725,7 @@ class SimServer:
                  accepted=outcome.committed is not None, link=link.name, opaque_id=opaque,
                  held=len(v.store.items(up.mission_type)))
         if outcome.ack == M.OPERATION_CANCELLED:
-            v.say(4, "Mission upload timeout" if self.flavour.name == "ardupilot"
-                  else "Operation timeout")
+            v.say(4, self.flavour.text("upload_timeout"))
         link.last_done = (up.mission_type, up.count, outcome.ack, opaque)
         self._mission_ack(link, msg, up.mission_type, outcome.ack, opaque)
 

@@ -217,27 +217,18 @@ class Vehicle:
     def cruise_speed(self) -> float:
         if self.speed_override:
             return self.speed_override
-        if self.fl.name == "px4":
-            return self.param("MPC_XY_CRUISE")
-        return self.param("WPNAV_SPEED") / 100.0
+        return self.fl.quantity("cruise_speed", self.param)
 
     def limits(self) -> tuple[float, float, float, float]:
         """(max horizontal accel, climb rate, descent rate, landing speed)."""
-        if self.fl.name == "px4":
-            return (self.param("MPC_ACC_HOR"), self.param("MPC_Z_VEL_MAX_UP"),
-                    self.param("MPC_Z_VEL_MAX_DN"), self.param("MPC_LAND_SPEED"))
-        return (self.param("WPNAV_ACCEL") / 100, self.param("WPNAV_SPEED_UP") / 100,
-                self.param("WPNAV_SPEED_DN") / 100, self.param("LAND_SPEED") / 100)
+        return tuple(self.fl.quantity(q, self.param)  # type: ignore[return-value]
+                     for q in ("accel", "climb", "descent", "land_speed"))
 
     def acceptance_radius(self) -> float:
-        if self.fl.name == "px4":
-            return self.param("NAV_ACC_RAD")
-        return self.param("WPNAV_RADIUS") / 100.0
+        return self.fl.quantity("acceptance_radius", self.param)
 
     def rtl_altitude(self) -> float:
-        if self.fl.name == "px4":
-            return self.param("RTL_RETURN_ALT")
-        return self.param("RTL_ALT") / 100.0
+        return self.fl.quantity("rtl_altitude", self.param)
 
     def item_target(self, item: M.MissionItem) -> tuple[float, float, float]:
         """Local (x, y, z-above-home) of a positional item; 0/0 lat/lon means "here"."""
@@ -259,13 +250,13 @@ class Vehicle:
         b = mode.behaviour
         if b != "manual" and not self.position_ok:
             self.say(CRITICAL, f"Mode change to {mode.name} failed: requires position")
-            return FAILED if self.fl.name == "ardupilot" else DENIED
+            return self.fl.refused_result
         if b == "mission":
             plan = self.store.items(M.MISSION)
             first = 1 if self.fl.home_is_item0 else 0
             if len(plan) <= first:
                 self.say(CRITICAL, "Mode change to mission failed: no mission")
-                return FAILED if self.fl.name == "ardupilot" else DENIED
+                return self.fl.refused_result
             if not self.mission_valid and mode.name != self.mode.name:
                 # Mission cannot run until the navigator has checked the mission (issue 18, measured
                 # on PX4 SITL: the switch was acknowledged, the heartbeat stayed in AUTO.LOITER, and
@@ -273,12 +264,12 @@ class Vehicle:
                 self.say(CRITICAL, "Switching to Mission is currently not available")
                 self.record("mode_refused", mode=mode.name, reason="mission not valid")
                 return ACCEPTED
-            if self.fl.name == "ardupilot" and self.armed and not self.airborne:
+            if self.fl.auto_needs_takeoff_item_on_ground and self.armed and not self.airborne:
                 start = self.cur if self.mission_state != MS_COMPLETE else first
                 start = max(start, first)
                 if start >= len(plan) or plan[start].command != M.NAV_TAKEOFF:
-                    self.say(CRITICAL, "Auto: Missing Takeoff Cmd")
-                    return FAILED
+                    self.say(CRITICAL, self.fl.text("missing_takeoff"))
+                    return self.fl.refused_result
         if mode.name == self.mode.name and b != "takeoff":
             return ACCEPTED
         old = self.mode
@@ -326,24 +317,21 @@ class Vehicle:
             reason = None
             needs_position = self.fl.arm_needs_position_in_any_mode or self.mode.behaviour != "manual"
             if not (self.position_ok if needs_position else self.ekf_ready):
-                reason = ("Arm: Need Position Estimate" if self.fl.name == "ardupilot"
-                          else "Arming denied: GPS fix / position estimate not ready")
+                reason = self.fl.text("no_position")
             elif self.arm_refusals_left > 0:
                 # the health bits report a position before the arming checks accept it
                 # (notes 7.5: health OK ~20 s before arming; 7.11: arm FAILED once)
                 self.arm_refusals_left -= 1
-                reason = ("Arm: Need Position Estimate" if self.fl.name == "ardupilot"
-                          else "Arming denied: position estimate not settled")
+                reason = self.fl.text("position_settling")
             elif not self.home_set:
                 reason = "Arming denied: home position not set"
             elif self.battery_fraction < self._battery_low_fraction():
-                reason = ("Arm: Battery below minimum" if self.fl.name == "ardupilot"
-                          else "Arming denied: low battery")
-            elif self.fl.name == "ardupilot":
+                reason = self.fl.text("battery_low")
+            elif self.fl.checks_mode_at_arming:
                 b = self.mode.behaviour
                 if b in ("rtl", "land") or (
                         b == "mission" and not int(self.param("AUTO_OPTIONS")) & 1):
-                    reason = f"Arm: Mode not armable ({self.mode.name})"
+                    reason = self.fl.text("mode_not_armable", mode=self.mode.name)
             if reason:
                 self.say(CRITICAL, reason)
                 self.record("arm_refused", reason=reason)
@@ -355,10 +343,10 @@ class Vehicle:
             self.takeoff_refused_until = self.t + self.takeoff_refusal_s * \
                 self.rng_refusal.uniform(0.75, 1.25)
         self.landed_since = self.t
-        if self.fl.name == "px4":  # PX4 sets home on arming
+        if self.fl.sets_home_on_arming:
             self._set_home(self.pos[0], self.pos[1], self.pos[2], announce=False)
         self.record("armed", armed=True, **self.where())
-        self.say(INFO, "Arming motors" if self.fl.name == "ardupilot" else "Armed by external command")
+        self.say(INFO, self.fl.text("armed"))
         if self.mode.behaviour == "mission":
             self._start_mission()
         return ACCEPTED
@@ -368,27 +356,25 @@ class Vehicle:
             return ACCEPTED
         if self.airborne and not force:
             self.say(CRITICAL, "Disarming denied: not landed")
-            return DENIED if self.fl.name == "px4" else FAILED
+            return self.fl.refused_result
         self.armed = False
         self.record("armed", armed=False, reason=reason, **self.where())
         if reason == "preflight inaction":
             self.say(INFO, self.fl.preflight_disarm_text)
         else:
-            self.say(INFO, "Disarming motors" if self.fl.name == "ardupilot" else f"Disarmed by {reason}")
+            self.say(INFO, self.fl.text("disarmed", reason=reason))
         if self.airborne:  # forced in the air: falls
             self.setpoint = None
         self.guided_target = None
-        if self.fl.name == "px4" and self.mission_state in (MS_COMPLETE, MS_PAUSED, MS_ACTIVE):
-            self.cur = 0  # PX4 resets the mission on disarm
+        if self.fl.resets_mission_on_disarm and self.mission_state in (MS_COMPLETE, MS_PAUSED, MS_ACTIVE):
+            self.cur = 0
             self.active = None
             self.mission_state = MS_NOT_STARTED if self.store.items(M.MISSION) else MS_NO_MISSION
             self._mission_current_changed()
         return ACCEPTED
 
     def _battery_low_fraction(self) -> float:
-        if self.fl.name == "px4":
-            return self.param("BAT_CRIT_THR")
-        return self.param("BATT_LOW_PCT") / 100.0
+        return self.fl.quantity("battery_critical", self.param)
 
     def _set_home(self, x: float, y: float, z: float, announce: bool = True) -> None:
         lat, lon = self.lat_lon(x, y)
@@ -407,7 +393,7 @@ class Vehicle:
         """MAV_CMD_NAV_TAKEOFF as a command (not a mission item)."""
         if not self.armed:
             self.say(CRITICAL, "Takeoff denied: disarmed")
-            return DENIED if self.fl.name == "px4" else FAILED
+            return self.fl.refused_result
         if self.t < self.takeoff_refused_until and not self.airborne:
             # an injected fault (--takeoff-refusal-s), refused without a word like ArduCopter's
             self.record("takeoff_refused", reason="just armed (injected)",
@@ -440,7 +426,7 @@ class Vehicle:
             return DENIED
         if speed > 0:
             self.speed_override = speed
-        if self.fl.name == "px4":
+        if self.fl.reposition_in_hold_mode:
             if not self.airborne:
                 return DENIED
             if self.mode.name != self.fl.hold_mode:
@@ -461,7 +447,7 @@ class Vehicle:
         return True
 
     def pause_continue(self, resume: bool) -> int:
-        if self.fl.name == "px4":
+        if self.fl.pauses_by_mode:
             target = self.fl.mission_mode if resume else self.fl.hold_mode
             return self.set_mode(self.fl.mode(target), "pause/continue")
         if self.mode.behaviour != "mission":
@@ -524,9 +510,8 @@ class Vehicle:
         """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN on the ground: a fresh boot that keeps the plans
         (ArduPilot's EEPROM, PX4's dataman) and the parameters; the estimate starts again."""
         if self.armed:
-            self.say(CRITICAL, "Reboot denied: disarm first" if self.fl.name == "px4"
-                     else "Disarm before reboot")
-            return DENIED if self.fl.name == "px4" else FAILED
+            self.say(CRITICAL, self.fl.text("reboot_armed"))
+            return self.fl.refused_result
         self.boot_at = self.t
         self.record("reboot", **self.where())
         self.mode = self.fl.mode(self.fl.boot_mode)
@@ -661,7 +646,8 @@ class Vehicle:
             return
         if self.fl.checks_mission:
             self._schedule_mission_check()
-        if self.fl.name == "px4":
+        if self.fl.atomic_upload:
+            # swapped whole: the vehicle starts the new plan at the marked item (PX4 mavlink_mission.cpp)
             if not changed:
                 return
             seq = marked if marked >= 0 else min(max(self.cur, 0), len(items) - 1)
@@ -688,7 +674,7 @@ class Vehicle:
         self._mission_current_changed(force=True)
 
     def clear(self, mission_type: int) -> int:
-        if (self.fl.name == "ardupilot" and mission_type in (M.MISSION, M.ALL)
+        if (self.fl.clear_denied_in_auto and mission_type in (M.MISSION, M.ALL)
                 and self.mode.behaviour == "mission" and self.armed):
             self.say(WARNING, "Mission clear denied: in AUTO")
             return M.DENIED
@@ -703,7 +689,7 @@ class Vehicle:
         self.cur = 1 if self.fl.home_is_item0 else 0
         self.active = None
         self.mission_state = MS_NO_MISSION
-        if self.mode.behaviour == "mission" and self.airborne and self.fl.name == "px4":
+        if self.mode.behaviour == "mission" and self.airborne and self.fl.holds_by_mode_after_mission:
             self.set_mode(self.fl.mode(self.fl.hold_mode), "mission cleared")
         elif self.mode.behaviour == "mission" and self.airborne:
             self.setpoint = self._braking_point()
@@ -734,9 +720,8 @@ class Vehicle:
             {"kind": z.kind, "polygon": z.polygon, "circle": z.circle} for z in zones])
 
     def fence_enforced(self) -> bool:
-        if self.fl.name == "px4":
-            return int(self.param("GF_ACTION")) >= 2
-        return int(self.param("FENCE_ENABLE")) == 1 and int(self.param("FENCE_ACTION")) != 0
+        """A breach does something (more than a warning or a report)."""
+        return self.fl.fence_action(self.param) not in ("none", "warn", "report")
 
     # ------------------------------------------------------------------ PX4's mission check
     def _schedule_mission_check(self) -> None:
@@ -840,7 +825,7 @@ class Vehicle:
                 self.active = self._make_active(item)
                 self.active.origin = origin or (self.pos[0], self.pos[1])
                 if not self.airborne and item.command != M.NAV_TAKEOFF and \
-                        self.fl.name == "px4":
+                        self.fl.implicit_takeoff:
                     alt = max(self.param("MIS_TAKEOFF_ALT"), self.active.target[2])
                     self.active = Active(seq, M.NAV_TAKEOFF, (self.pos[0], self.pos[1], alt),
                                          implicit=True)
@@ -936,10 +921,10 @@ class Vehicle:
         self.mission_state = MS_COMPLETE
         self._mission_current_changed()
         self.record("mission_complete")
-        self.say(INFO, "Mission finished" if self.fl.name == "px4" else "Mission complete")
+        self.say(INFO, self.fl.text("mission_finished"))
         if self.airborne:
             self.setpoint = self._braking_point()
-            if self.fl.name == "px4":
+            if self.fl.holds_by_mode_after_mission:
                 self.set_mode(self.fl.mode(self.fl.hold_mode), "mission finished")
 
     def _update_mission(self) -> None:
@@ -950,7 +935,7 @@ class Vehicle:
             self._begin_item(self.cur)
             return
         if a.command == M.NAV_TAKEOFF:
-            if not self.airborne and self.fl.name == "ardupilot" and \
+            if not self.airborne and self.fl.auto_takeoff_waits_for_throttle and \
                     not int(self.param("AUTO_OPTIONS")) & 2:
                 self.setpoint = None  # ArduPilot waits for the throttle: it sits
                 return
@@ -999,7 +984,7 @@ class Vehicle:
         dist = math.hypot(to_x, to_y)
         if dist <= a.radius:
             return None
-        if self.fl.name == "px4":
+        if self.fl.aims_at_line_only_while_turning:
             speed = math.hypot(self.vel[0], self.vel[1])
             if speed <= 0.2 or (self.vel[0] * to_x + self.vel[1] * to_y) / (speed * dist) >= 0.98:
                 return None
@@ -1020,7 +1005,7 @@ class Vehicle:
     def _item_done(self, a: Active) -> None:
         self._reached(a.seq)
         plan = self.store.items(M.MISSION)
-        if self.fl.name == "px4" and a.seq < len(plan) and not plan[a.seq].autocontinue:
+        if self.fl.honours_autocontinue and a.seq < len(plan) and not plan[a.seq].autocontinue:
             self.active = Active(a.seq, M.NAV_LOITER_UNLIM, (self.pos[0], self.pos[1], self.pos[2]))
             return
         if a.command == M.NAV_LAND or (a.command == M.NAV_RETURN_TO_LAUNCH and not self.airborne):
@@ -1059,10 +1044,9 @@ class Vehicle:
     def step(self, dt: float) -> None:
         self.t += dt
         if not self.ekf_ready and not self.armed and self.t >= self.next_prearm_text \
-                and self.fl.name == "ardupilot":
-            # AP_Arming reports failing pre-arm checks every 30 s while disarmed
-            self.next_prearm_text = self.t + 30.0
-            self.say(CRITICAL, "PreArm: Need Position Estimate")
+                and self.fl.prearm_text_period_s > 0:
+            self.next_prearm_text = self.t + self.fl.prearm_text_period_s
+            self.say(CRITICAL, self.fl.text("prearm"))
         if not self.ekf_ready and self.since_boot >= self.ekf_delay:
             self.ekf_ready = True
             if self.fl.origin_text:
@@ -1204,11 +1188,7 @@ class Vehicle:
             if climb_intent:
                 self.landed_since = self.t
                 return
-            if self.flown_since_arming:
-                delay = self.param("COM_DISARM_LAND") if self.fl.name == "px4" else 2.0
-            else:
-                delay = (self.param("COM_DISARM_PRFLT") + self.param("COM_SPOOLUP_TIME") if self.fl.name == "px4"
-                         else self.param("DISARM_DELAY"))
+            delay = self.fl.disarm_delay(self.param, self.flown_since_arming)
             if self.t - self.landed_since >= delay:
                 self.disarm(reason="landing" if self.flown_since_arming else "preflight inaction")
 
@@ -1233,7 +1213,7 @@ class Vehicle:
         action = self._fence_action()
         self.record("fence_breach", zone=breached[0], kind=breached[1].kind, action=action,
                     **self.where())
-        self.say(CRITICAL, "Geofence breached" if self.fl.name == "px4" else "Fence Breached")
+        self.say(CRITICAL, self.fl.text("fence_breached"))
         if action == "hold":
             self.set_mode(self.fl.mode(self.fl.hold_mode), "fence breach")
             self.setpoint = (self.pos[0], self.pos[1], self.pos[2])
@@ -1243,14 +1223,7 @@ class Vehicle:
             self.set_mode(self.fl.mode(self.fl.land_mode), "fence breach")
 
     def _fence_action(self) -> str:
-        if self.fl.name == "px4":
-            return {0: "none", 1: "warn", 2: "hold", 3: "rtl", 4: "land", 5: "land"}.get(
-                int(self.param("GF_ACTION")), "warn")
-        if int(self.param("FENCE_ENABLE")) != 1:
-            return "none"
-        # measured on Copter SITL: FENCE_ACTION=1 (RTL or land) landed on a polygon breach
-        return {0: "report", 1: "land", 2: "land", 3: "rtl", 4: "hold", 5: "land"}.get(
-            int(self.param("FENCE_ACTION")), "report")
+        return self.fl.fence_action(self.param)
 
     def _battery(self, dt: float) -> None:
         if self.cfg.battery_model == "px4-sitl":
@@ -1264,18 +1237,13 @@ class Vehicle:
             power *= 0.1
         self.battery_wh = max(0.0, self.battery_wh - power * dt / 3600.0)
         frac = self.battery_fraction
-        warn = self.param("BAT_LOW_THR") if self.fl.name == "px4" else \
-            self.param("BATT_LOW_PCT") / 100.0 + 0.05
+        warn = self.fl.battery_warning_fraction(self.param)
         if not self.battery_warned and frac < warn:
             self.battery_warned = True
             self.say(WARNING, f"Low battery: {frac * 100:.0f}% remaining")
         if not self.battery_failsafe and frac < self._battery_low_fraction() and self.airborne:
             self.battery_failsafe = True
-            act = int(self.param("COM_LOW_BAT_ACT") if self.fl.name == "px4"
-                      else self.param("BATT_FS_LOW_ACT"))
-            action = ("rtl" if act in (2, 3) else "land") if self.fl.name == "px4" and act else \
-                {0: "none", 1: "land", 2: "rtl"}.get(act, "rtl") if self.fl.name == "ardupilot" \
-                else "none"
+            action = self.fl.battery_failsafe_action(self.param)
             self.record("battery_failsafe", remaining=round(frac, 3), action=action, **self.where())
             self.say(CRITICAL, "Battery failsafe: " + action)
             if action == "rtl":
