@@ -1,4 +1,6 @@
-"""The simulated multicopter: physics, flight modes, mission execution and commands.
+"""The simulated multicopter: its flight modes, arming, commands and failsafes, and the tick that
+drives it all. Its other parts are mixins along their seams: :mod:`.executor` (plans and flying
+them), :mod:`.physics` (motion, battery, GPS noise); :mod:`.state` holds the vocabulary they share.
 
 Pure and synchronous. Time only moves through :meth:`Vehicle.step` (simulated seconds), the
 random streams are seeded from the config, and everything the outside must hear about
@@ -12,72 +14,40 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, field
 
 from . import missions as M
 from .config import SimConfig
+from .executor import MissionExecutor
 from .flavour import ACCEPTED, DENIED, FAILED, TEMPORARILY_REJECTED, UNSUPPORTED, Flavour, Mode
-from .geo import ip, point_in_polygon, to_global, to_local
+from .geo import ip, to_global, to_local
+from .physics import Physics
+from .state import (  # noqa: F401 (the vehicle's vocabulary, imported from here by the server and tests)
+    CRITICAL,
+    ERROR_SEV,
+    IN_AIR,
+    INFO,
+    LAND_ALT_LOW,
+    LANDING,
+    MS_ACTIVE,
+    MS_COMPLETE,
+    MS_NO_MISSION,
+    MS_NOT_STARTED,
+    MS_PAUSED,
+    NOTICE,
+    ON_GROUND,
+    SAG_RECOVERY_S,
+    TAKEOFF,
+    WARNING,
+    Active,
+    Camera,
+    FenceZone,
+    G,
+    Outgoing,
+)
 from .trace import Trace
 
-# MAV_LANDED_STATE
-ON_GROUND, IN_AIR, TAKEOFF, LANDING = 1, 2, 3, 4
-# MISSION_STATE
-MS_NO_MISSION, MS_NOT_STARTED, MS_ACTIVE, MS_PAUSED, MS_COMPLETE = 1, 2, 3, 4, 5
-# MAV_SEVERITY
-CRITICAL, ERROR_SEV, WARNING, NOTICE, INFO = 2, 3, 4, 5, 6
 
-G = 9.81
-LAND_ALT_LOW = 10.0  # below this the landing descent slows to the land speed
-SAG_RECOVERY_S = 10.0  # a take-off's voltage sag (--battery-sag) recovers over this long
-
-
-@dataclass
-class FenceZone:
-    kind: str  # "exclusion" or "inclusion"
-    polygon: list[tuple[float, float]] | None = None
-    circle: tuple[float, float, float] | None = None  # x, y, radius
-
-    def contains(self, x: float, y: float) -> bool:
-        if self.polygon is not None:
-            return point_in_polygon(x, y, self.polygon)
-        cx, cy, r = self.circle  # type: ignore[misc]
-        return (x - cx) ** 2 + (y - cy) ** 2 <= r * r
-
-
-@dataclass
-class Active:
-    """The nav item being flown (a copy: ArduPilot keeps flying it after an upload)."""
-
-    seq: int
-    command: int
-    target: tuple[float, float, float]
-    hold_s: float = 0.0
-    radius: float = 2.0
-    arrived_at: float | None = None
-    phase: str = ""  # RTL/land/takeoff phases
-    implicit: bool = False  # PX4's climb before a mission that starts on the ground
-    origin: tuple[float, float] | None = None  # where the leg to it starts (see _crossing_point)
-
-
-@dataclass
-class Camera:
-    photos: int = 0
-    interval_s: float = 0.0
-    remaining: int = 0  # 0 with interval > 0: until stopped
-    next_at: float = 0.0
-    trigger_dist: float = 0.0
-    last_trigger_xy: tuple[float, float] | None = None
-    video: bool = False
-
-
-@dataclass
-class Outgoing:
-    kind: str  # statustext | item_reached | mission_current | home
-    args: tuple = field(default_factory=tuple)
-
-
-class Vehicle:
+class Vehicle(MissionExecutor, Physics):
     def __init__(self, config: SimConfig, flavour: Flavour, trace: Trace | None = None) -> None:
         self.cfg = config
         self.fl = flavour
@@ -162,10 +132,6 @@ class Vehicle:
                 for o in config.world])
 
     # ------------------------------------------------------------------ helpers
-    @staticmethod
-    def _wind_vector(speed: float, from_deg: float) -> tuple[float, float]:
-        to = math.radians(from_deg + 180.0)
-        return speed * math.sin(to), speed * math.cos(to)
 
     def param(self, name: str) -> float:
         return self.params[name][0]
@@ -300,14 +266,6 @@ class Vehicle:
         elif b == "mission":
             self._start_mission()
 
-    def _braking_point(self) -> tuple[float, float, float]:
-        acc = self.limits()[0]
-        vx, vy = self.vel[0], self.vel[1]
-        v = math.hypot(vx, vy)
-        d = v * v / (2 * acc) if acc > 0 else 0.0
-        if v > 0.01:
-            return (self.pos[0] + vx / v * d, self.pos[1] + vy / v * d, max(self.pos[2], 0.0))
-        return (self.pos[0], self.pos[1], self.pos[2])
 
     # ------------------------------------------------------------------ arming
     def arm(self, force: bool = False) -> int:
@@ -626,419 +584,32 @@ class Vehicle:
         return None
 
     # ------------------------------------------------------------------ plans
-    def on_upload_begin(self, mission_type: int, count: int) -> None:
-        self.store.begin_upload(mission_type, count)
 
-    def on_upload_item(self, item: M.MissionItem) -> None:
-        self.store.write_item(item)
 
-    def on_upload_done(self, mission_type: int, items: list[M.MissionItem], marked: int) -> None:
-        """A complete, accepted upload (both flavours end up holding exactly ``items``)."""
-        old_id = self.store.opaque_id(mission_type)
-        self.store.commit(mission_type, items)
-        if mission_type == M.FENCE:
-            self._build_fence()
-        if mission_type != M.MISSION:
-            return
-        changed = old_id != self.store.opaque_id(mission_type)
-        if not items:
-            self._mission_cleared()
-            return
-        if self.fl.checks_mission:
-            self._schedule_mission_check()
-        if self.fl.atomic_upload:
-            # swapped whole: the vehicle starts the new plan at the marked item (PX4 mavlink_mission.cpp)
-            if not changed:
-                return
-            seq = marked if marked >= 0 else min(max(self.cur, 0), len(items) - 1)
-            self.cur = seq
-            self.jump_counts.clear()
-            if self.mode.behaviour == "mission" and self.mission_state == MS_ACTIVE:
-                self._begin_item(seq)
-            else:
-                self.active = None
-                self.mission_state = MS_NOT_STARTED
-            self._mission_current_changed(force=True)
-        else:
-            # ArduPilot: the running command carries on; the index now points into the new plan
-            if self.mission_state in (MS_NO_MISSION,):
-                self.mission_state = MS_NOT_STARTED
-                self.cur = 1
-            self._mission_current_changed(force=True)
 
-    def on_upload_failed(self, mission_type: int) -> None:
-        if mission_type == M.FENCE:
-            self._build_fence()
-        if mission_type == M.MISSION and not self.store.items(M.MISSION):
-            self._mission_cleared()
-        self._mission_current_changed(force=True)
 
-    def clear(self, mission_type: int) -> int:
-        if (self.fl.clear_denied_in_auto and mission_type in (M.MISSION, M.ALL)
-                and self.mode.behaviour == "mission" and self.armed):
-            self.say(WARNING, "Mission clear denied: in AUTO")
-            return M.DENIED
-        self.store.clear(mission_type)
-        if mission_type in (M.FENCE, M.ALL):
-            self._build_fence()
-        if mission_type in (M.MISSION, M.ALL):
-            self._mission_cleared()
-        return M.ACCEPTED
 
-    def _mission_cleared(self) -> None:
-        self.cur = 1 if self.fl.home_is_item0 else 0
-        self.active = None
-        self.mission_state = MS_NO_MISSION
-        if self.mode.behaviour == "mission" and self.airborne and self.fl.holds_by_mode_after_mission:
-            self.set_mode(self.fl.mode(self.fl.hold_mode), "mission cleared")
-        elif self.mode.behaviour == "mission" and self.airborne:
-            self.setpoint = self._braking_point()
-        self._mission_current_changed(force=True)
 
-    def _build_fence(self) -> None:
-        zones: list[FenceZone] = []
-        items = self.store.items(M.FENCE)
-        i = 0
-        while i < len(items):
-            it = items[i]
-            if it.command in (M.FENCE_POLY_INCLUSION, M.FENCE_POLY_EXCLUSION):
-                n = max(int(it.param1), 1)
-                poly = [self.local_xy(v.lat, v.lon) for v in items[i:i + n]]
-                if len(poly) >= 3:
-                    kind = "exclusion" if it.command == M.FENCE_POLY_EXCLUSION else "inclusion"
-                    zones.append(FenceZone(kind, polygon=poly))
-                i += n
-                continue
-            if it.command in (M.FENCE_CIRCLE_INCLUSION, M.FENCE_CIRCLE_EXCLUSION):
-                cx, cy = self.local_xy(it.lat, it.lon)
-                kind = "exclusion" if it.command == M.FENCE_CIRCLE_EXCLUSION else "inclusion"
-                zones.append(FenceZone(kind, circle=(cx, cy, it.param1)))
-            i += 1
-        self.fence = zones
-        self.in_breach = False
-        self.record("fence_loaded", zones=[
-            {"kind": z.kind, "polygon": z.polygon, "circle": z.circle} for z in zones])
 
-    def fence_enforced(self) -> bool:
-        """A breach does something (more than a warning or a report)."""
-        return self.fl.fence_action(self.param) not in ("none", "warn", "report")
 
     # ------------------------------------------------------------------ PX4's mission check
-    def _schedule_mission_check(self) -> None:
-        """PX4 checks at once when it can (MissionBase::onMissionUpdate); --px4-mission-check makes
-        it wait, as it does for a valid home and a loaded geofence."""
-        if self.cfg.mission_check_s <= 0:
-            self._run_mission_check()
-            return
-        self.mission_valid = False
-        self.mission_check_at = self.t + self.cfg.mission_check_s
-        self._mission_current_changed(force=True)
 
-    def _run_mission_check(self) -> None:
-        """PX4's MissionFeasibility, the checks a multicopter mission of ours can meet (their words
-        from FeasibilityChecker.cpp); the mission is valid until a later upload or home change."""
-        self.mission_check_at = None
-        if not self.home_set:
-            # canRunMissionFeasibility: no home yet, no check; setting the home checks it
-            self.mission_valid = False
-            self._mission_current_changed(force=True)
-            return
-        problem = self.mission_problem(self.store.items(M.MISSION))
-        self.mission_valid = problem is None
-        self.record("mission_check", valid=self.mission_valid, problem=problem)
-        if problem is not None:
-            self.say(CRITICAL, problem)
-            if self.mode.behaviour == "mission" and self.airborne:
-                # mission_base.cpp update_mission; measured on PX4 SITL: MISSION_CURRENT NO_MISSION and
-                # the heartbeat in AUTO.LOITER right after an in-flight upload it refused.
-                self.say(CRITICAL, "No valid mission available, loitering")
-                self.set_mode(self.fl.mode(self.fl.hold_mode), "no valid mission")
-        self._mission_current_changed(force=True)
 
-    def mission_problem(self, plan: list[M.MissionItem]) -> str | None:
-        found_position = False
-        for item in plan:
-            positional = item.command in M.POSITIONAL or item.command == M.NAV_TAKEOFF
-            if item.command == M.NAV_TAKEOFF:
-                if found_position:
-                    return "Mission rejected: takeoff not first waypoint item"
-                if item.frame in M.RELATIVE_FRAMES and item.z <= 0:
-                    return "Mission rejected: Takeoff altitude below home altitude!"
-            if positional and not found_position and item.frame != M.FRAME_MISSION:
-                found_position = True
-                x, y, _ = self.item_target(item)
-                far = math.hypot(x - self.home_xyz[0], y - self.home_xyz[1])
-                if far >= self.param("MIS_DIST_1WP") > 0:
-                    return f"First waypoint far away from home: {int(far)}m. Correct mission loaded?"
-        return None
 
-    def _repeat_reached(self) -> None:
-        """PX4 sends MISSION_ITEM_REACHED again, once a second, ``Flavour.reached_repeats`` times."""
-        if self._reached_again is None or self.t < self._reached_again[2]:
-            return
-        seq, left, _ = self._reached_again
-        self.outbox.append(Outgoing("item_reached", (seq,)))
-        self._reached_again = (seq, left - 1, self.t + 1.0) if left > 1 else None
 
     # ------------------------------------------------------------------ mission execution
-    def _mission_current_changed(self, force: bool = False) -> None:
-        key = (self.cur, self.mission_state)
-        if force or key != self._last_mission_current:
-            self._last_mission_current = key
-            self.outbox.append(Outgoing("mission_current"))
-            self.record("mission_current", seq=self.cur, state=self.mission_state)
 
-    def _start_mission(self) -> None:
-        plan = self.store.items(M.MISSION)
-        first = 1 if self.fl.home_is_item0 else 0
-        if len(plan) <= first:
-            return
-        if self.mission_state == MS_COMPLETE or self.cur >= len(plan):
-            self.cur = first
-            self.jump_counts.clear()
-        self.cur = max(self.cur, first)
-        self.mission_state = MS_ACTIVE
-        self._mission_current_changed()
-        if not self.armed:
-            self.active = None
-            return
-        self._begin_item(self.cur)
 
-    def _begin_item(self, seq: int) -> None:
-        """Make ``seq`` current; DO items run at once, a nav item becomes :attr:`active`.
 
-        The leg to it starts at the nav item just reached (the autopilot goes on along the mission),
-        else where the vehicle is: after a start, a new current item or an upload in flight both
-        autopilots fly to the item from their position (PX4: the triplet's previous setpoint is
-        invalid; ArduPilot AC_WPNav: the origin is the stopping point)."""
-        origin, self._leg_origin = self._leg_origin, None
-        plan = self.store.items(M.MISSION)
-        for _ in range(len(plan) + 1):
-            if seq >= len(plan):
-                self._mission_complete()
-                return
-            self.cur = seq
-            self._mission_current_changed()
-            item = plan[seq]
-            if item.command in M.NAV_COMMANDS:
-                self._end_of_block()
-                self.active = self._make_active(item)
-                self.active.origin = origin or (self.pos[0], self.pos[1])
-                if not self.airborne and item.command != M.NAV_TAKEOFF and \
-                        self.fl.implicit_takeoff:
-                    alt = max(self.param("MIS_TAKEOFF_ALT"), self.active.target[2])
-                    self.active = Active(seq, M.NAV_TAKEOFF, (self.pos[0], self.pos[1], alt),
-                                         implicit=True)
-                return
-            self._run_do_item(item)
-            if item.command == M.DO_JUMP:
-                target = int(item.param1)
-                repeats = int(item.param2)
-                done = self.jump_counts.get(seq, 0)
-                if repeats < 0 or done < repeats:
-                    self.jump_counts[seq] = done + 1
-                    self._reached(item)
-                    seq = target
-                    continue
-            self._reached(item)
-            seq += 1
-        self._mission_complete()
 
-    def _run_do_item(self, item: M.MissionItem) -> None:
-        p = (item.param1, item.param2, item.param3, item.param4, item.x, item.y, item.z)
-        source = f"mission:{item.seq}"
-        if item.command == M.DO_SET_ROI_LOCATION:
-            x, y, z = self.item_target(item)
-            self.set_roi(item.lat, item.lon, z)
-        elif item.command == M.DO_SET_HOME:
-            if item.param1 == 1 or (item.x == 0 and item.y == 0):
-                self._set_home(self.pos[0], self.pos[1], 0.0)
-            else:
-                x, y, _ = self.item_target(item)
-                self._set_home(x, y, 0.0)
-        elif item.command == M.IMAGE_START_CAPTURE:
-            self.image_start(item.param2, int(item.param3), source)
-        elif item.command not in (M.DO_JUMP, M.CONDITION_DELAY, M.CONDITION_DISTANCE):
-            self.do_command_effect(item.command, p, source)
 
-    def _make_active(self, item: M.MissionItem) -> Active:
-        c = item.command
-        radius = self.acceptance_radius()
-        hold = 0.0
-        if c == M.NAV_WAYPOINT:
-            hold = max(item.param1, 0.0)
-            if item.param2 > 0:
-                radius = item.param2
-        elif c == M.NAV_LOITER_TIME:
-            hold = max(item.param1, 0.0)
-        elif c == M.NAV_LOITER_TURNS:
-            r = abs(item.param3) or 10.0
-            hold = abs(item.param1) * 2 * math.pi * r / max(self.cruise_speed(), 1.0)
-        elif c == M.NAV_DELAY:
-            hold = max(item.param1, 0.0)
-        if c == M.NAV_TAKEOFF:
-            tz = self.item_target(item)[2]
-            target = (self.pos[0], self.pos[1], max(tz, 1.0))
-        elif c in (M.NAV_RETURN_TO_LAUNCH,):
-            return Active(item.seq, c, self.home_xyz, phase="climb")
-        elif c == M.NAV_DELAY:
-            target = (self.pos[0], self.pos[1], self.pos[2])
-        elif c == M.NAV_LAND:
-            x, y, _ = self.item_target(item)
-            return Active(item.seq, c, (x, y, 0.0), phase="approach")
-        else:
-            target = self.item_target(item)
-        return Active(item.seq, c, target, hold_s=hold, radius=radius)
 
-    def _reached(self, item_or_seq) -> None:
-        """An item is done: the trace records it (ground truth); MISSION_ITEM_REACHED goes out as the
-        flavour numbers it (``Flavour.reached_numbering``): "nav" now, for navigation items only;
-        "block" once the DO items after a navigation item have run, with the last one's number."""
-        seq = item_or_seq if isinstance(item_or_seq, int) else item_or_seq.seq
-        plan = self.store.items(M.MISSION)
-        command = plan[seq].command if seq < len(plan) else None
-        self.record("item_reached", seq=seq, command=command, **self.where())
-        if self.fl.reached_numbering == "block":
-            self._block_reached = seq
-        elif command in M.NAV_COMMANDS or command is None:
-            self._send_reached(seq)
 
-    def _end_of_block(self) -> None:
-        if self._block_reached is not None:
-            self._send_reached(self._block_reached)
-            self._block_reached = None
 
-    def _send_reached(self, seq: int) -> None:
-        self.outbox.append(Outgoing("item_reached", (seq,)))
-        if self.fl.reached_repeats:
-            self._reached_again = (seq, self.fl.reached_repeats, self.t + 1.0)
 
-    def _mission_complete(self) -> None:
-        self._end_of_block()
-        plan = self.store.items(M.MISSION)
-        self.active = None
-        self.cur = max(len(plan) - 1, 0)
-        self.mission_state = MS_COMPLETE
-        self._mission_current_changed()
-        self.record("mission_complete")
-        self.say(INFO, self.fl.text("mission_finished"))
-        if self.airborne:
-            self.setpoint = self._braking_point()
-            if self.fl.holds_by_mode_after_mission:
-                self.set_mode(self.fl.mode(self.fl.hold_mode), "mission finished")
 
-    def _update_mission(self) -> None:
-        if self.mission_state != MS_ACTIVE or not self.armed or self.paused:
-            return
-        a = self.active
-        if a is None:
-            self._begin_item(self.cur)
-            return
-        if a.command == M.NAV_TAKEOFF:
-            if not self.airborne and self.fl.auto_takeoff_waits_for_throttle and \
-                    not int(self.param("AUTO_OPTIONS")) & 2:
-                self.setpoint = None  # ArduPilot waits for the throttle: it sits
-                return
-            self.setpoint = a.target
-            if self.pos[2] >= a.target[2] - 0.5:
-                if a.implicit:
-                    self.active = None
-                    self._begin_item(a.seq)
-                else:
-                    self._item_done(a)
-            return
-        if a.command in (M.NAV_RETURN_TO_LAUNCH, M.NAV_LAND):
-            if self._fly_return_or_land(a):
-                self._item_done(a)
-            return
-        self.setpoint = a.target
-        self.aim = self._crossing_point(a)
-        if a.command == M.NAV_LOITER_UNLIM:
-            return
-        dxy = math.hypot(self.pos[0] - a.target[0], self.pos[1] - a.target[1])
-        if a.arrived_at is None:
-            if a.command == M.NAV_DELAY or (dxy <= a.radius and abs(self.pos[2] - a.target[2]) < 1.0):
-                a.arrived_at = self.t
-            else:
-                return
-        if self.t - a.arrived_at >= a.hold_s:
-            self._item_done(a)
 
-    def _crossing_point(self, a: Active) -> tuple[float, float] | None:
-        """Where the vehicle heads on the leg to ``a`` (its speed still comes from the distance to
-        the item): a point on the line from the leg's origin to the item, 5 m (or the acceptance
-        radius) ahead, so that after a turn or a gust the vehicle comes back to the line it was
-        planned on instead of pursuing the item from wherever it drifted to.
 
-        PX4 (PositionSmoothing::_getCrossingPoint/_getL1Point, multicopter AUTO.MISSION) does this
-        only while "turning": speed > 0.2 m/s, more than 10 degrees (cos 0.98) between the velocity
-        and the direction to the item, outside its acceptance radius; else it aims at the item.
-        ArduPilot (AC_WPNav's S-curve) moves its position target along the origin-destination line
-        all the way: modelled as the same look-ahead point at all times.
-        """
-        if a.origin is None:
-            return None
-        px, py = self.pos[0], self.pos[1]
-        tx, ty = a.target[0], a.target[1]
-        to_x, to_y = tx - px, ty - py
-        dist = math.hypot(to_x, to_y)
-        if dist <= a.radius:
-            return None
-        if self.fl.aims_at_line_only_while_turning:
-            speed = math.hypot(self.vel[0], self.vel[1])
-            if speed <= 0.2 or (self.vel[0] * to_x + self.vel[1] * to_y) / (speed * dist) >= 0.98:
-                return None
-        ox, oy = a.origin
-        length = math.hypot(tx - ox, ty - oy)
-        if length < 1e-6:
-            return None
-        ux, uy = (tx - ox) / length, (ty - oy) / length
-        along = (px - ox) * ux + (py - oy) * uy
-        if along >= length:
-            return None  # past the item: straight at it
-        cx, cy = ox + ux * along, oy + uy * along
-        crosstrack = math.hypot(cx - px, cy - py)
-        l1 = max(a.radius, 5.0)
-        ahead = math.sqrt(l1 * l1 - crosstrack * crosstrack) if l1 > crosstrack else 0.0
-        return (cx + ux * ahead, cy + uy * ahead)
-
-    def _item_done(self, a: Active) -> None:
-        self._reached(a.seq)
-        plan = self.store.items(M.MISSION)
-        if self.fl.honours_autocontinue and a.seq < len(plan) and not plan[a.seq].autocontinue:
-            self.active = Active(a.seq, M.NAV_LOITER_UNLIM, (self.pos[0], self.pos[1], self.pos[2]))
-            return
-        if a.command == M.NAV_LAND or (a.command == M.NAV_RETURN_TO_LAUNCH and not self.airborne):
-            self.active = None
-            self._mission_complete()
-            return
-        self.active = None
-        self._leg_origin = (a.target[0], a.target[1])
-        self._begin_item(a.seq + 1)
-
-    def _fly_return_or_land(self, a: Active) -> bool:
-        """Drive RTL (climb, return, descend) or LAND phases; True once landed."""
-        if a.phase == "climb":
-            if not self.airborne:
-                return True
-            alt = max(self.pos[2], self.rtl_altitude())
-            self.setpoint = (self.pos[0], self.pos[1], alt)
-            if self.pos[2] >= alt - 0.5:
-                a.phase = "return"
-                a.target = (self.home_xyz[0], self.home_xyz[1], alt)
-        if a.phase == "return":
-            self.setpoint = a.target
-            if math.hypot(self.pos[0] - a.target[0], self.pos[1] - a.target[1]) < 1.0:
-                a.phase = "descend"
-        if a.phase == "approach":
-            self.setpoint = (a.target[0], a.target[1], self.pos[2])
-            if math.hypot(self.pos[0] - a.target[0], self.pos[1] - a.target[1]) < 1.0:
-                a.phase = "descend"
-        if a.phase == "descend":
-            self.setpoint = (self.setpoint or self.pos)[0:2] + (-1.0,)  # type: ignore[operator]
-            if not self.airborne:
-                return True
-        return False
 
     # ------------------------------------------------------------------ the tick
     def step(self, dt: float) -> None:
@@ -1100,72 +671,7 @@ class Vehicle:
                 self._fly_return_or_land(self.rtl)
         # hold / manual keep their setpoint
 
-    def _physics(self, dt: float) -> None:
-        acc_max, climb, descent, land_speed = self.limits()
-        self._update_gust(dt)
-        if not self.armed or self.setpoint is None:
-            if self.airborne and not self.armed:  # free fall with drag
-                self.vel[2] = max(self.vel[2] - G * dt, -15.0)
-                self.vel[0] *= 0.98
-                self.vel[1] *= 0.98
-            elif self.airborne:  # armed, nothing to do: hover
-                self.setpoint = (self.pos[0], self.pos[1], self.pos[2])
-            else:
-                self.vel = [0.0, 0.0, 0.0]
-                self.acc = [0.0, 0.0, 0.0]
-                return
-        if self.setpoint is not None and self.armed:
-            sx, sy, sz = self.setpoint
-            dx, dy = sx - self.pos[0], sy - self.pos[1]
-            dist = math.hypot(dx, dy)
-            vmax = self.cruise_speed()
-            if self.mode.behaviour == "guided" or self.mode.name == self.fl.hold_mode:
-                vmax = self.speed_override or vmax
-            vdes = min(vmax, math.sqrt(2 * acc_max * dist * 0.8), 1.5 * dist)
-            vdx, vdy = (dx / dist * vdes, dy / dist * vdes) if dist > 1e-6 else (0.0, 0.0)
-            if self.aim is not None:  # the direction from mission guidance, the speed as above
-                hx, hy = self.aim[0] - self.pos[0], self.aim[1] - self.pos[1]
-                heading = math.hypot(hx, hy)
-                if heading > 1e-6:
-                    vdx, vdy = hx / heading * vdes, hy / heading * vdes
-            dz = sz - self.pos[2]
-            if sz < 0:  # landing: descend to the ground
-                vdz = -descent if self.pos[2] > LAND_ALT_LOW else -land_speed
-            else:
-                vdz = max(-descent, min(climb, 1.5 * dz))
-            ax, ay = (vdx - self.vel[0]) / 0.5, (vdy - self.vel[1]) / 0.5
-            a = math.hypot(ax, ay)
-            if a > acc_max:
-                ax, ay = ax / a * acc_max, ay / a * acc_max
-            az = max(-3.0, min(3.0, (vdz - self.vel[2]) / 0.3))
-            if self.airborne:  # gusts push the airframe; the controller fights back
-                ax += 0.4 * self.gust[0]
-                ay += 0.4 * self.gust[1]
-            self.acc = [ax, ay, az]
-            self.vel[0] += ax * dt
-            self.vel[1] += ay * dt
-            self.vel[2] += az * dt
-            if not self.airborne and self.vel[2] <= 0:
-                self.vel = [0.0, 0.0, 0.0]
-        for i in range(3):
-            self.pos[i] += self.vel[i] * dt
-        if self.pos[2] <= 0.0:
-            self.pos[2] = 0.0
-            if self.vel[2] < 0:
-                self.vel = [0.0, 0.0, 0.0]
-        speed_xy = math.hypot(self.vel[0], self.vel[1])
-        if self.roi is not None:
-            self.yaw = math.atan2(self.roi[0] - self.pos[0], self.roi[1] - self.pos[1])
-        elif speed_xy > 0.5:
-            self.yaw = math.atan2(self.vel[0], self.vel[1])
 
-    def _update_gust(self, dt: float) -> None:
-        if self.gust_sigma <= 0:
-            return
-        tau = 3.0
-        k = math.sqrt(2 * dt / tau) * self.gust_sigma
-        for i in range(2):
-            self.gust[i] += -self.gust[i] * dt / tau + k * self.rng_wind.gauss(0.0, 1.0)
 
     def _ground_logic(self) -> None:
         was = self.landed
@@ -1225,42 +731,7 @@ class Vehicle:
     def _fence_action(self) -> str:
         return self.fl.fence_action(self.param)
 
-    def _battery(self, dt: float) -> None:
-        if self.cfg.battery_model == "px4-sitl":
-            self._px4_sitl_battery(dt)
-        if not self.armed:
-            return
-        air = math.hypot(self.vel[0] - self.wind[0] - self.gust[0],
-                         self.vel[1] - self.wind[1] - self.gust[1])
-        power = self.cfg.hover_power_w * (1 + 0.004 * air * air) + 20.0 * max(self.vel[2], 0.0)
-        if not self.airborne:
-            power *= 0.1
-        self.battery_wh = max(0.0, self.battery_wh - power * dt / 3600.0)
-        frac = self.battery_fraction
-        warn = self.fl.battery_warning_fraction(self.param)
-        if not self.battery_warned and frac < warn:
-            self.battery_warned = True
-            self.say(WARNING, f"Low battery: {frac * 100:.0f}% remaining")
-        if not self.battery_failsafe and frac < self._battery_low_fraction() and self.airborne:
-            self.battery_failsafe = True
-            action = self.fl.battery_failsafe_action(self.param)
-            self.record("battery_failsafe", remaining=round(frac, 3), action=action, **self.where())
-            self.say(CRITICAL, "Battery failsafe: " + action)
-            if action == "rtl":
-                self.set_mode(self.fl.mode(self.fl.rtl_mode), "battery failsafe")
-            elif action == "land":
-                self.set_mode(self.fl.mode(self.fl.land_mode), "battery failsafe")
 
-    def _px4_sitl_battery(self, dt: float) -> None:
-        """PX4 SITL's battery_simulator (BatterySimulator.cpp): while armed the charge falls by
-        dt / SIM_BAT_DRAIN, never below SIM_BAT_MIN_PCT; disarmed it is full again. Measured on PX4
-        SITL with SIM_BAT_DRAIN 60: BATTERY_STATUS 100 % to 50 % in about 30 s after arming."""
-        if not self.armed:
-            self.sim_battery = 1.0
-            return
-        drain = max(self.param("SIM_BAT_DRAIN"), 1e-3)
-        floor = min(max(self.param("SIM_BAT_MIN_PCT"), 0.0), 100.0) / 100.0
-        self.sim_battery = max(floor, self.sim_battery - dt / drain)
 
     def _camera(self) -> None:
         cam = self.camera
@@ -1277,14 +748,6 @@ class Vehicle:
                 cam.last_trigger_xy = (self.pos[0], self.pos[1])
                 self.take_photo("distance")
 
-    def _gps_noise(self, dt: float) -> None:
-        sigma = self.cfg.gps_noise_m
-        if sigma <= 0:
-            return
-        tau = 5.0  # Gauss-Markov: GPS error wanders slowly rather than jumping every fix
-        k = math.sqrt(2 * dt / tau)
-        for i, s in enumerate((sigma, sigma, 1.5 * sigma)):
-            self.gps_err[i] += -self.gps_err[i] * dt / tau + k * s * self.rng_gps.gauss(0.0, 1.0)
 
     # ------------------------------------------------------------------ what MAVLink reports
     def reported_position(self) -> tuple[float, float, float, float, float, float]:
