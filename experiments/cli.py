@@ -166,8 +166,7 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
     speedups = {f: flavour_speedup(f, args.speedup) for f in flavours}
     for f, x in speedups.items():
         if x != args.speedup:
-            why = ("the speed-up its SITL tests fly at" if f.endswith("-sitl") else
-                   f"above {x:g}x the agent's wall-clock arming retries outlast the vehicle's auto-disarm")
+            why = "the speed-up its SITL tests fly at"
             print(f"umca experiment: the {f} flavour flies at {x:g}x, not {args.speedup:g}x ({why})", file=sys.stderr)
     plan = [RunPlan(c, s, f, speedups[f]) for c in cases for s in strategies for f in flavours]
     if args.check_speedup is not None:

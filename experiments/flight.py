@@ -36,11 +36,6 @@ from umca.sitl_scripts.external import FIXED_PORTS
 from umca.sitl_scripts.sim.harness import SimHandle, running_external, running_sim
 
 AGENT_NICE = 10
-# The agent retries a refused take-off every ~0.35 s of wall time; the ArduPilot flavour refuses
-# take-off for ~3 s of vehicle time after arming and disarms after 10 s idle on the ground. Above
-# ~28x a retry comes after the auto-disarm, re-arms and is refused again, for ever: measured at 60x
-# (never took off). 20x leaves the margin.
-ARDUPILOT_MAX_SPEEDUP = 20.0
 # The real autopilots (``--flavour px4-sitl|ardupilot-sitl``): a fresh SITL for every flight, at their
 # tested speed-up, judged from the SITL's own ground-station link (its track and mission state),
 # where the simulator's trace has no camera: a target counts as serviced where the vehicle came
@@ -227,11 +222,10 @@ def agent_config(
 
 
 def flavour_speedup(flavour: str, speedup: float) -> float:
-    """The speed-up a flavour is flown at: as asked, but at most ``ARDUPILOT_MAX_SPEEDUP`` for ArduPilot;
-    a real SITL at ``SITL_SPEEDUP`` (the speed-up its tests fly at)."""
-    if flavour in SITL_FLAVOURS:
-        return SITL_SPEEDUP
-    return min(speedup, ARDUPILOT_MAX_SPEEDUP) if flavour == "ardupilot" else speedup
+    """The speed-up a flavour is flown at: as asked; a real SITL at ``SITL_SPEEDUP`` (the speed-up its
+    tests fly at). (The ArduPilot flavour was capped at 20x while it refused every take-off for ~3 s
+    after arming; ArduCopter does not, and neither does the flavour now.)"""
+    return SITL_SPEEDUP if flavour in SITL_FLAVOURS else speedup
 
 
 def process_cpu_s(pid: int) -> float:

@@ -139,7 +139,7 @@ def test_flavour_both_flies_the_ardupilot_flavour(tmp_path: Path) -> None:
         capture_output=True, text=True, timeout=200,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    assert "ardupilot flavour flies at 20x" in done.stderr
+    assert "flies at" not in done.stderr  # both at the speed-up asked for
     runs = {r["flavour"]: r for r in json.loads((out / "results.json").read_text())["runs"]}
     assert set(runs) == {"px4", "ardupilot"}
     mission = yaml.safe_load((out / runs["px4"]["mission_file"]).read_text())
@@ -148,7 +148,7 @@ def test_flavour_both_flies_the_ardupilot_flavour(tmp_path: Path) -> None:
         assert trace[0]["flavour"] == flavour and trace[0]["speedup"] == run["speedup"]
         assert run["completed"], run["failure"]
         assert len(run["targets_serviced"]) == len(mission["targets"])
-    assert runs["ardupilot"]["speedup"] == 20.0 and runs["px4"]["speedup"] == 60.0
+    assert runs["ardupilot"]["speedup"] == runs["px4"]["speedup"] == 60.0
     # ArduPilot's mission item 0 is home: the uploaded count is one more, the commands the same.
     assert runs["ardupilot"]["commands"] == runs["px4"]["commands"]
     modes = {e.get("mode") for e in read_trace(str(out / runs["ardupilot"]["trace_file"])) if e["ev"] == "mode"}
