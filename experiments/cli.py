@@ -182,6 +182,10 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
     before = {p.id for p in plan if finished(out, p) is not None}
     if args.report_only:
         records = [r for p in plan if (r := finished(out, p)) is not None]
+        if not records:
+            print(f"umca experiment: --report-only: no finished run of this campaign in {out} "
+                  f"(flown with other --flavour, --strategies or --runs?)", file=sys.stderr)
+            return 2
     else:
         records = await run_all(out, plan, args.jobs, disturbances, reuse=not args.no_reuse)
     meta = {

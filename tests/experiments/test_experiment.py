@@ -174,3 +174,12 @@ def test_tiny_campaign_end_to_end_and_recomputed(tmp_path: Path) -> None:
     again = _experiment(out)
     assert again.returncode == 0, again.stderr[-2000:]
     assert {p.name: p.stat().st_mtime for p in (out / "runs").iterdir()} == stamps
+
+
+def test_report_only_on_a_directory_without_runs_is_one_line(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "umca.agent.cli", "experiment", "--campaign", "paper", "--report-only",
+         "--out", str(tmp_path / "nothing")], capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert done.stderr.strip().splitlines()[-1].startswith("umca experiment: --report-only: no finished run")
