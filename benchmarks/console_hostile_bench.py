@@ -168,13 +168,9 @@ async def memory(url: str, broker: MosquittoBroker, process: psutil.Process) -> 
         await asyncio.sleep(3.0)
         out["plan_bytes"] = len(plan)
         out["rss_after_200_plans_to_a_page_that_never_reads_mib"] = rss()
-        try:
-            stalled.settimeout(1.0)
-            stalled.recv(1 << 20)
-            dropped = stalled.recv(1 << 20) == b""
-        except OSError:
-            dropped = True
+        dropped, buffered = await asyncio.to_thread(_drain, stalled)
         out["non_reading_page_dropped"] = dropped
+        out["bytes_buffered_for_it"] = buffered
         stalled.close()
         for topics in big:
             await agent.publish(topics.status, b"", qos=1, retain=True)
@@ -184,6 +180,24 @@ async def memory(url: str, broker: MosquittoBroker, process: psutil.Process) -> 
         await r.read()
     out["page_load_after_s"] = round(time.monotonic() - t, 3)
     return out
+
+
+def _drain(s: socket.socket, quiet_s: float = 2.0) -> tuple[bool, int]:
+    """Read what the kernel buffered for a page that never read: (the console closed it, bytes).
+    A closed connection ends in EOF or a reset once the buffers are read; an open one goes quiet."""
+    total = 0
+    s.settimeout(quiet_s)
+    until = time.monotonic() + 20.0
+    try:
+        while chunk := s.recv(1 << 20):
+            total += len(chunk)
+            if time.monotonic() > until:
+                return False, total
+    except TimeoutError:
+        return False, total
+    except OSError:
+        return True, total
+    return True, total
 
 
 def _never_reading(url: str) -> socket.socket:

@@ -34,7 +34,9 @@ import json
 import logging
 import mimetypes
 import secrets
+import socket as socketlib
 import ssl
+import struct
 import time
 import uuid
 from collections.abc import Iterator
@@ -111,9 +113,11 @@ class _Page:
     """One open page: its socket and a queue bounded in frames and bytes, so that one slow page (or one
     that never reads) never holds up the rest, nor holds the console's memory: it is dropped."""
 
-    def __init__(self, socket: web.WebSocketResponse, transport: asyncio.BaseTransport | None = None) -> None:
+    def __init__(self, socket: web.WebSocketResponse, transport: asyncio.BaseTransport | None = None,
+                 log: logging.Logger | None = None) -> None:
         self.socket = socket
         self.transport = transport
+        self.log = log
         self.queue: asyncio.Queue[str] = asyncio.Queue(CLIENT_QUEUE)
         self.queued_bytes = 0
         self.too_slow = asyncio.Event()
@@ -132,13 +136,23 @@ class _Page:
         self.queued_bytes += len(text)
 
     def _drop(self) -> None:
+        if self.log is not None:
+            peer = self.transport.get_extra_info("peername") if self.transport is not None else None
+            self.log.warning("console: page %s dropped: %d frames (%d bytes) it did not read", peer,
+                             self.queue.qsize(), self.queued_bytes)
         self.too_slow.set()
         while not self.queue.empty():  # the frames go now, not when the socket would have taken them
             self.queue.get_nowait()
         self.queued_bytes = 0
         if self.transport is not None:
             # A page that does not read would keep its send blocked (and its handler open) for ever:
-            # the connection goes; a real page reconnects and gets a fresh snapshot.
+            # the connection goes; a real page reconnects and gets a fresh snapshot. Reset, not
+            # closed: a plain close leaves the frames in the kernel's send buffer (megabytes, measured:
+            # still trickling to a page with a small window 20 s later); a reset frees them at once.
+            sock = self.transport.get_extra_info("socket")
+            if sock is not None:
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socketlib.SOL_SOCKET, socketlib.SO_LINGER, struct.pack("ii", 1, 0))
             self.transport.abort()  # type: ignore[attr-defined]
 
     async def pump(self) -> None:
@@ -284,7 +298,7 @@ class ConsoleServer:
         if self.connections is not None:
             self.connections.upgraded(request.transport)
         await socket.prepare(request)
-        page = _Page(socket, request.transport)
+        page = _Page(socket, request.transport, self.log)
         page.put(self.hub.snapshot_text({"config": self._page_config()}))
         self.pages.add(page)
         pump = asyncio.get_running_loop().create_task(page.pump())

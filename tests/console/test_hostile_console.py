@@ -187,7 +187,25 @@ async def test_5_memory_follows_the_console_not_the_broker(mqtt_broker: tuple[st
         async with asyncio.timeout(15):
             while server.pages:
                 await asyncio.sleep(0.1)
+        # Reset, not closed: the megabytes in the kernel's send buffer go at once, not trickling on
+        # to the page for tens of seconds through its small window.
+        assert await asyncio.to_thread(_reset_soon, stalled), "the dropped page's connection was not reset"
         stalled.close()
+
+
+def _reset_soon(s: socket.socket, within_s: float = 10.0) -> bool:
+    import time
+
+    s.settimeout(within_s)
+    until = time.monotonic() + within_s
+    try:
+        while s.recv(1 << 20) and time.monotonic() < until:
+            pass
+    except ConnectionResetError:
+        return True
+    except OSError:
+        return False
+    return False
 
 
 async def _never_reading_websocket(url: str) -> socket.socket:
