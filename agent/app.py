@@ -33,7 +33,6 @@ from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import Any
 
-from umca.modules import contract as ev
 from umca.agent.config import AgentConfig
 from umca.agent.errors import AgentError, CommandRejected, EventError, LinkError, MissionInvalid
 from umca.agent.mqtt import MqttLink
@@ -53,6 +52,7 @@ from umca.agent.vehicle import (
     VehicleLink,
     total_matches,
 )
+from umca.modules import contract as ev
 from umca.modules import mission_control as mc
 from umca.modules.domain import Domain
 from umca.modules.geodesy import LocalFrame

@@ -52,11 +52,11 @@ def _infeasible(out: Path, name: str, stage: str, reason: str, unreachable: dict
 
 
 def run(args: argparse.Namespace) -> int:
+    from umca.agent.dialect import DIALECTS
     from umca.agent.mission_io import load_domain, load_mission
     from umca.agent.planner import timed_plan
     from umca.modules.domain import DomainError
     from umca.modules.feasibility import EnergyBudget, infeasibility
-    from umca.agent.dialect import DIALECTS
     from umca.modules.mission_schema import MissionError
     from umca.modules.plan_export import plan_report, qgc_plan
     from umca.modules.planning import PlanningFailure

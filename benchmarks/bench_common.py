@@ -12,6 +12,7 @@ Kept free of the project's modules and of numpy-version specifics, so that the p
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -24,7 +25,7 @@ def _as_lists(dist) -> list[list[float]]:
 
 def tour_length(dist, start: int, order: Sequence[int], end: int | None) -> float:
     nodes = [start, *order] + ([end] if end is not None else [])
-    return float(sum(dist[a][b] for a, b in zip(nodes, nodes[1:])))
+    return float(sum(dist[a][b] for a, b in itertools.pairwise(nodes)))
 
 
 def nearest_neighbour_order(dist, start: int, visits: Sequence[int], end: int | None,
@@ -119,7 +120,7 @@ def ortools_order(dist, start: int, visits: Sequence[int], end: int, *, time_lim
     d = _as_lists(dist)
     nodes = [start, *visits, end]
     m = len(nodes)
-    cost = [[0 if i == j else int(round(d[nodes[i]][nodes[j]] * scale)) if math.isfinite(d[nodes[i]][nodes[j]])
+    cost = [[0 if i == j else round(d[nodes[i]][nodes[j]] * scale) if math.isfinite(d[nodes[i]][nodes[j]])
              else 10**12 for j in range(m)] for i in range(m)]
     manager = pywrapcp.RoutingIndexManager(m, 1, [0], [m - 1])
     routing = pywrapcp.RoutingModel(manager)

@@ -82,7 +82,7 @@ def run_one(m: dict) -> dict:
         dist, missing = distances(env, points)
         t1 = time.perf_counter()
         if m["large"]:
-            order, length = ortools_order(dist, start, visits, end if m["return_home"] else end, guided=False)
+            order, length = ortools_order(dist, start, visits, end, guided=False)
         else:
             result = exact_order(dist, start, visits, end if m["return_home"] else None, before)
             if result is None:

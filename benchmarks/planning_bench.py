@@ -245,7 +245,7 @@ def main() -> int:
     for label, rs in rows.items():
         tot = sorted(r["times"]["total"] for r in rs)
         p90 = tot[min(len(tot) - 1, math.ceil(0.9 * len(tot)) - 1)]
-        rng = lambda key: f"{min(r[key] for r in rs)}-{max(r[key] for r in rs)}"  # noqa: E731
+        rng = lambda key, rs=rs: f"{min(r[key] for r in rs)}-{max(r[key] for r in rs)}"  # noqa: E731
         out.append(f"{label:<13}{len(rs):>3}{rng('stops'):>7}{rng('obstacles'):>6}"
                    + "".join(f"{fmt(med(r['times'][s] for r in rs), 2):>7}" for s in STAGES)
                    + f"{fmt(med(tot), 2):>8}{fmt(p90, 2):>8}{fmt(tot[-1], 2):>8}{rng('tree_size'):>7}"

@@ -78,9 +78,9 @@ class GoalTree:
         """The reasons of the deepest failed nodes (the causes, not their consequences)."""
         out: list[str] = []
         for node in self.root.walk():
-            if node.state is NodeState.FAILED and not any(c.state is NodeState.FAILED for c in node.children):
-                if node.reason not in out:
-                    out.append(node.reason)
+            deepest = node.state is NodeState.FAILED and not any(c.state is NodeState.FAILED for c in node.children)
+            if deepest and node.reason not in out:
+                out.append(node.reason)
         return out
 
     def failed_subjects(self) -> list[str]:

@@ -34,8 +34,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from umca.modules.feasibility import EnergyBudget, infeasibility
 from umca.modules.contract import Result
+from umca.modules.feasibility import EnergyBudget, infeasibility
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mavlink_commands import GLOBAL_INT_FRAMES, LEG_ENDS, NAV_LAND, NAV_RETURN_TO_LAUNCH
 from umca.modules.mission import Finish, MissionSpec, Point
@@ -46,11 +46,11 @@ from umca.modules.planning import Plan, VehicleSituation
 from umca.modules.situation import Finding, Situation, assess
 from umca.modules.state_estimation import VehicleState
 from umca.modules.task_supervision import (
+    REACHED_LATENCY_S,
     Action,
     TaskSupervisor,
-    decide,
-    REACHED_LATENCY_S,
     arrival_tolerance_m,
+    decide,
     done_stops,
     expected_item_time_s,
     last_item_of_stops,

@@ -153,9 +153,9 @@ def _check_item(spec: MissionSpec, item: MissionItem, k: int) -> list[str]:
             out.append(f"{where}: positional command in frame {item.frame}")
         if not (-90e7 <= item.x <= 90e7 and -180e7 <= item.y <= 180e7) or (item.x == 0 and item.y == 0):
             out.append(f"{where}: invalid latitude/longitude")
-        if item.command in NAVIGATION and item.command != MAV_CMD["MAV_CMD_NAV_LAND"]:
-            if not v.min_altitude_m <= item.z <= v.max_altitude_m:
-                out.append(f"{where}: altitude {item.z:g} m outside {v.min_altitude_m:g}..{v.max_altitude_m:g} m")
+        flown_at_altitude = item.command in NAVIGATION and item.command != MAV_CMD["MAV_CMD_NAV_LAND"]
+        if flown_at_altitude and not v.min_altitude_m <= item.z <= v.max_altitude_m:
+            out.append(f"{where}: altitude {item.z:g} m outside {v.min_altitude_m:g}..{v.max_altitude_m:g} m")
     elif item.frame != FRAME_MISSION and item.mission_type != MISSION_TYPE_FENCE:
         out.append(f"{where}: non-positional command in frame {item.frame}")
     cmd = item.command
@@ -173,7 +173,6 @@ def _check_item(spec: MissionSpec, item: MissionItem, k: int) -> list[str]:
     elif cmd == MAV_CMD["MAV_CMD_DO_SET_SERVO"]:
         if not 1 <= item.param1 <= 16 or not 800 <= item.param2 <= 2200:
             out.append(f"{where}: servo {item.param1:g} / PWM {item.param2:g} out of range")
-    elif cmd == MAV_CMD["MAV_CMD_DO_GRIPPER"]:
-        if item.param2 not in (0.0, 1.0):
-            out.append(f"{where}: gripper action {item.param2:g} is neither release (0) nor grab (1)")
+    elif cmd == MAV_CMD["MAV_CMD_DO_GRIPPER"] and item.param2 not in (0.0, 1.0):
+        out.append(f"{where}: gripper action {item.param2:g} is neither release (0) nor grab (1)")
     return out

@@ -432,7 +432,7 @@ class MissionExecutor:
             if math.hypot(self.pos[0] - a.target[0], self.pos[1] - a.target[1]) < 1.0:
                 a.phase = "descend"
         if a.phase == "descend":
-            self.setpoint = (self.setpoint or self.pos)[0:2] + (-1.0,)  # type: ignore[operator]
+            self.setpoint = (*(self.setpoint or self.pos)[0:2], -1.0)  # type: ignore[assignment]
             if not self.airborne:
                 return True
         return False

@@ -21,7 +21,6 @@ from pathlib import Path
 from .trace import read_trace
 
 
-
 def free_udp_port() -> int:
     """A UDP port nobody is bound to right now on this host."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

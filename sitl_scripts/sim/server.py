@@ -19,6 +19,8 @@ from dataclasses import dataclass, field, replace
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import contextlib
+
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.generator.mavcrc import x25crc
 
@@ -261,10 +263,8 @@ class SimServer:
                 if now - last_flush > 1.0:
                     self.trace.flush()
                     last_flush = now
-                try:
+                with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(stop.wait(), TICK_WALL)
-                except TimeoutError:
-                    pass
         finally:
             self._end_trace()
             for link in self.links:
@@ -470,10 +470,7 @@ class SimServer:
             x, y = v.local_xy(lat, lon)
         else:
             x, y = v.pos[0], v.pos[1]
-        if not math.isfinite(alt):
-            z = v.pos[2]
-        else:
-            z = alt if relative else alt - v.home_alt
+        z = v.pos[2] if not math.isfinite(alt) else alt if relative else alt - v.home_alt
         return x, y, z
 
     def command(self, link: Link, command: int, p: tuple, frame: int | None) -> int:
@@ -701,9 +698,8 @@ class SimServer:
         if item.mission_type != up.mission_type:
             return
         outcome = up.on_item(item, time.monotonic())
-        if outcome.ack is None or outcome.ack == M.ACCEPTED:
-            if item.seq == len(up.items) - 1:
-                self.vehicle.on_upload_item(up.items[-1])
+        if (outcome.ack is None or outcome.ack == M.ACCEPTED) and item.seq == len(up.items) - 1:
+            self.vehicle.on_upload_item(up.items[-1])
         self._apply_upload(link, msg, up, outcome)
 
     def _apply_upload(self, link: Link, msg, up: M.Upload, outcome: M.UploadOutcome) -> None:

@@ -742,11 +742,10 @@ class Vehicle(MissionExecutor, Physics):
                 cam.remaining -= 1
                 if cam.remaining == 0:
                     cam.interval_s = 0.0
-        if cam.trigger_dist > 0 and cam.last_trigger_xy is not None:
-            if math.hypot(self.pos[0] - cam.last_trigger_xy[0],
-                          self.pos[1] - cam.last_trigger_xy[1]) >= cam.trigger_dist:
-                cam.last_trigger_xy = (self.pos[0], self.pos[1])
-                self.take_photo("distance")
+        if cam.trigger_dist > 0 and cam.last_trigger_xy is not None and math.hypot(
+                self.pos[0] - cam.last_trigger_xy[0], self.pos[1] - cam.last_trigger_xy[1]) >= cam.trigger_dist:
+            cam.last_trigger_xy = (self.pos[0], self.pos[1])
+            self.take_photo("distance")
 
 
     # ------------------------------------------------------------------ what MAVLink reports

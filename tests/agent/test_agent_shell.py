@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from fakes import FakeBroker, FakeVehicle, MemoryStore, UploadStep
+
 from umca.agent import app
 from umca.agent.app import Agent
 from umca.agent.config import AgentConfig, AgentSettings
@@ -271,7 +272,7 @@ async def test_set_current_goes_to_the_vehicle_and_a_refusal_is_planned_around(t
     from umca.modules import mission_control as mc
 
     vehicle = FakeVehicle(dialect="ardupilot", set_current_refused=refused)
-    async with flying_agent(tmp_path, vehicle) as (agent, broker):
+    async with flying_agent(tmp_path, vehicle) as (agent, _broker):
         before = len(vehicle.called("upload"))
         await agent._carry_out(mc.SetCurrent(2, agent.control.generation))
         assert [c.args for c in vehicle.called("set_current")] == [(2,)]

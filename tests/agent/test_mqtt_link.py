@@ -15,8 +15,8 @@ import aiomqtt
 import pytest
 
 from umca.agent.config import MqttConfig
-from umca.modules.contract import reply_payload, status_payload
 from umca.agent.mqtt import MqttLink
+from umca.modules.contract import reply_payload, status_payload
 from umca.sitl_scripts.broker import MosquittoBroker, free_port
 
 REPO = Path(__file__).resolve().parents[2]

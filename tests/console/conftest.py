@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import pytest
-
 from e2e.conftest import flights, pytest_runtest_makereport  # noqa: F401  (fixtures shared with e2e)
 
 from .support import find_chromium

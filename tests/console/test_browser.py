@@ -19,8 +19,8 @@ from typing import Any
 
 import pytest
 import shapely
-
 from e2e.harness import ORIGIN, Flight, flight, progress
+
 from umca.modules.mission_schema import parse_mission
 from umca.sitl_scripts.broker import MosquittoBroker
 

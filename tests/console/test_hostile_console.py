@@ -104,7 +104,7 @@ async def test_2_a_status_of_the_wrong_shape_draws_as_unreadable_and_the_rest_dr
                       for label in await labels.all()}
             assert states == {"constructor": "pending", "__proto__": "pending", "T1": "pending"}, states
             evil_mode = await page.inner_text('.vehicle[data-vehicle="evil"] [data-field="mode"]')
-            assert evil_mode.startswith("–"), evil_mode
+            assert evil_mode.startswith("\u2013"), evil_mode  # the page's dash for a missing field
             assert page.script_errors == [], page.script_errors
 
 
@@ -182,7 +182,7 @@ async def test_5_memory_follows_the_console_not_the_broker(mqtt_broker: tuple[st
         stalled = await _never_reading_websocket(server.url)
         await asyncio.sleep(0.3)
         assert len(server.pages) == 1
-        for k in range(30):
+        for _ in range(30):
             await agent.publish("umca/uav1/plan", plan, qos=1, retain=True)
         async with asyncio.timeout(15):
             while server.pages:
@@ -250,12 +250,12 @@ async def test_7_a_broken_login_body_is_a_one_line_400_never_a_traceback(
         mqtt_broker: tuple[str, int], caplog: pytest.LogCaptureFixture, body: bytes, content_type: str) -> None:
     host, port = mqtt_broker
     caplog.set_level(logging.DEBUG)
-    async with console(host, port, password=PASSWORD) as server, aiohttp.ClientSession() as http:
-        async with http.post(server.url + "login", data=body, headers={"Content-Type": content_type},
-                             allow_redirects=False) as r:
-            text = await r.text()
-            assert 400 <= r.status < 500, (r.status, text)
-            assert text.count("\n") == 1 and text.startswith("console: "), text
+    async with console(host, port, password=PASSWORD) as server, aiohttp.ClientSession() as http, \
+            http.post(server.url + "login", data=body, headers={"Content-Type": content_type},
+                      allow_redirects=False) as r:
+        text = await r.text()
+        assert 400 <= r.status < 500, (r.status, text)
+        assert text.count("\n") == 1 and text.startswith("console: "), text
     assert "Traceback" not in caplog.text
 
 

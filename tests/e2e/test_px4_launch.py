@@ -25,7 +25,7 @@ from .checks import assert_completed_at_home, assert_no_breach
 from .harness import AGENT_CONFIG, done, flight, local, of, progress
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 

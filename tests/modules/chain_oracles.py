@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 
@@ -35,7 +36,7 @@ def brute_force(dist: np.ndarray, start: int, visits: Sequence[int], end: int | 
 
 def tour_length(dist: np.ndarray, start: int, order: Sequence[int], end: int | None) -> float:
     nodes = [start, *order, *([end] if end is not None else [])]
-    return float(sum(dist[a, b] for a, b in zip(nodes, nodes[1:])))
+    return float(sum(dist[a, b] for a, b in itertools.pairwise(nodes)))
 
 
 def order_violations(spec: MissionSpec, order: Sequence[str], done: frozenset[str] = frozenset()) -> list[str]:

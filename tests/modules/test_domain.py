@@ -81,7 +81,7 @@ def test_a_mutual_cycle_is_rejected() -> None:
     data = {"version": 1, "root": "a",
             "goals": {"a": {"tasks": ["ta"]}, "b": {"tasks": ["tb"]}},
             "tasks": {"ta": {"preconditions": [{"goal": "b"}]}, "tb": {"preconditions": [{"goal": "a"}]}}}
-    with pytest.raises(DomainError, match="cycle.*a, b"):
+    with pytest.raises(DomainError, match=r"cycle.*a, b"):
         parse_domain(data)
 
 

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, event, given, settings
 from hypothesis import strategies as st
+
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import Finish, GeoPoint, MissionSpec, NoFlyZone, VehicleLimits, Waypoint
 from umca.modules.mission_schema import mission_to_dict, parse_mission

@@ -7,15 +7,16 @@ commands (values) the shell would carry out. No simulator, no broker, no clock.
 from __future__ import annotations
 
 import dataclasses
-
-from dataclasses import replace
+import itertools
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import pytest
 from chain_helpers import load_domain
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from umca.modules import mission_control as mc
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, Waypoint
 from umca.modules.mission_schema import mission_to_dict
@@ -242,7 +243,7 @@ def test_no_way_home_and_a_refused_hold_is_answered_failed() -> None:
 
 
 def test_a_pilot_takeover_cancels_the_replan_and_the_torn_mission_is_put_back() -> None:
-    new, out = mc.step(flying(atomic_upload=False), mc.Status(armed=True, in_air=True, mode="posctl"), NOW)
+    _new, out = mc.step(flying(atomic_upload=False), mc.Status(armed=True, in_air=True, mode="posctl"), NOW)
     cancel = only(out, mc.CancelReplan)
     assert cancel.restore
     state, job, plan = replan(replace(flying(atomic_upload=False), uploading=True))
@@ -1282,7 +1283,7 @@ def test_no_report_ever_counts_a_stop_the_track_never_came_near(
     assert state.world is not None
     for stop in state.world.done:
         at = positions[stop]
-        near = min(_seg(at, a, b) for a, b in zip(track, track[1:], strict=False))
+        near = min(_seg(at, a, b) for a, b in itertools.pairwise(track))
         assert near <= reach, (stop, near)
 
 

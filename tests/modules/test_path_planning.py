@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -23,7 +24,7 @@ def keepout(kid: str, polygon, kind: str = "obstacle") -> Keepout:
 
 
 def path_length(path) -> float:
-    return sum(math.dist(a, b) for a, b in zip(path, path[1:]))
+    return sum(math.dist(a, b) for a, b in itertools.pairwise(path))
 
 
 def clearance(path, polygons) -> float:
@@ -156,7 +157,7 @@ def test_general_polygons_can_be_flown_around() -> None:
     graph = connect_stops(space, [(112.88, 154.40), (168.56, 94.73)])
     assert math.isfinite(graph.distance[0, 1])
     assert graph.distance[0, 1] <= reference_length(space.keepouts, space.clearance_m, (112.88, 154.40), (168.56, 94.73)) * 1.01
-    i, j, _ = space.corner_edges
+    i, _j, _ = space.corner_edges
     assert len(i) >= space.corner_count  # at least the hull's own sides
 
 

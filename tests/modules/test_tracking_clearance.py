@@ -10,6 +10,7 @@ import pytest
 import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, VehicleLimits
 from umca.modules.mission_schema import mission_to_dict, parse_mission
 from umca.modules.planning import VehicleSituation, plan_mission

@@ -83,7 +83,7 @@ def test_video_start_and_stop_around_a_timed_loiter(domain) -> None:
 
 
 def test_inspect_points_the_camera_at_the_target_and_holds(domain) -> None:
-    spec, _, items = items_of(domain)
+    _spec, _, items = items_of(domain)
     arrive, roi, loiter, roi_none = after_stop(items, "T3")
     assert [roi.command, loiter.command, roi_none.command] == [195, 19, 197]
     assert roi.command == m.MAV_CMD_DO_SET_ROI_LOCATION and roi_none.command == m.MAV_CMD_DO_SET_ROI_NONE
@@ -106,14 +106,14 @@ def test_drop_with_servo(domain) -> None:
 
 
 def test_return_to_launch(domain) -> None:
-    spec, _, items = items_of(domain)
+    _spec, _, items = items_of(domain)
     home, rtl = items[-2], items[-1]
     assert home.tag == "home" and home.command == 16
     assert rtl.command == m.MAV_CMD_NAV_RETURN_TO_LAUNCH == 20 and rtl.frame == m.MAV_FRAME_MISSION
 
 
 def test_land_at_the_last_stop(domain) -> None:
-    spec, plan, items = items_of(domain, finish="land")
+    _spec, plan, items = items_of(domain, finish="land")
     land = items[-1]
     last = plan.route.order[-1]
     assert land.command == m.MAV_CMD_NAV_LAND == 21
@@ -122,7 +122,7 @@ def test_land_at_the_last_stop(domain) -> None:
 
 
 def test_items_convert_back_to_the_local_route(domain) -> None:
-    spec, plan, items = items_of(domain)
+    spec, _plan, items = items_of(domain)
     frame = LocalFrame(spec.origin)
     positions = {w.id: w.at for w in spec.waypoints} | {t.id: t.at for t in spec.targets}
     for item in items:
@@ -132,7 +132,7 @@ def test_items_convert_back_to_the_local_route(domain) -> None:
 
 
 def test_distance_and_flight_time(domain) -> None:
-    spec, plan, items = items_of(domain)
+    spec, plan, _items = items_of(domain)
     assert plan.flight.distance_m == pytest.approx(plan.route.length_m)
     cruise = plan.route.length_m / spec.cruise_speed_m_s
     hover = 7 + 4 + 1  # video, inspect, photo settle

@@ -15,10 +15,10 @@ import pytest
 
 from umca.sitl_scripts.sim.harness import free_udp_port, running_sim
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-
 from .gcs_util import GCS
 from .test_pymavlink_protocol import route
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.timeout(60)
 SIM = [sys.executable, "-m", "umca.sitl_scripts.sim_cli"]
@@ -82,7 +82,7 @@ def test_real_sitls_get_a_25_minute_battery_unless_told(tmp_path, monkeypatch):
     monkeypatch.delenv("ARDUPILOT_BIN", raising=False)
     monkeypatch.setenv("ARDUPILOT_DIR", str(tree))
     for given, held in (((), "BATT_CAPACITY 12500"), (("BATT_CAPACITY=3300",), "BATT_CAPACITY 3300")):
-        cmd, _env, cwd = external.ardupilot_command(_sitl_args(tmp_path, *given))
+        cmd, _env, _cwd = external.ardupilot_command(_sitl_args(tmp_path, *given))
         defaults = cmd[cmd.index("--defaults") + 1].split(",")
         assert defaults[0].endswith("copter.parm")  # read first, then ours over it
         assert Path(defaults[1]).read_text().splitlines() == [held]
@@ -147,4 +147,4 @@ async def test_mavproxy_downloads_the_mission_the_vehicle_holds(tmp_path):
     rows = [line.split("\t") for line in saved.read_text().splitlines()[1:]]
     assert [int(r[3]) for r in rows] == [m.command for m in mission]
     # the file keeps 6 decimals (~10 cm)
-    assert all(abs(float(r[8]) * 1e7 - m.x) < 20 for r, m in zip(rows[1:], mission[1:]))
+    assert all(abs(float(r[8]) * 1e7 - m.x) < 20 for r, m in zip(rows[1:], mission[1:], strict=False))

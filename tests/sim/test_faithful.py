@@ -16,7 +16,7 @@ import pytest
 from umca.sitl_scripts.sim.harness import running_sim
 
 from .gcs_util import GCS
-from .test_pymavlink_protocol import fly, route, take_off_when_allowed
+from .test_pymavlink_protocol import fly, route
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
 NAN = float("nan")
@@ -70,11 +70,11 @@ async def test_ardupilot_returns_missions_as_it_keeps_them():
             assert held[2].param2 == 0.0                            # radius not stored
             assert (held[3].param1, held[3].param2, held[3].param3) == (1.0, 8.0, -1.0)
             assert held[4].param3 == 1.0
-            for s, h in zip(sent[1:], held[1:]):
+            for s, h in zip(sent[1:], held[1:], strict=False):
                 assert (h.command, h.x, h.y) == (s.command, s.x, s.y)
                 assert h.z == pytest.approx(s.z)
             # ArduPilot refuses NaN outside param4 of waypoint/take-off/land
-            bad = sent[:3] + [raw_item(gcs, 3, 6, 19, (5, 0, 0, NAN), north=40)]
+            bad = [*sent[:3], raw_item(gcs, 3, 6, 19, (5, 0, 0, NAN), north=40)]
             ack, _ = gcs.upload(bad)
             assert ack.type == 9  # MAV_MISSION_INVALID_PARAM4
             assert gcs.recv("STATUSTEXT", 5, lambda m: "using GPS" in m.text) is not None
@@ -211,21 +211,22 @@ async def test_a_standard_client_loop_takes_off_at_any_speedup(tmp_path, speedup
 
     from .mavsdk_util import connect
 
-    async with running_sim(flavour="ardupilot", speedup=speedup, trace=tmp_path / "t.jsonl") as sim:
-        async with connect(sim) as drone:
-            await drone.request_streams()
-            tries = 0
-            for tries in range(1, 16):
-                with contextlib.suppress(ActionError):
-                    await drone.action.arm()
-                try:
-                    await drone.action.takeoff()
-                    break
-                except ActionError:
-                    await asyncio.sleep(2.0)
-            else:
-                raise AssertionError(f"15 tries over 30 s at speed-up {speedup}: never took off")
-            await drone.wait_altitude(1.5, timeout=30.0)
+    async with running_sim(flavour="ardupilot", speedup=speedup, trace=tmp_path / "t.jsonl") as sim, \
+            connect(sim) as drone:
+        await drone.request_streams()
+        tries = 0
+        while True:
+            tries += 1
+            with contextlib.suppress(ActionError):
+                await drone.action.arm()
+            try:
+                await drone.action.takeoff()
+                break
+            except ActionError:
+                if tries == 15:
+                    raise AssertionError(f"15 tries over 30 s at speed-up {speedup}: never took off") from None
+                await asyncio.sleep(2.0)
+        await drone.wait_altitude(1.5, timeout=30.0)
     assert sim.events("takeoff") and tries <= 5
 
 

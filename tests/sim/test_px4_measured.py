@@ -5,6 +5,7 @@ docstrings (PX4 SITL, SIH quadrotor, upstream main of 2026-03-02), and PX4's sou
 
 from __future__ import annotations
 
+import itertools
 import time
 
 import pytest
@@ -163,7 +164,7 @@ async def test_item_reached_is_sent_again_ten_times_once_a_second():
             while gcs.recv("MISSION_ITEM_REACHED", 1.0, lambda m: m.seq == 2) is not None:
                 stamps.append(time.monotonic())
             assert len(stamps) == 11, len(stamps)
-            gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+            gaps = [b - a for a, b in itertools.pairwise(stamps)]
             assert all(0.03 < gap < 0.5 for gap in gaps), gaps  # 1 s of vehicle time at 10x
         finally:
             gcs.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import struct
 import time
 
@@ -86,7 +87,7 @@ async def test_broken_uploads(flavour, tmp_path):
             assert ack is not None and ack.type == 15  # MAV_MISSION_OPERATION_CANCELLED
             retries = [t for t, seq in requests if seq == 1]
             assert len(retries) == 6  # first request + 5 retries
-            gaps = [b - a for a, b in zip(retries, retries[1:])]
+            gaps = [b - a for a, b in itertools.pairwise(retries)]
             assert all(0.2 < g < 0.5 for g in gaps)
             held = gcs.download()
             if flavour == "px4":  # double-buffered: the previous mission is still in force

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from umca.sitl_scripts.broker import LOOPBACK
 from umca.sitl_scripts.sim import missions as M
 from umca.sitl_scripts.sim.config import SimConfig, parse_home, parse_wind
+from umca.sitl_scripts.sim.faults import DOWN, UP, LinkFaults
 from umca.sitl_scripts.sim.flavour import (
     ACCEPTED,
     FAILED,
@@ -25,7 +26,6 @@ from umca.sitl_scripts.sim.flavour import (
     PX4Flavour,
     make_flavour,
 )
-from umca.sitl_scripts.sim.faults import DOWN, UP, LinkFaults
 from umca.sitl_scripts.sim.geo import point_in_polygon, to_global, to_local
 from umca.sitl_scripts.sim.harness import free_udp_port
 from umca.sitl_scripts.sim.server import SimServer
@@ -489,7 +489,7 @@ def test_ardupilot_keeps_missions_canonically():
     assert (held[1].param1, held[1].param2, held[1].param3) == (3.0, 0.0, 0.0)  # radius dropped
     assert (held[2].param1, held[2].param2, held[2].param3) == (1.0, 8.0, -1.0)
     assert held[3].param3 == 1.0
-    for sent, kept in zip(sent_mission(), held):
+    for sent, kept in zip(sent_mission(), held, strict=False):
         assert (kept.seq, kept.command, kept.x, kept.y, kept.z) == \
             (sent.seq, sent.command, sent.x, sent.y, sent.z)
     assert all(M.stored_form(h, ArduPilotFlavour().storage) == h for h in held)  # idempotent
@@ -592,7 +592,7 @@ def test_after_a_sharp_turn_ardupilot_comes_back_to_the_planned_line():
     assert v.mission_start() == ACCEPTED and v.arm() == ACCEPTED
     run(v, 200.0, until=lambda v: v.cur == len(items) - 1)
     worst = 0.0
-    for _ in range(int(40 * 50)):
+    for _ in range(40 * 50):
         v.step(0.02)
         along = math.hypot(v.pos[0] - corner[0], v.pos[1] - corner[1])
         if 40.0 < along < 180.0:  # past the turn, short of the far waypoint
@@ -623,6 +623,7 @@ Z1_0148 = ((526.23, 166.86), (529.42, 151.18), (568.62, 159.17), (565.43, 174.85
 def _fly_the_0148_turn(lead_in: bool) -> float:
     """How close the vehicle comes to Z1 flying the planner's in-flight plan towards W5."""
     import shapely
+
     from umca.agent.mission_io import load_domain
     from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, VehicleLimits, Waypoint
     from umca.modules.planning import VehicleSituation, plan_mission
@@ -677,9 +678,10 @@ def _fly_the_0136_turn(along_path: bool) -> tuple[float, float, int]:
     mission control resumes it: at the lead-in item ahead of the vehicle if it has passed the
     first, else at the first (where the agent would replan from the vehicle's position)."""
     import shapely
+
     from umca.agent.mission_io import load_domain
-    from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Waypoint
     from umca.modules import mission_control as mc
+    from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Waypoint
     from umca.modules.planning import VehicleSituation, plan_mission
     from umca.modules.state_estimation import VehicleState
 

@@ -16,10 +16,10 @@ import socket
 from collections.abc import AsyncIterator, Iterator
 
 import pytest
-
-from umca.sitl_scripts.sim.harness import SimHandle, running_external
 from e2e.conftest import flights, pytest_runtest_makereport  # noqa: F401  (logs on failure)
 from e2e.harness import FRAME, ORIGIN
+
+from umca.sitl_scripts.sim.harness import SimHandle, running_external
 
 from .ground_station import GroundStation
 

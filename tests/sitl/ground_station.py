@@ -19,9 +19,9 @@ from dataclasses import dataclass
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from umca.modules.geodesy import LocalFrame  # noqa: E402
+from umca.modules.geodesy import LocalFrame
 
 # ArduCopter custom modes.
 STABILIZE, AUTO, GUIDED, LOITER, RTL, LAND = 0, 3, 4, 5, 6, 9

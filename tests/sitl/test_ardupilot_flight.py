@@ -21,18 +21,17 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import re
 import time
 
 import pytest
+from e2e.harness import done, flight
 from shapely.geometry import LineString, Point, Polygon
 
-from e2e.harness import done, flight
 from umca.modules.mission_schema import parse_mission
 from umca.modules.scenarios import zone_across
 
 from .conftest import require
-from .flights import CONFIG, MISSION, T, T4, assert_flown_home, timings
+from .flights import CONFIG, MISSION, T4, T, assert_flown_home, timings
 from .ground_station import AUTO, LOITER, MODE_NAMES
 
 require("ardupilot")

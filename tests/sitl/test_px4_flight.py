@@ -22,14 +22,14 @@ import json
 import time
 
 import pytest
+from e2e.harness import done, flight
 from shapely.geometry import LineString, Point, Polygon
 
-from e2e.harness import done, flight
 from umca.modules.mission_schema import parse_mission
 from umca.modules.scenarios import zone_across
 
 from .conftest import require
-from .flights import CONFIG, MISSION, T, T4, assert_flown_home, timings
+from .flights import CONFIG, MISSION, T4, T, assert_flown_home, timings
 from .ground_station import MODE_NAMES, PX4_HOLD, PX4_MISSION
 
 require("px4")
