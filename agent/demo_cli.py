@@ -40,14 +40,16 @@ LINGER_S = 300.0
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mission", help="mission file (default: the packaged config/missions/dynamic.yaml)")
-    parser.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4", help="simulated autopilot (default px4)")
+    parser.add_argument("--flavour", choices=("px4", "ardupilot"), default="px4",
+                        help="simulated autopilot (default px4)")
     parser.add_argument("--speedup", type=float, default=None,
                         help=f"simulation speed-up (default {SPEEDUP:g}; {CONSOLE_SPEEDUP:g} with --console)")
     parser.add_argument("--out", default="out/demo", metavar="DIR", help="where the report goes (default out/demo)")
     parser.add_argument("--mqtt-host", help="use this broker instead of starting an embedded one")
     parser.add_argument("--mqtt-port", type=int, default=1883, help="port of --mqtt-host (default 1883)")
     parser.add_argument("--seed", type=int, default=1, help="simulator seed (wind gusts, GPS noise)")
-    parser.add_argument("--wind", default="3,270", help="steady wind SPEED_M_S,FROM_DEG for the simulator (default 3,270)")
+    parser.add_argument("--wind", default="3,270",
+                        help="steady wind SPEED_M_S,FROM_DEG for the simulator (default 3,270)")
     parser.add_argument("--gps-noise", type=float, default=0.5, help="GPS noise sigma in metres (default 0.5)")
     parser.add_argument("--timeout", type=float, default=None,
                         help=f"give up after this many wall seconds (default {TIMEOUT_S:g}; "
@@ -287,7 +289,8 @@ def _status_line(observer: Observer) -> str:
     p = observer.progress()
     pos = s.get("position") or {}
     battery = (s.get("battery") or {}).get("remaining")
-    where = f"({pos.get('x_m', 0):6.0f},{pos.get('y_m', 0):6.0f}) alt {pos.get('rel_alt_m', 0):4.0f} m" if pos else "no position"
+    where = (f"({pos.get('x_m', 0):6.0f},{pos.get('y_m', 0):6.0f}) alt {pos.get('rel_alt_m', 0):4.0f} m" if pos
+             else "no position")
     done = ",".join(p.get("done", [])) or "-"
     pending = ",".join(p.get("pending_targets", [])) or "-"
     bat = f"{battery:.0%}" if isinstance(battery, float) else "?"
@@ -401,7 +404,8 @@ class _Script:
                 continue
             zone = zone_across(self.spec, tuple(a), tuple(b), "Z-new", half_width_m=20.0, half_length_m=8.0)
             poly = shapely.Polygon(zone.polygon).buffer(self.spec.safety_margin_m + 5)
-            if any(poly.contains(shapely.Point(p)) for p in stops.values()) or poly.contains(shapely.Point(self.spec.home)):
+            if (any(poly.contains(shapely.Point(p)) for p in stops.values())
+                    or poly.contains(shapely.Point(self.spec.home))):
                 continue
             if poly.distance(vehicle) < 60.0:  # across the route ahead, not on top of the vehicle
                 continue
@@ -442,7 +446,8 @@ def _report(out: Path, spec, observer: Observer, trace_path: Path | None, comple
     from umca.modules.routing import Leg, Route
     routes = []
     for plan in observer.plans:
-        legs = tuple(Leg(leg["to"], tuple(tuple(p) for p in leg["path"]), 0.0) for leg in plan.get("route", {}).get("legs", []))
+        legs = tuple(Leg(leg["to"], tuple(tuple(p) for p in leg["path"]), 0.0)
+                     for leg in plan.get("route", {}).get("legs", []))
         if legs:
             routes.append(Route(legs[0].path[0], tuple(plan["route"]["order"]), legs, plan["route"]["length_m"], True))
     extra = [(z.id, z.polygon) for z in zones if z.id not in {q.id for q in spec.no_fly_zones}]
@@ -457,7 +462,8 @@ def _report(out: Path, spec, observer: Observer, trace_path: Path | None, comple
              f"missed: {', '.join(missed) or 'none'}; dropped as unreachable: {', '.join(sorted(dropped)) or 'none'}",
              f"- plans published: {len(observer.plans)}; payload errors: {len(observer.errors)}",
              f"- task actions in the trace: {len(photos)} ({', '.join(sorted({e['ev'] for e in photos}))})",
-             "", "## Operator events", "", "| event | result | reply latency (ms) | dropped | reason |", "|---|---|---|---|---|"]
+             "", "## Operator events", "",
+             "| event | result | reply latency (ms) | dropped | reason |", "|---|---|---|---|---|"]
     for event_id, reply in observer.replies.items():
         latency = (observer.reply_at[event_id] - observer.sent_at.get(event_id, observer.reply_at[event_id])) * 1e3
         lines.append(f"| {event_id} | {reply['result']} | {latency:.0f} | {', '.join(reply.get('dropped', {}))} | "

@@ -15,15 +15,19 @@ import sys
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="agent configuration (YAML; default: built-in defaults)")
-    parser.add_argument("--mission", metavar="FILE", help="plan, upload and fly this mission as soon as the vehicle is ready")
-    parser.add_argument("--zones", action="append", default=[], metavar="GEOJSON", help="extra no-fly zones for --mission")
-    parser.add_argument("--vehicle-url", help="MAVSDK connection URL, e.g. udpin://0.0.0.0:14540, tcpout://127.0.0.1:5760, "
-                                              "serial:///dev/ttyACM0:57600")
+    parser.add_argument("--mission", metavar="FILE",
+                        help="plan, upload and fly this mission as soon as the vehicle is ready")
+    parser.add_argument("--zones", action="append", default=[], metavar="GEOJSON",
+                        help="extra no-fly zones for --mission")
+    parser.add_argument("--vehicle-url",
+                        help="MAVSDK connection URL, e.g. udpin://0.0.0.0:14540, tcpout://127.0.0.1:5760, "
+                             "serial:///dev/ttyACM0:57600")
     parser.add_argument("--vehicle-id", help="vehicle id used in the MQTT topics")
     parser.add_argument("--mqtt-host", help="MQTT broker host")
     parser.add_argument("--mqtt-port", type=int, help="MQTT broker port")
     parser.add_argument("--state-dir", help="where the agent keeps its state across restarts")
-    parser.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="override the config's log level")
+    parser.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                        help="override the config's log level")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -870,7 +870,8 @@ class VehicleLink:
             self.rel_alt_m = sample.rel_alt_m
             before = self._streams.boot_s
             if self._streams.position(sample.time_s, time.monotonic()):
-                self.log.warning("vehicle: the autopilot rebooted (boot time %.1f s, was %.1f s)", sample.time_s, before)
+                self.log.warning("vehicle: the autopilot rebooted (boot time %.1f s, was %.1f s)",
+                                 sample.time_s, before)
         return sample
 
     def _armed(self, armed: object) -> StatusSample:

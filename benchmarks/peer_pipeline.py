@@ -92,7 +92,8 @@ def run_one(m: dict) -> dict:
         runs.append(((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t2 - t0) * 1e3))
     return {"key": m["key"], "dist_ms": statistics.median(r[0] for r in runs),
             "order_ms": statistics.median(r[1] for r in runs), "total_ms": statistics.median(r[2] for r in runs),
-            "length": length, "order": order, "distance": [[x if np.isfinite(x) else None for x in row] for row in dist],
+            "length": length, "order": order,
+            "distance": [[x if np.isfinite(x) else None for x in row] for row in dist],
             "unreachable_pairs": missing}
 
 

@@ -203,7 +203,8 @@ def _dynamic_case(case_id: str, seed: int, spec: MissionSpec, domain: Domain, un
         events.append(priority)
     events.sort(key=lambda e: e.t_s)
     events = [
-        dataclasses.replace(e, payload={"v": contract.PAYLOAD_VERSION, "id": f"{case_id}-e{k + 1}-{e.type}", **e.payload})
+        dataclasses.replace(e, payload={"v": contract.PAYLOAD_VERSION, "id": f"{case_id}-e{k + 1}-{e.type}",
+                                        **e.payload})
         for k, e in enumerate(events)
     ]
     bad_notes = [e.note for e in events if not e.solvable]

@@ -506,7 +506,8 @@ async def _script(
         due = log.takeoff_t + float(event["t_s"])
         await clock.wait(lambda due=due: clock.t >= due or not clock.armed, wall(event["t_s"]))
         payload = event["payload"]
-        await client.publish(contract.Topics.for_vehicle(contract.PREFIX, vehicle_id).events, json.dumps(payload), qos=1)
+        await client.publish(contract.Topics.for_vehicle(contract.PREFIX, vehicle_id).events,
+                             json.dumps(payload), qos=1)
         log.sent.append(
             {
                 "id": payload["id"],

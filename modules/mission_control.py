@@ -415,8 +415,8 @@ class SetCurrentFailed:
 
 
 Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | ItemReached | PositionFix | Ready | StartMission
-         | ChangeGoals | Pause | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet | TakeOffEnded
-         | FenceRestored | SetCurrentFailed | Restored)
+         | ChangeGoals | Pause | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet
+         | TakeOffEnded | FenceRestored | SetCurrentFailed | Restored)
 
 
 # -- commands --------------------------------------------------------------------------------------

@@ -298,17 +298,20 @@ def parse_vehicle(value: Any, field: str = "vehicle") -> VehicleLimits:
     _check_keys(data, _VEHICLE_KEYS, field)
     defaults = VehicleLimits()
     min_alt = _number(data.get("min_altitude", defaults.min_altitude_m), f"{field}.min_altitude", low=0)
-    max_alt = _number(data.get("max_altitude", defaults.max_altitude_m), f"{field}.max_altitude", low=min_alt, low_open=True)
+    max_alt = _number(data.get("max_altitude", defaults.max_altitude_m), f"{field}.max_altitude",
+                      low=min_alt, low_open=True)
     servo = data.get("drop_servo")
     max_range = data.get("max_range")
     for key in ("camera", "gripper"):
         if key in data and not isinstance(data[key], bool):
             raise MissionError(f"{field}.{key}", "expected true or false")
     return VehicleLimits(
-        max_speed_m_s=_number(data.get("max_speed", defaults.max_speed_m_s), f"{field}.max_speed", low=0, low_open=True, high=100),
+        max_speed_m_s=_number(data.get("max_speed", defaults.max_speed_m_s), f"{field}.max_speed",
+                              low=0, low_open=True, high=100),
         min_altitude_m=min_alt,
         max_altitude_m=max_alt,
-        max_mission_items=_integer(data.get("max_items", defaults.max_mission_items), f"{field}.max_items", low=3, high=65535),
+        max_mission_items=_integer(data.get("max_items", defaults.max_mission_items), f"{field}.max_items",
+                                   low=3, high=65535),
         has_camera=data.get("camera", defaults.has_camera),
         has_gripper=data.get("gripper", defaults.has_gripper),
         drop_servo=None if servo is None else _integer(servo, f"{field}.drop_servo", low=1, high=16),

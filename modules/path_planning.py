@@ -145,7 +145,8 @@ def build_free_space(keepouts: Sequence[Keepout], margin_m: float) -> FreeSpace:
     slack = slack_for(margin_m)
     clearance = margin_m + slack / 2
     # One ring each (a plain coordinate list would need equal vertex counts across polygons).
-    originals = shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts]) if keepouts else np.empty(0, dtype=object)
+    originals = (shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts]) if keepouts
+                 else np.empty(0, dtype=object))
     tree = shapely.STRtree(originals) if len(originals) else None
     corner_list, prev_list, next_list = [], [], []
     for poly in originals:

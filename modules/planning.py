@@ -231,7 +231,8 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
     with stage("world"):
         space, reach = _world_and_reach(spec, space, start, situation)
     with stage("decision"):
-        ctx = DecisionContext(spec, reach.unreachable, reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
+        ctx = DecisionContext(spec, reach.unreachable,
+                              reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
                               situation.airborne, situation.done_stops)
         tree = build_goal_tree(domain, ctx)
         if not tree.ok:

@@ -61,7 +61,8 @@ def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequenc
            planned_around: Collection[str] = (), drain_source: str = "") -> Situation:
     """Findings for a vehicle at ``position`` with ``remaining_path`` (its polyline) still to fly.
 
-    ``leg_from`` is where the current leg began (for the deviation); ``remaining_m`` is the rest of the route including the way home; ``drain_per_s`` the battery
+    ``leg_from`` is where the current leg began (for the deviation); ``remaining_m`` is the rest of
+    the route including the way home; ``drain_per_s`` the battery
     fraction used per second of flight (from USEM); ``escaping``: keep-outs the current plan is
     already leaving (no finding for being inside them); ``planned_around``: keep-outs the plan
     was built and validated against — its legs clear them, so only keep-outs the plan did not know
@@ -76,7 +77,8 @@ def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequenc
         p = shapely.Point(position)
         for kid, kind, poly in keepouts:
             if kind == "no-fly zone" and kid not in escaping and poly.distance(p) < spec.safety_margin_m * 0.5:
-                found.append(Observation(Finding.INSIDE_ZONE, f"vehicle inside (or at the edge of) no-fly zone {kid}", kid))
+                found.append(Observation(Finding.INSIDE_ZONE,
+                                         f"vehicle inside (or at the edge of) no-fly zone {kid}", kid))
     path = [position, *remaining_path] if position is not None else list(remaining_path)
     if len(path) >= 2:
         line = shapely.LineString(path)
@@ -86,11 +88,13 @@ def assess(spec: MissionSpec, *, position: Point | None, remaining_path: Sequenc
             if line.distance(poly) < spec.safety_margin_m - 0.05:
                 found.append(Observation(Finding.LEG_BLOCKED, f"the route ahead passes {kind} {kid}", kid))
     if position is not None and leg_from is not None and remaining_path:
-        leg = shapely.LineString([leg_from, remaining_path[0]]) if leg_from != remaining_path[0] else shapely.Point(leg_from)
+        leg = (shapely.LineString([leg_from, remaining_path[0]]) if leg_from != remaining_path[0]
+               else shapely.Point(leg_from))
         deviation = leg.distance(shapely.Point(position))
         if deviation > DEVIATION_LIMIT_M:
             found.append(Observation(Finding.OFF_ROUTE, f"{deviation:.0f} m off the planned route "
-                                     f"(at {position[0]:.0f}, {position[1]:.0f}; leg {leg_from[0]:.0f}, {leg_from[1]:.0f} -> "
+                                     f"(at {position[0]:.0f}, {position[1]:.0f}; "
+                                     f"leg {leg_from[0]:.0f}, {leg_from[1]:.0f} -> "
                                      f"{remaining_path[0][0]:.0f}, {remaining_path[0][1]:.0f})"))
     if battery_fraction is not None and drain_per_s > 0 and spec.cruise_speed_m_s > 0:
         need = drain_per_s * (remaining_m / spec.cruise_speed_m_s) + BATTERY_RESERVE

@@ -224,7 +224,8 @@ def geofence_items(spec: MissionSpec) -> tuple[MissionItem, ...]:
     for zone in spec.no_fly_zones:
         geo = frame.to_geodetic_many(zone.polygon)
         for lat, lon in geo:
-            items.append(MissionItem(len(items), FRAME_GLOBAL_INT, MAV_CMD["MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION"],
+            items.append(MissionItem(len(items), FRAME_GLOBAL_INT,
+                                     MAV_CMD["MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION"],
                                      float(len(zone.polygon)), x=round(lat * 1e7), y=round(lon * 1e7),
                                      mission_type=MISSION_TYPE_FENCE, role=ItemRole.ZONE,
                                      subject=zone.id))

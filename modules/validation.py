@@ -56,7 +56,8 @@ def _to_local(spec: MissionSpec, items: Sequence[MissionItem]) -> np.ndarray:
     return np.column_stack([east, north])
 
 
-def flown_legs(spec: MissionSpec, items: Sequence[MissionItem], start: Point) -> list[tuple[int | None, int, Point, Point]]:
+def flown_legs(spec: MissionSpec, items: Sequence[MissionItem],
+               start: Point) -> list[tuple[int | None, int, Point, Point]]:
     """Straight segments the vehicle flies: from ``start`` through every navigation position.
 
     Return-to-launch carries no position but is flown too: straight back to the mission's home.

@@ -73,7 +73,8 @@ def _base() -> dict:
 
 @pytest.mark.parametrize(("mutate", "expected"), [
     (lambda m: m["targets"][0].update(task="dance"), "targets[0].task: unknown task 'dance'"),
-    (lambda m: m["obstacles"][0].update(polygon=[[0, 0], [10, 10], [10, 0], [0, 10]]), "obstacles[0].polygon: self-intersecting"),
+    (lambda m: m["obstacles"][0].update(polygon=[[0, 0], [10, 10], [10, 0], [0, 10]]),
+     "obstacles[0].polygon: self-intersecting"),
     (lambda m: m["targets"][1].update(id="W1"), "duplicate id 'W1'"),
     (lambda m: m["targets"][0].update(after=["T2"]) or m["targets"][1].update(after=["T1"]), "ordering cycle"),
     (lambda m: m.update(cruise_speed="fast"), "cruise_speed: expected a number"),

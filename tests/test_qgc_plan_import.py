@@ -20,7 +20,8 @@ COMPLEX = REPO / "config" / "missions" / "complex.yaml"
 
 async def test_mavsdk_imports_the_plan_and_the_vehicle_takes_it(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    done = subprocess.run([sys.executable, "-m", "umca.agent.cli", "plan", str(COMPLEX), "--out", str(out), "--no-images"],
+    done = subprocess.run([sys.executable, "-m", "umca.agent.cli", "plan", str(COMPLEX), "--out", str(out),
+                           "--no-images"],
                           capture_output=True, text=True, cwd=REPO, timeout=60)
     assert done.returncode == 0, done.stderr
     report = json.loads((out / "plan.json").read_text())

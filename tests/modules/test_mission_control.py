@@ -757,7 +757,8 @@ def test_a_stop_passed_during_the_upload_is_done_and_replanned_away() -> None:
 WALL = NoFlyZone("ZW", ((60.0, 20.0), (140.0, 20.0), (140.0, 30.0), (60.0, 30.0)))
 
 
-def _uploaded_at(at: tuple[float, float], state: mc.MissionState | None = None) -> tuple[mc.MissionState, list[mc.Command]]:
+def _uploaded_at(at: tuple[float, float],
+                 state: mc.MissionState | None = None) -> tuple[mc.MissionState, list[mc.Command]]:
     """A plan made with the vehicle at (50, 0), confirmed when the vehicle is at ``at``."""
     spec = dataclasses.replace(SPEC, no_fly_zones=(WALL,))
     state = state or flying(world=World(spec))

@@ -56,16 +56,23 @@ def test_targets_are_parsed_with_all_fields() -> None:
     ({"no_fly_zones": [{"id": "T1", "polygon": square(300, 300, 10)}]}, "no_fly_zones[0].id", "duplicate id 'T1'"),
     ({"targets": [{"id": "T1", "at": [0, 100], "task": "paint"}]}, "targets[0].task", "unknown task 'paint'"),
     ({"targets": [{"id": "T1", "at": [0, 100], "task": "video"}]}, "targets[0].duration", "required for a video task"),
-    ({"targets": [{"id": "T1", "at": [0, 100], "task": "inspect"}]}, "targets[0].duration", "required for a inspect task"),
-    ({"targets": [{"id": "T1", "at": [0, 100], "task": "inspect", "duration": 0}]}, "targets[0].duration", "duration > 0"),
-    ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "after": ["W9"]}]}, "targets[0].after", "unknown waypoint or target id 'W9'"),
-    ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "after": ["T1"]}]}, "targets[0].after", "cannot come after itself"),
-    ({"obstacles": [{"id": "O1", "polygon": [[0, 0], [10, 10], [10, 0], [0, 10]]}]}, "obstacles[0].polygon", "self-intersecting polygon"),
-    ({"no_fly_zones": [{"id": "Z1", "polygon": [[0, 0], [10, 10], [10, 0], [0, 10]]}]}, "no_fly_zones[0].polygon", "self-intersecting polygon"),
+    ({"targets": [{"id": "T1", "at": [0, 100], "task": "inspect"}]},
+     "targets[0].duration", "required for a inspect task"),
+    ({"targets": [{"id": "T1", "at": [0, 100], "task": "inspect", "duration": 0}]},
+     "targets[0].duration", "duration > 0"),
+    ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "after": ["W9"]}]},
+     "targets[0].after", "unknown waypoint or target id 'W9'"),
+    ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "after": ["T1"]}]},
+     "targets[0].after", "cannot come after itself"),
+    ({"obstacles": [{"id": "O1", "polygon": [[0, 0], [10, 10], [10, 0], [0, 10]]}]},
+     "obstacles[0].polygon", "self-intersecting polygon"),
+    ({"no_fly_zones": [{"id": "Z1", "polygon": [[0, 0], [10, 10], [10, 0], [0, 10]]}]},
+     "no_fly_zones[0].polygon", "self-intersecting polygon"),
     ({"obstacles": [{"id": "O1", "polygon": [[0, 0], [10, 10]]}]}, "obstacles[0].polygon", "at least 3 vertices"),
     ({"obstacles": [{"id": "O1", "polygon": [[0, 0], [5, 5], [10, 10]]}]}, "obstacles[0].polygon", "no area"),
     ({"obstacles": [{"id": "O1", "polygon": square(0, 100, 10)}]}, "targets[0]", "T1 is inside obstacle O1"),
-    ({"obstacles": [{"id": "O1", "polygon": square(100, 0, 10), "height": 60}]}, "waypoints[0]", "W1 is inside obstacle O1"),
+    ({"obstacles": [{"id": "O1", "polygon": square(100, 0, 10), "height": 60}]},
+     "waypoints[0]", "W1 is inside obstacle O1"),
     ({"obstacles": [{"id": "O1", "polygon": square(0, 0, 10)}]}, "home", "home is inside obstacle O1"),
     ({"cruise_altitude": "high"}, "cruise_altitude", "expected a number, got str"),
     ({"cruise_altitude": True}, "cruise_altitude", "expected a number, got bool"),
@@ -82,7 +89,8 @@ def test_targets_are_parsed_with_all_fields() -> None:
     ({"waypoints": [{"id": "W1", "at": {"lat": 95, "lon": 8.5}}]}, "waypoints[0].at.lat", "must be <= 90"),
     ({"waypoints": [{"id": "W1", "at": [math.nan, 1]}]}, "waypoints[0].at[0]", "must be finite"),
     ({"waypoints": [{"id": "W1", "at": [1, 1], "speed": 3}]}, "waypoints[0].speed", "unknown key"),
-    ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "priority": 1.5}]}, "targets[0].priority", "expected an integer"),
+    ({"targets": [{"id": "T1", "at": [0, 100], "task": "photo", "priority": 1.5}]},
+     "targets[0].priority", "expected an integer"),
     ({"finish": "crash"}, "finish", "unknown finish"),
     ({"version": 2}, "version", "unsupported mission schema version"),
     ({"colour": "red"}, "colour", "unknown key"),
@@ -151,7 +159,8 @@ def test_lat_lon_positions_become_local_metres() -> None:
     spec = spec_of(waypoints=[{"id": "W1", "at": {"lat": lat, "lon": lon}}],
                    home={"lat": ORIGIN["lat"], "lon": ORIGIN["lon"]},
                    obstacles=[{"id": "O1", "polygon": [{"lat": a, "lon": b} for a, b in
-                                                       (FRAME.to_geodetic(p) for p in [(200, 0), (220, 0), (210, 20)])]}])
+                                                       (FRAME.to_geodetic(p)
+                                                        for p in [(200, 0), (220, 0), (210, 20)])]}])
     assert spec.waypoints[0].at == pytest.approx((120.0, -45.0), abs=0.01)
     assert spec.home == pytest.approx((0.0, 0.0), abs=0.01)
     assert spec.obstacles[0].polygon[2] == pytest.approx((210.0, 20.0), abs=0.01)
@@ -198,7 +207,8 @@ def test_geojson_swapped_order_lands_elsewhere() -> None:
 
 @pytest.mark.parametrize(("geojson", "field"), [
     ({"type": "Point", "coordinates": [8.5, 47.4]}, "zones_file.type"),
-    ({"type": "Feature", "geometry": {"type": "LineString", "coordinates": []}}, "zones_file.features[0].geometry.type"),
+    ({"type": "Feature", "geometry": {"type": "LineString", "coordinates": []}},
+     "zones_file.features[0].geometry.type"),
     ({"type": "Polygon", "coordinates": []}, "zones_file.features[0].geometry.coordinates"),
     ({"type": "Polygon", "coordinates": [[[8.5]]]}, "zones_file.features[0].geometry.coordinates[0][0]"),
     ({"type": "Polygon", "coordinates": [[[8.5455, 47.3977], [8.5465, 47.3987], [8.5465, 47.3977], [8.5455, 47.3987]]]},

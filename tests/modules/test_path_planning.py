@@ -115,7 +115,8 @@ def test_paths_are_clear_and_shortest(world) -> None:
         if graph.distance[0, 1] > exact * 1.01 + 0.1:
             # A gap the round margin leaves open may be shut by the corners (up to 8% further out):
             # then the way round it, which a 10% larger round margin also takes, and no longer.
-            assert graph.distance[0, 1] <= reference_length(keepouts, space.clearance_m * 1.1, stops[0], stops[1]) + 1e-6
+            assert graph.distance[0, 1] <= reference_length(keepouts, space.clearance_m * 1.1,
+                                                            stops[0], stops[1]) + 1e-6
 
 
 def test_stop_inside_or_near_a_keepout_is_explained() -> None:
@@ -152,17 +153,20 @@ def test_general_polygons_can_be_flown_around() -> None:
     """Regression: GEOS spans a small fillet with one long chord, which came inside the margin, so
     neighbouring corners of most non-rectangular polygons could not see each other and a stop
     beside such a polygon looked unreachable (here: no path at all around one hexagon)."""
-    hexagon = [(123.28, 138.20), (103.03, 141.49), (111.58, 134.94), (108.83, 131.04), (104.70, 117.03), (127.81, 124.26)]
+    hexagon = [(123.28, 138.20), (103.03, 141.49), (111.58, 134.94),
+               (108.83, 131.04), (104.70, 117.03), (127.81, 124.26)]
     space = build_free_space([keepout("K1", hexagon, "no-fly zone")], MARGIN)
     graph = connect_stops(space, [(112.88, 154.40), (168.56, 94.73)])
     assert math.isfinite(graph.distance[0, 1])
-    assert graph.distance[0, 1] <= reference_length(space.keepouts, space.clearance_m, (112.88, 154.40), (168.56, 94.73)) * 1.01
+    assert graph.distance[0, 1] <= reference_length(space.keepouts, space.clearance_m,
+                                                    (112.88, 154.40), (168.56, 94.73)) * 1.01
     i, _j, _ = space.corner_edges
     assert len(i) >= space.corner_count  # at least the hull's own sides
 
 
 def test_corner_graph_is_built_once_per_world() -> None:
-    space = build_free_space([keepout("O1", square(50, 0, 10)), keepout("O2", [[100, 40], [120, 40], [110, 60]])], MARGIN)
+    space = build_free_space([keepout("O1", square(50, 0, 10)), keepout("O2", [[100, 40], [120, 40], [110, 60]])],
+                             MARGIN)
     assert space.corner_count > 0
     first = connect_stops(space, [(0, 0), (100, 0)])
     second = connect_stops(space, [(0, 0), (100, 0), (110, 100)])

@@ -222,10 +222,12 @@ def test_deviation_from_the_current_leg_and_stale_telemetry() -> None:
 # --- TSM --------------------------------------------------------------------------------------
 
 def _items() -> list[MissionItem]:
-    tags = ["takeoff", "speed", "corner:W1", "stop:W1", "stop:T1", "task:T1", "stop:T2", "task:T2", "home", "task:finish"]
+    tags = ["takeoff", "speed", "corner:W1", "stop:W1", "stop:T1", "task:T1", "stop:T2", "task:T2", "home",
+            "task:finish"]
     commands = [22, 178, 16, 16, 16, 2000, 16, 2000, 16, 20]
     typed = [(ItemRole(t.partition(":")[0]), t.partition(":")[2]) for t in tags]
-    return [MissionItem(k, 6, c, role=r, subject=sub) for k, (c, (r, sub)) in enumerate(zip(commands, typed, strict=True))]
+    return [MissionItem(k, 6, c, role=r, subject=sub)
+            for k, (c, (r, sub)) in enumerate(zip(commands, typed, strict=True))]
 
 
 def test_stops_are_done_once_the_vehicle_moved_past_their_items() -> None:

@@ -136,7 +136,8 @@ def test_airborne_start_leg_from_the_vehicle() -> None:
     (MissionItem(0, FRAME_MISSION, MAV_CMD["MAV_CMD_NAV_WAYPOINT"], 0, 2, 0), "positional command in frame 2"),
     (MissionItem(0, FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_CMD["MAV_CMD_NAV_WAYPOINT"], 0, 2, 0, 0, 0, 0, z=30),
      "invalid latitude/longitude"),
-    (MissionItem(0, FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_CMD["MAV_CMD_DO_GRIPPER"], 1, 0), "non-positional command in frame 6"),
+    (MissionItem(0, FRAME_GLOBAL_RELATIVE_ALT_INT, MAV_CMD["MAV_CMD_DO_GRIPPER"], 1, 0),
+     "non-positional command in frame 6"),
 ])
 def test_bad_items_are_caught(bad: MissionItem, message: str) -> None:
     items = mission(*AROUND, bad)
@@ -162,6 +163,7 @@ def test_structure_problems() -> None:
 
 
 def test_too_many_items() -> None:
-    spec = spec_of(vehicle={"max_items": 5}, obstacles=[OBSTACLE], targets=[{"id": "T1", "at": [0, 100], "task": "photo"}])
+    spec = spec_of(vehicle={"max_items": 5}, obstacles=[OBSTACLE],
+                   targets=[{"id": "T1", "at": [0, 100], "task": "photo"}])
     with pytest.raises(ValidationError, match="more than the vehicle's 5"):
         validate_items(spec, mission(*AROUND), start=(0.0, 0.0), on_ground=True)

@@ -150,7 +150,8 @@ class GroundStation:
         asked = time.monotonic()
         end = asked + timeout
         self.command(mavutil.mavlink.MAV_CMD_DO_SET_MODE,
-                     *PX4_MODE_PARAMS.get(custom_mode, (mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)))
+                     *PX4_MODE_PARAMS.get(custom_mode,
+                                          (mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode)))
         while time.monotonic() < end:
             beat = next((b for b in self.beats if b.t >= asked and b.mode == custom_mode), None)
             if beat is not None:
