@@ -9,7 +9,7 @@ BIN := $(VENV)/bin
 # Not more: with 4 workers on 2 CPUs the agent's status in test_hostile_storm fell 3-5 s behind. TEST_JOBS=0: serial.
 TEST_JOBS ?= auto
 
-.PHONY: demo test install wheel-check bench bench-agent bench-console clean
+.PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console clean
 
 $(BIN)/umca: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -22,11 +22,23 @@ install: $(BIN)/umca
 demo: install
 	$(BIN)/umca demo
 
-test: install
+test: install lint
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
 	@command -v chromium >/dev/null || ( apt-get update -qq && apt-get install -y -qq chromium chromium-driver )
 	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --durations=15
 	$(MAKE) --no-print-directory wheel-check
+
+# The pure modules, fuzzing, the shell with fakes, the console's server and CLI: no flight, no browser.
+test-fast: install lint
+	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) -m "not e2e and not slow" --durations=10
+
+# ruff under the project's configuration (pyproject.toml), at the version it is clean with (a newer
+# ruff brings new rules: upgrade on purpose, not by a fresh install).
+RUFF_VERSION ?= 0.17.8
+lint: install
+	@$(BIN)/ruff --version 2>/dev/null | grep -qx 'ruff $(RUFF_VERSION)' || $(BIN)/pip install --quiet 'ruff==$(RUFF_VERSION)'
+	$(BIN)/ruff check .
 
 # As a stranger would: the built wheel (not editable) in a fresh venv, run from an empty directory.
 WHEEL_CHECK ?= /tmp/umca-wheel-check

@@ -162,6 +162,7 @@ def _readable(sockets: list[socket.socket]) -> list[socket.socket]:
     return out
 
 
+@pytest.mark.slow  # ~18 s: megabytes through a real broker, a page that never reads
 async def test_5_memory_follows_the_console_not_the_broker(mqtt_broker: tuple[str, int]) -> None:
     host, port = mqtt_broker
     huge_status = b'{"v": 1, "state": "online", "pad": "' + b"x" * (6_800_000 - 40) + b'"}'

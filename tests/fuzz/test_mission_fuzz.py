@@ -60,6 +60,7 @@ def mutated_missions(draw: st.DrawFn) -> dict[str, Any]:
     return doc
 
 
+@pytest.mark.slow  # ~75 s: 1500 mutated missions, each loaded in full
 @settings(max_examples=1500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(mutated_missions())
 def test_mutated_missions_parse_or_fail_cleanly(document: dict[str, Any]) -> None:
