@@ -27,6 +27,7 @@ import hashlib
 import json
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractAsyncContextManager
@@ -168,6 +169,8 @@ class Agent:
         self.last_position: PositionSample | None = None
         self.status_text: list[str] = []
         self._space_cache: tuple[tuple, FreeSpace] | None = None
+        self._space_lock = threading.Lock()  # the planner runs in worker threads (see _make_plan)
+        self._report: tuple[Plan, dict[str, Any]] | None = None  # plan_report of the plan in force
         self._plan_lock = asyncio.Lock()
         self._lock_owner: asyncio.Task[Any] | None = None
         self._current_changed = asyncio.Event()  # set (and replaced) by each MISSION_CURRENT
@@ -505,25 +508,39 @@ class Agent:
             return world_of(spec, tracking=True)
         key = (spec.safety_margin_m, spec.vehicle.tracking_error_m, spec.cruise_altitude_m,
                tuple(spec.blocking_obstacles()), spec.no_fly_zones)
-        if self._space_cache is not None and self._space_cache[0] == key:
-            return self._space_cache[1]
+        with self._space_lock:  # plans run in worker threads, two at once when a safety event cuts in
+            cached = self._space_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
         space = world_of(spec, tracking=True)
-        self._space_cache = (key, space)
+        with self._space_lock:
+            self._space_cache = (key, space)
         return space
 
-    async def _make_plan(self, job: mc.PlanJob) -> None:
-        """The planning chain (pure) for ``job``, timed stage by stage; its outcome goes back in."""
-        record = ReplanRecord(job.reason, job.event_id, job.event_type, job.received)
-        t0 = self._now()
+    def _plan_now(self, job: mc.PlanJob) -> tuple[Plan | None, str | None, dict[str, float]]:
+        """The planning chain (pure) for ``job``: (plan, None, stage times) or (None, why, {})."""
         try:
             plan, times = timed_plan(job.spec, self.domain, job.situation, space=self._space_for(job.world.spec),
                                      drop_unreachable=job.drop_unreachable, ordering=self.config.planning.ordering)
         except PlanningFailure as failure:
-            plan, reason = None, failure.reason
-        else:
-            reason = None
+            return None, failure.reason, {}
+        return plan, None, times.as_dict()
+
+    async def _make_plan(self, job: mc.PlanJob) -> None:
+        """The planning chain for ``job``, timed stage by stage; its outcome goes back in.
+
+        In a worker thread: a plan of many stops takes hundreds of milliseconds of CPU (measured under a
+        flood of add_target events: the status fell 3-4 s behind while the loop planned). Off the loop,
+        the status, supervision and safety lanes go on meanwhile (the GIL changes hands every 5 ms). A
+        plan whose replan was cancelled runs on to its end in its thread, beside the one that replaced
+        it (a way home); its result is never fed in.
+        """
+        record = ReplanRecord(job.reason, job.event_id, job.event_type, job.received)
+        t0 = self._now()
+        plan, reason, stage_ms = await asyncio.to_thread(self._plan_now, job)
+        if plan is not None:
             record.planned_ms = (self._now() - t0) * 1e3
-            record.stage_ms = times.as_dict()
+            record.stage_ms = stage_ms
         self._records[id(job)] = record
         try:
             await self._feed(mc.Planned(job, plan, reason))  # and on: check, upload, reply
@@ -986,7 +1003,10 @@ class Agent:
     def _plan_summary(self, detail: bool = False) -> dict[str, Any]:
         if self.plan is None:
             return {}
-        report = plan_report(self.plan)
+        if self._report is None or self._report[0] is not self.plan:
+            # Built once per plan, not at every status (a 100-stop report costs tens of milliseconds).
+            self._report = (self.plan, plan_report(self.plan))
+        report = self._report[1]
         summary: dict[str, Any] = {"generation": self.generation, "mission": self.plan.spec.name,
                                    **report["summary"], "dropped": dict(self.world.dropped) if self.world else {},
                                    "fence": self._fence_summary()}
