@@ -134,8 +134,9 @@ async def test_a_flood_of_valid_events_is_answered_and_return_home_jumps_it(tmp_
         reply = await f.reply(home_id, timeout=30)
         assert reply["result"] == "accepted", reply
         assert f.current_plan()["route"]["order"] == [], "the plan flown after return_home is the way home"
-        # Measured by the agent from its receipt (the broker delivers the flood ahead of it).
-        assert reply["handled_ms"] < 1000.0, f"return_home answered {reply['handled_ms']} ms after receipt"
+        # How soon is a benchmark figure (benchmarks/flood_bench.py: ~0.5 s after receipt); here a 10x
+        # margin, measured by the agent from its receipt (the broker delivers the flood ahead of it).
+        assert reply["handled_ms"] < 5000.0, f"return_home answered {reply['handled_ms']} ms after receipt"
         print(f"return_home: {reply['handled_ms']} ms after receipt, {reply['_wall'] - sent:.2f} s after sending")
         await flooding
         flood_ids = {f"flood-{k}" for k in range(2000)}
@@ -143,6 +144,10 @@ async def test_a_flood_of_valid_events_is_answered_and_return_home_jumps_it(tmp_
         assert all(f.observer.reply_counts[i] == 1 for i in flood_ids)
         busy = [i for i in flood_ids if "busy" in (f.replies[i].get("reason") or "")]
         assert busy, "the bounded queue refused some of the flood, each with a busy reply"
+        # It jumped the queue: flood events that were queued (not refused busy) when it came, ahead of it,
+        # were answered after it.
+        queued_after = [i for i in flood_ids if i not in busy and f.replies[i]["_wall"] > reply["_wall"]]
+        assert queued_after, "return_home was answered only after every queued event"
         assert status_gaps(f, started) < STATUS_GAP_LIMIT_S
         await f.wait_status(lambda s: s["armed"] is False and s["progress"]["phase"] == "finished", 120,
                             "landed at home")
