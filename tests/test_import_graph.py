@@ -6,9 +6,11 @@ broker, the experiments or the plotting libraries: those are the demo's (``umca[
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -45,3 +47,28 @@ def test_mission_control_uses_the_planning_chain_and_the_supervision_modules_by_
 
 def test_the_checker_sees_a_demo_import() -> None:
     assert any(m.startswith("umca.sitl_scripts") for m in loaded_after("umca.sitl_scripts.sim.trace"))
+
+
+# Mission control's parts, lowest first: a part imports only parts of a lower layer (``step`` in the
+# package's __init__ imports them all). A handler that needs another layer's decision moves it down.
+MISSION_CONTROL_LAYERS = (("messages",), ("state",), ("torn", "first_leg", "assessment"), ("replanning",),
+                          ("vehicle_reports", "operator", "supervision"))
+
+
+MISSION_CONTROL = Path(__file__).resolve().parent.parent / "modules" / "mission_control"
+
+
+def mission_control_imports(part: str) -> set[str]:
+    tree = ast.parse((MISSION_CONTROL / f"{part}.py").read_text())
+    prefix = "umca.modules.mission_control."
+    return {node.module.removeprefix(prefix) for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith(prefix)}
+
+
+def test_mission_control_parts_import_one_way() -> None:
+    below: set[str] = set()
+    for layer in MISSION_CONTROL_LAYERS:
+        for part in layer:
+            assert mission_control_imports(part) <= below, (part, mission_control_imports(part) - below)
+        below |= set(layer)
+    assert {p.stem for p in MISSION_CONTROL.glob("*.py")} == below | {"__init__"}, "a part missing from the layers"

@@ -12,7 +12,7 @@ FORBIDDEN = frozenset({
     "agent", "asyncio", "socket", "time", "datetime", "random", "mavsdk", "pymavlink",
     "aiomqtt", "os", "pathlib", "io", "subprocess", "threading", "sys",
 })
-SOURCES = sorted(MODULES.glob("*.py"))
+SOURCES = sorted(MODULES.rglob("*.py"))
 
 
 def impurities(source: str) -> list[str]:

@@ -18,13 +18,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from umca.modules import mission_control as mc
+from umca.modules.contract import Result
 from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Target, Waypoint
+from umca.modules.mission_control import first_leg
 from umca.modules.mission_schema import mission_to_dict
 from umca.modules.perception import AddTarget, AddZone, RemoveTarget, World
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority, Control
 from umca.modules.planning import Plan, VehicleSituation, plan_mission
 from umca.modules.state_estimation import VehicleState
-from umca.modules.task_supervision import done_stops
+from umca.modules.task_supervision import TaskSupervisor, done_stops
 from umca.modules.trajectory import ItemRole
 
 ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
@@ -107,7 +109,7 @@ def only(commands: list[mc.Command], kind: type) -> Any:
     (flying(paused=True), mc.Phase.PAUSED),
     (flying(returning=True), mc.Phase.RETURNING),
     (flying(current_index=len(AIR_PLAN.flight.items) - 1,
-            supervisor=mc.TaskSupervisor(current_index=len(AIR_PLAN.flight.items) - 1)), mc.Phase.LANDING),
+            supervisor=TaskSupervisor(current_index=len(AIR_PLAN.flight.items) - 1)), mc.Phase.LANDING),
     (flying(in_air=False), mc.Phase.LANDED),
     (flying(authority=pilot()), mc.Phase.PILOT),
     (flying(flight=mc.Flight.FINISHED, in_air=False), mc.Phase.FINISHED),
@@ -185,20 +187,20 @@ def test_pause_cancels_any_replan_and_holds(state: mc.MissionState) -> None:
     new, out = mc.step(state, mc.Pause("p1"), NOW)
     assert isinstance(out[0], mc.CancelReplan)  # first: nothing in progress may resume the mission
     select = only(out, mc.SelectMode)
-    assert select.mode == HOLD and select.then == mc.Reply("p1", mc.Result.ACCEPTED)
+    assert select.mode == HOLD and select.then == mc.Reply("p1", Result.ACCEPTED)
     assert new.paused and not new.may_start_mission()  # a climb in progress stops at altitude
 
 
 def test_pause_while_a_pilot_has_control_is_refused() -> None:
     new, out = mc.step(flying(authority=pilot()), mc.Pause("p1"), NOW)
     (reply,) = replies(out)
-    assert reply.result is mc.Result.REJECTED and "pilot has control (LOITER)" in (reply.reason or "")
+    assert reply.result is Result.REJECTED and "pilot has control (LOITER)" in (reply.reason or "")
     assert not new.paused and not any(isinstance(c, mc.SelectMode) for c in out)
 
 
 def test_pause_without_a_vehicle_fails() -> None:
     _, out = mc.step(flying(linked=False), mc.Pause("p1"), NOW)
-    assert replies(out) == [mc.Reply("p1", mc.Result.FAILED, "no vehicle connected")]
+    assert replies(out) == [mc.Reply("p1", Result.FAILED, "no vehicle connected")]
 
 
 def refused(select: mc.SelectMode, error: str = "hold refused") -> mc.ModeSet:
@@ -208,13 +210,13 @@ def refused(select: mc.SelectMode, error: str = "hold refused") -> mc.ModeSet:
 def test_a_hold_the_vehicle_refused_leaves_the_mission_flying() -> None:
     state, out = mc.step(flying(), mc.Pause("p1"), NOW)
     new, out = mc.step(state, refused(only(out, mc.SelectMode)), NOW)
-    assert not new.paused and replies(out) == [mc.Reply("p1", mc.Result.FAILED, "hold refused")]
+    assert not new.paused and replies(out) == [mc.Reply("p1", Result.FAILED, "hold refused")]
 
 
 def test_a_second_pause_whose_hold_is_refused_leaves_the_first_pause_standing() -> None:
     state, out = mc.step(flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD)), mc.Pause("p2"), NOW)
     new, out = mc.step(state, refused(only(out, mc.SelectMode)), NOW)
-    assert new.paused and replies(out)[0].result is mc.Result.FAILED
+    assert new.paused and replies(out)[0].result is Result.FAILED
 
 
 def test_landing_home_finishes_on_the_in_air_report_alone() -> None:
@@ -232,14 +234,14 @@ def test_return_home_without_a_mission_is_answered_by_the_rtl_commands_outcome()
     select = only(out, mc.SelectMode)
     assert select.mode == RETURN and select.event_id == "h1" and not replies([c for c in out if c is not select])
     _, out = mc.step(state, refused(select, "RTL refused"), NOW)
-    assert replies(out) == [mc.Reply("h1", mc.Result.FAILED, "RTL refused")]
+    assert replies(out) == [mc.Reply("h1", Result.FAILED, "RTL refused")]
 
 
 def test_no_way_home_and_a_refused_hold_is_answered_failed() -> None:
     state, out = mc.step(flying(), mc.GoHome("h1", "operator request", vehicle()), NOW)
     state, out = mc.step(state, mc.Planned(only(out, mc.MakePlan).job, None, "home is inside zone Z"), NOW)
     _, out = mc.step(state, refused(only(out, mc.SelectMode)), NOW)
-    assert replies(out) == [mc.Reply("h1", mc.Result.FAILED, "hold refused")]
+    assert replies(out) == [mc.Reply("h1", Result.FAILED, "hold refused")]
 
 
 def test_a_pilot_takeover_cancels_the_replan_and_the_torn_mission_is_put_back() -> None:
@@ -291,7 +293,7 @@ def test_resume_of_a_landed_mission_replans_and_may_take_off() -> None:
 def test_return_home_on_the_ground_is_refused() -> None:
     _, out = mc.step(on_ground(world=World(SPEC), flight=mc.Flight.PLANNED), mc.ReturnHome("h1", vehicle(in_air=False)),
                      NOW)
-    assert replies(out) == [mc.Reply("h1", mc.Result.REJECTED, "the vehicle is on the ground")]
+    assert replies(out) == [mc.Reply("h1", Result.REJECTED, "the vehicle is on the ground")]
 
 
 @pytest.mark.parametrize("state", [flying(), flying(taking_off=True, flight=mc.Flight.PLANNED), flying(paused=True)],
@@ -314,14 +316,14 @@ def test_the_way_home_uploaded_is_flown_and_answered() -> None:
     assert upload.in_flight and state.uploading
     state, out = mc.step(state, mc.Uploaded(job, home, attempts=1), NOW)
     assert not state.uploading and state.plan is home
-    assert replies(out) == [mc.Reply("h1", mc.Result.ACCEPTED, "returning home by a zone-free route")]
+    assert replies(out) == [mc.Reply("h1", Result.ACCEPTED, "returning home by a zone-free route")]
 
 
 def test_no_way_home_holds_instead_of_a_blind_rtl() -> None:
     state, out = mc.step(flying(), mc.GoHome("h1", "operator request", vehicle()), NOW)
     state, out = mc.step(state, mc.Planned(only(out, mc.MakePlan).job, None, "home is inside zone Z"), NOW)
     assert only(out, mc.SelectMode).mode == HOLD
-    assert replies(out) == [mc.Reply("h1", mc.Result.ACCEPTED, "holding position: no zone-free way home")]
+    assert replies(out) == [mc.Reply("h1", Result.ACCEPTED, "holding position: no zone-free way home")]
 
 
 # -- operator: changes of goals --------------------------------------------------------------------
@@ -345,7 +347,7 @@ def change(event_type: str = "add_target", *, v: VehicleState | None = None, zon
 def test_changes_that_must_not_replan_are_refused(state: mc.MissionState, event: mc.ChangeGoals, reason: str) -> None:
     new, out = mc.step(state, event, NOW)
     (reply,) = replies(out)
-    assert reply.result is mc.Result.REJECTED and reason in (reply.reason or "")
+    assert reply.result is Result.REJECTED and reason in (reply.reason or "")
     assert new == state
 
 
@@ -353,7 +355,7 @@ def test_a_change_while_returning_home_is_recorded_not_flown() -> None:
     new, out = mc.step(flying(returning=True), change(), NOW)
     assert not any(isinstance(c, mc.MakePlan) for c in out)
     assert new.world is not None and "T9" in new.world.dropped
-    assert replies(out)[0].result is mc.Result.ACCEPTED
+    assert replies(out)[0].result is Result.ACCEPTED
 
 
 def test_a_zone_while_returning_home_replans_the_way_home() -> None:
@@ -365,7 +367,7 @@ def test_a_zone_while_returning_home_replans_the_way_home() -> None:
 def test_an_impossible_change_is_rejected_with_the_world_unchanged() -> None:
     state = flying()
     new, out = mc.step(state, change("remove_target", what=RemoveTarget("T404")), NOW)
-    assert replies(out)[0].result is mc.Result.REJECTED and new.world == state.world
+    assert replies(out)[0].result is Result.REJECTED and new.world == state.world
 
 
 def test_a_change_plans_from_where_the_vehicle_is_with_what_is_done() -> None:
@@ -397,7 +399,7 @@ def test_a_confirmed_upload_in_flight_is_flown_and_answered_replanned() -> None:
     new, out = mc.step(state, mc.Uploaded(job, plan, attempts=2), NOW)
     assert new.items == plan.flight.items and not new.uploading and new.generation == 5
     assert "SetSpeed" in kinds(out) and "PublishPlan" in kinds(out)
-    assert replies(out)[-1].result is mc.Result.REPLANNED
+    assert replies(out)[-1].result is Result.REPLANNED
     assert kinds(out).index("PublishPlan") < kinds(out).index("Reply")  # the plan is retained before the reply
 
 
@@ -406,7 +408,7 @@ def test_an_upload_while_a_pilot_has_control_is_accepted_not_started() -> None:
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     _, out = mc.step(state, mc.Uploaded(job, plan, attempts=1), NOW)
     (reply,) = replies(out)
-    assert reply.result is mc.Result.ACCEPTED and "plan uploaded, not started" in (reply.reason or "")
+    assert reply.result is Result.ACCEPTED and "plan uploaded, not started" in (reply.reason or "")
     assert not any(isinstance(c, mc.SelectMode | mc.SetSpeed) for c in out)
 
 
@@ -425,24 +427,24 @@ def test_a_safe_plan_while_paused_stays_paused() -> None:
 
 
 def test_a_failed_upload_on_a_tearing_autopilot_puts_the_previous_mission_back() -> None:
-    state, job, plan = replan(flying(atomic_upload=False, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, job, plan = replan(flying(atomic_upload=False, supervisor=TaskSupervisor(current_index=1)))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     new, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
     restore = only(out, mc.Upload)
     assert restore.restore and restore.items == AIR_PLAN.flight.items and restore.items[restore.resume].is_navigation
     assert new.items == AIR_PLAN.flight.items and not new.uploading and new.generation == 3
-    assert replies(out)[-1] == mc.Reply("e1", mc.Result.FAILED, "upload failed after 3 attempts: timeout")
+    assert replies(out)[-1] == mc.Reply("e1", Result.FAILED, "upload failed after 3 attempts: timeout")
 
 
 def test_a_failed_upload_on_an_atomic_autopilot_leaves_the_old_mission_alone() -> None:
     state, job, plan = replan(flying(atomic_upload=True))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     _, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
-    assert not any(isinstance(c, mc.Upload) for c in out) and replies(out)[-1].result is mc.Result.FAILED
+    assert not any(isinstance(c, mc.Upload) for c in out) and replies(out)[-1].result is Result.FAILED
 
 
 def test_a_torn_mission_no_longer_safe_is_held_not_restored() -> None:
-    state, job, plan = replan(flying(atomic_upload=False, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, job, plan = replan(flying(atomic_upload=False, supervisor=TaskSupervisor(current_index=1)))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     blocked = World(replace(SPEC, no_fly_zones=(NoFlyZone("Z", ((90.0, -20.0), (110.0, -20.0), (110.0, 20.0),
                                                                    (90.0, 20.0))),)))
@@ -463,7 +465,7 @@ def test_a_plan_beyond_the_battery_is_rejected_and_nothing_changes() -> None:
     state = flying(settings=mc.Settings(max_range_m=10.0))
     state, job, plan = replan(state)
     new, out = mc.step(state, mc.Planned(job, plan), NOW)
-    assert replies(out)[0].result is mc.Result.REJECTED and new.world == state.world
+    assert replies(out)[0].result is Result.REJECTED and new.world == state.world
     assert not any(isinstance(c, mc.Upload) for c in out)
 
 
@@ -516,18 +518,18 @@ def test_a_start_is_answered_once_the_vehicle_took_the_mission_or_did_not() -> N
     launched, out = mc.step(state, mc.Uploaded(job, GROUND_PLAN, attempts=1), NOW)
     assert not replies(out) and launched.launch_reply is not None
     flying_now, out = mc.step(launched, mc.TakeOffEnded(None), NOW)
-    assert [r.result for r in replies(out)] == [mc.Result.REPLANNED] and flying_now.launch_reply is None
+    assert [r.result for r in replies(out)] == [Result.REPLANNED] and flying_now.launch_reply is None
     refused = "mission start: still refused after 60 s: Switching to Mission is currently not available"
     grounded, out = mc.step(launched, mc.TakeOffEnded(refused), NOW)
     (reply,) = replies(out)
-    assert reply.result is mc.Result.FAILED and "did not take off" in reply.reason and "Switching to Mission" \
+    assert reply.result is Result.FAILED and "did not take off" in reply.reason and "Switching to Mission" \
         in reply.reason
     assert "take-off failed" in grounded.last_decision and "Switching to Mission" in grounded.last_decision
 
 
 def test_a_mission_the_vehicle_took_and_found_not_valid_in_flight_puts_the_previous_one_back() -> None:
     # PX4: MISSION_ACK accepted, then MISSION_CURRENT NO_MISSION ("No valid mission available, loitering").
-    state, job, plan = replan(flying(atomic_upload=True, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, job, plan = replan(flying(atomic_upload=True, supervisor=TaskSupervisor(current_index=1)))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, error="the vehicle took the mission but found it "
                                           "not valid: Mission rejected: item 5: unsupported cmd: 183",
@@ -535,7 +537,7 @@ def test_a_mission_the_vehicle_took_and_found_not_valid_in_flight_puts_the_previ
     restore = only(out, mc.Upload)
     assert restore.restore and restore.items == AIR_PLAN.flight.items and new.items == AIR_PLAN.flight.items
     (reply,) = replies(out)
-    assert reply.result is mc.Result.FAILED and "unsupported cmd: 183" in reply.reason
+    assert reply.result is Result.FAILED and "unsupported cmd: 183" in reply.reason
     # A transfer that simply failed leaves PX4's previous mission in place: nothing to put back.
     _, out = mc.step(state, mc.Uploaded(job, plan, attempts=3, error="timeout"), NOW)
     assert not any(isinstance(c, mc.Upload) for c in out)
@@ -545,7 +547,7 @@ def test_a_new_mission_that_cannot_be_planned_changes_nothing() -> None:
     state = flying()
     mid, out = mc.step(state, mc.StartMission("s1", SPEC, NOW, vehicle()), NOW)
     new, out = mc.step(mid, mc.Planned(only(out, mc.MakePlan).job, None, "unreachable"), NOW)
-    assert new.world == state.world and replies(out) == [mc.Reply("s1", mc.Result.FAILED, "unreachable")]
+    assert new.world == state.world and replies(out) == [mc.Reply("s1", Result.FAILED, "unreachable")]
 
 
 def test_a_change_after_landing_uploads_but_never_launches() -> None:
@@ -601,7 +603,7 @@ def test_an_unreadable_saved_state_is_ignored_with_an_error() -> None:
 def test_link_loss_then_reboot() -> None:
     state, _ = mc.step(flying(), mc.LinkDown(), NOW)
     _, out = mc.step(state, change(), NOW)
-    assert replies(out)[0] == mc.Reply("e1", mc.Result.FAILED, "no vehicle connected: cannot upload a plan")
+    assert replies(out)[0] == mc.Reply("e1", Result.FAILED, "no vehicle connected: cannot upload a plan")
     state, _ = mc.step(state, mc.LinkUp(atomic_upload=False), NOW)
     assert state.linked and not state.atomic_upload
     _, out = mc.step(state, change(), NOW)
@@ -667,7 +669,7 @@ PHASES = {
     "flying": flying(),
     "paused": flying(paused=True, authority=Authority(commanded=HOLD, mode=HOLD)),
     "returning": flying(returning=True),
-    "landing": flying(supervisor=mc.TaskSupervisor(current_index=len(AIR_PLAN.flight.items) - 1)),
+    "landing": flying(supervisor=TaskSupervisor(current_index=len(AIR_PLAN.flight.items) - 1)),
     "landed": flying(in_air=False, armed=False),
     "pilot": flying(authority=pilot()),
     "finished": flying(flight=mc.Flight.FINISHED, in_air=False, armed=False),
@@ -746,7 +748,7 @@ def test_a_stop_passed_during_the_upload_is_done_and_replanned_away() -> None:
     assert new.world is not None and "W1" in new.world.done and new.mission_id == 42
     follow = [c for c in out if isinstance(c, mc.UnderLock)]
     assert follow and isinstance(follow[0].input, mc.Replan) and follow[0].input.event_id is None
-    assert replies(out)[0].result is mc.Result.REPLANNED  # the event's answer stands
+    assert replies(out)[0].result is Result.REPLANNED  # the event's answer stands
     # ... and the follow-up plans without it.
     _, out = mc.step(new, follow[0].input, NOW)
     assert "W1" in only(out, mc.MakePlan).job.situation.done_stops
@@ -774,7 +776,7 @@ def test_a_first_leg_cut_into_a_margin_by_the_vehicle_moving_on_is_replanned_fro
     (again,) = [c for c in out if isinstance(c, mc.UnderLock)]
     assert isinstance(again.input, mc.Replan) and again.input.vehicle.position == (62.0, 17.0)
     assert new.first_leg_replans == 1
-    assert replies(out)[-1].result is mc.Result.REPLANNED  # the event's answer stands: its plan is in
+    assert replies(out)[-1].result is Result.REPLANNED  # the event's answer stands: its plan is in
 
 
 def test_a_first_leg_still_clear_from_where_the_vehicle_is_is_flown() -> None:
@@ -879,8 +881,8 @@ def test_a_way_home_whose_first_leg_the_vehicle_moved_into_a_margin_is_planned_a
 
 
 def test_the_upload_travel_counts_only_in_flight_and_from_a_fresh_fix() -> None:
-    assert mc._travel(vehicle(stale=True), vehicle(at=(80.0, 0.0))) == 0.0
-    assert mc._travel(vehicle(), vehicle(at=(80.0, 0.0))) == pytest.approx(30.0)
+    assert first_leg.travel(vehicle(stale=True), vehicle(at=(80.0, 0.0))) == 0.0
+    assert first_leg.travel(vehicle(), vehicle(at=(80.0, 0.0))) == pytest.approx(30.0)
     state, job, plan = replan(on_ground(world=World(SPEC), flight=mc.Flight.PLANNED, upload_travel_m=40.0),
                               change(v=vehicle(in_air=False)))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
@@ -912,7 +914,7 @@ def test_a_replan_in_flight_knows_where_the_confirmed_plan_goes_next() -> None:
     (flying(plan=None, items=()), (70.0, 0.5)),  # nothing confirmed
 ], ids=["off", "uploading", "no-current", "no-plan"])
 def test_no_path_ahead_where_the_vehicle_does_not_follow_a_confirmed_plan(state, at) -> None:
-    assert mc._path_ahead(state, moving_vehicle(at=at, velocity=(8.0, 0.0))) == ()
+    assert first_leg._path_ahead(state, moving_vehicle(at=at, velocity=(8.0, 0.0))) == ()
 
 
 def test_a_pilots_flight_has_no_path_ahead() -> None:
@@ -945,7 +947,7 @@ def test_a_vehicle_past_the_lead_ins_first_item_resumes_at_the_next_not_back() -
     assert [c for c in out if isinstance(c, mc.SetCurrent)] == [mc.SetCurrent(second, new.generation)]
     assert not any(isinstance(c, mc.UnderLock) for c in out) and new.current_index == second
     assert out.index(only(out, mc.SetCurrent)) < out.index(only(out, mc.SetSpeed))  # before it turns back
-    assert replies(out)[-1].result is mc.Result.REPLANNED
+    assert replies(out)[-1].result is Result.REPLANNED
 
 
 def test_a_vehicle_short_of_the_lead_ins_first_item_flies_it_as_uploaded() -> None:
@@ -1039,11 +1041,11 @@ def test_a_failed_attempt_in_flight_is_planned_again_from_where_the_vehicle_is_w
     assert only(out, mc.Upload).items == fresh.flight.items and new.uploading
     new, out = mc.step(new, mc.Uploaded(again, fresh, attempts=3, vehicle=moved), NOW)
     assert new.items == fresh.flight.items and new.generation == state.generation + 3
-    assert replies(out)[-1].result is mc.Result.REPLANNED and new.unconfirmed == ()
+    assert replies(out)[-1].result is Result.REPLANNED and new.unconfirmed == ()
 
 
 def test_a_retry_that_cannot_be_planned_fails_the_upload_and_puts_the_torn_mission_back() -> None:
-    state, job, plan = replan(flying(atomic_upload=False, supervisor=mc.TaskSupervisor(current_index=1)))
+    state, job, plan = replan(flying(atomic_upload=False, supervisor=TaskSupervisor(current_index=1)))
     state, _ = mc.step(state, mc.Planned(job, plan), NOW)
     state, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, error="timeout", retry=True), NOW)
     again = only(out, mc.MakePlan).job
@@ -1051,7 +1053,7 @@ def test_a_retry_that_cannot_be_planned_fails_the_upload_and_puts_the_torn_missi
     restore = only(out, mc.Upload)
     assert restore.restore and restore.items == AIR_PLAN.flight.items and not new.uploading
     (reply,) = replies(out)
-    assert reply.result is mc.Result.FAILED and "planning it again from where the vehicle is: no route" in reply.reason
+    assert reply.result is Result.FAILED and "planning it again from where the vehicle is: no route" in reply.reason
 
 
 def test_an_upload_to_an_atomic_autopilot_is_never_taken_for_torn() -> None:
@@ -1129,7 +1131,7 @@ def test_the_resume_item_moves_past_the_head_stops_done_during_the_transfer() ->
     assert new.current_index == at and not any(isinstance(c, mc.SetCurrent) for c in out)
     follow = only(out, mc.UnderLock).input
     assert isinstance(follow, mc.Replan) and follow.reason == "stops passed during the upload"
-    assert replies(out)[0].result is mc.Result.REPLANNED
+    assert replies(out)[0].result is Result.REPLANNED
 
 
 _OTHER_ITEMS = plan_of(SPEC, airborne=True, at=(0.0, 90.0)).flight.items

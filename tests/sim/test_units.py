@@ -680,8 +680,8 @@ def _fly_the_0136_turn(along_path: bool) -> tuple[float, float, int]:
     import shapely
 
     from umca.agent.mission_io import load_domain
-    from umca.modules import mission_control as mc
     from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Waypoint
+    from umca.modules.mission_control import first_leg
     from umca.modules.planning import VehicleSituation, plan_mission
     from umca.modules.state_estimation import VehicleState
 
@@ -709,7 +709,7 @@ def _fly_the_0136_turn(along_path: bool) -> tuple[float, float, int]:
                             climb_m_s=0.0, position_sigma_m=1.0, battery_fraction=0.9, battery_drain_per_s=0.0,
                             armed=True, in_air=True, mode="mission", mission_seq=None, position_stale=False,
                             battery_stale=False, link_stale=False)
-    ahead = mc._lead_in_item_ahead(plan, estimate, set())  # what mission control resumes at
+    ahead = first_leg._lead_in_item_ahead(plan, estimate, set())  # what mission control resumes at
     resume = ahead if ahead is not None else next(k for k, i in enumerate(plan.flight.items) if i.is_navigation)
     assert v.set_current(resume) == ACCEPTED
     heading = (v.vel[0], v.vel[1])
