@@ -11,10 +11,10 @@ TEST_JOBS ?= auto
 
 .PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console clean
 
-$(BIN)/umca: pyproject.toml
+$(BIN)/umca: pyproject.toml ground/pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e ./ground -e '.[test]'
 	touch $(BIN)/umca
 
 install: $(BIN)/umca
@@ -40,21 +40,32 @@ lint: install
 	@$(BIN)/ruff --version 2>/dev/null | grep -qx 'ruff $(RUFF_VERSION)' || $(BIN)/pip install --quiet 'ruff==$(RUFF_VERSION)'
 	$(BIN)/ruff check .
 
-# As a stranger would: the built wheel (not editable) in a fresh venv, run from an empty directory.
+# As a stranger would: the built wheels (not editable) in fresh venvs, run from an empty directory.
+# The base wheel alone, as on a companion computer: the agent, nothing of the ground side, and a ground
+# command says what to install. Then umca[demo] (umca-ground from the wheel built beside it): the demo.
 WHEEL_CHECK ?= /tmp/umca-wheel-check
 wheel-check: install
 	rm -rf $(WHEEL_CHECK) && mkdir -p $(WHEEL_CHECK)/dist $(WHEEL_CHECK)/run
-	$(BIN)/pip wheel --quiet --no-deps -w $(WHEEL_CHECK)/dist .
+	$(BIN)/pip wheel --quiet --no-deps -w $(WHEEL_CHECK)/dist . ./ground
+	$(BIN)/python tests/wheel_contents.py $(WHEEL_CHECK)/dist/umca-*.whl $(WHEEL_CHECK)/dist/umca_ground-*.whl
+	$(PY) -m venv $(WHEEL_CHECK)/base
+	$(WHEEL_CHECK)/base/bin/pip install --quiet "$$(ls $(WHEEL_CHECK)/dist/umca-*.whl)"
+	cd $(WHEEL_CHECK)/run && $(WHEEL_CHECK)/base/bin/umca run --help >/dev/null \
+	  && ! $(WHEEL_CHECK)/base/bin/python -c "import umca.ground" 2>/dev/null \
+	  && { out="$$($(WHEEL_CHECK)/base/bin/umca console 2>&1)"; test $$? -eq 2; } \
+	  && test "$$out" = "umca console: umca.ground is not installed here: pip install 'umca[console]'" \
+	  && echo "wheel-check: the base wheel runs the agent and carries no ground side"
 	$(PY) -m venv $(WHEEL_CHECK)/venv
-	$(WHEEL_CHECK)/venv/bin/pip install --quiet "$$(ls $(WHEEL_CHECK)/dist/umca-*.whl)[demo]"
+	$(WHEEL_CHECK)/venv/bin/pip install --quiet --find-links $(WHEEL_CHECK)/dist "$$(ls $(WHEEL_CHECK)/dist/umca-*.whl)[demo]"
 	cd $(WHEEL_CHECK)/run && ! $(WHEEL_CHECK)/venv/bin/python -c "import agent" 2>/dev/null \
 	  && ! $(WHEEL_CHECK)/venv/bin/python -c "import modules" 2>/dev/null \
+	  && ! $(WHEEL_CHECK)/venv/bin/python -c "import ground" 2>/dev/null \
 	  && $(WHEEL_CHECK)/venv/bin/umca plan "$$($(WHEEL_CHECK)/venv/bin/python -c \
 	     'import importlib.resources as r; print(r.files("umca.config") / "missions" / "complex.yaml")')" --out plan \
 	  && $(WHEEL_CHECK)/venv/bin/umca demo --out out \
-	  && test -s out/report.md && test -s plan/mission.plan \
+	  && test -s out/report.md && test -s plan/mission.plan && test -s plan/map.png \
 	  && $(WHEEL_CHECK)/venv/bin/python $(CURDIR)/tests/console/wheel_check.py \
-	  && echo "wheel-check: ok (umca from a wheel, run in $(WHEEL_CHECK)/run)"
+	  && echo "wheel-check: ok (umca and umca-ground from wheels, run in $(WHEEL_CHECK)/run)"
 
 # The peer pipeline (extremitypathfinder pins numpy<2) lives in its own venv, never in ours.
 PEERS ?= .venv-peers

@@ -88,11 +88,12 @@ def run(args: argparse.Namespace) -> int:
     _write_atomic(out / "tree.dot", plan.tree.to_dot().encode())
     if not args.no_images:
         try:
-            from umca.agent.render import render_map, render_tree
+            from umca.ground.render import render_map, render_tree
         except ImportError:  # matplotlib is in the umca[demo] extra, not on every companion computer
             for name in ("map.png", "tree.png"):
                 (out / name).unlink(missing_ok=True)
-            print("umca plan: map.png and tree.png skipped (matplotlib not installed: pip install 'umca[demo]')",
+            print("umca plan: map.png and tree.png skipped (the plots need umca-ground and matplotlib: "
+                  "pip install 'umca[demo]')",
                   file=sys.stderr)
         else:
             render_map(out / "map.png", spec, plan.route)

@@ -168,7 +168,7 @@ def run(args: argparse.Namespace) -> int:
         return launch(args)
     import importlib.util
     if importlib.util.find_spec("pymavlink") is None:
-        print("umca sim: the simulated vehicle needs the demo extra: pip install 'umca[demo]' (missing: pymavlink)",
+        print("umca sim: the simulated vehicle needs the sim extra: pip install 'umca[sim]' (missing: pymavlink)",
               file=sys.stderr)
         return 2
     try:

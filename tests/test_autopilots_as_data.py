@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = ("agent", "modules", "sitl_scripts", "experiments", "benchmarks")
+FOLDERS = ("agent", "modules", "ground", "sitl_scripts", "experiments", "benchmarks")
 HOMES = {ROOT / "sitl_scripts" / "sim" / "flavour.py", ROOT / "agent" / "dialect.py"}
 NAME_TEST = re.compile(r"""(==|!=)\s*["'](px4|ardupilot)["']|["'](px4|ardupilot)["']\s*(==|!=)"""
                        r"""|\b(fl|flavour|dialect)\.name\s*(==|!=)""")

@@ -179,3 +179,35 @@ def test_demo_rejects_a_bad_speedup() -> None:
     result = umca("demo", "--speedup", "-3")
     assert result.returncode == 2
     assert "--speedup" in one_line_error(result)
+
+
+def umca_without(blocked: tuple[str, ...], *args: str) -> subprocess.CompletedProcess[str]:
+    """``umca`` as on a machine where ``blocked`` are not installed (a companion computer's base wheel)."""
+    code = ("import sys\n"
+            f"for name in {list(blocked)!r}: sys.modules[name] = None\n"
+            "from umca.agent.cli import main\n"
+            f"sys.exit(main({list(args)!r}))")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+
+
+@pytest.mark.parametrize(("command", "extra"), [("console", "umca[console]"), ("demo", "umca[demo]"),
+                                                ("inject", "umca-ground")])
+def test_a_ground_command_without_the_ground_tools_says_what_to_install(command: str, extra: str) -> None:
+    result = umca_without(("umca.ground",), command, "--vehicle-id", "uav1")
+    assert result.returncode == 2, result.stderr
+    assert one_line_error(result) == f"umca {command}: umca.ground is not installed here: pip install '{extra}'"
+
+
+def test_the_base_wheels_help_lists_the_ground_commands_as_not_installed() -> None:
+    result = umca_without(("umca.ground",), "--help")
+    assert result.returncode == 0, result.stderr
+    assert "not installed here: pip install 'umca[console]'" in " ".join(result.stdout.split())
+    assert "run the onboard agent" in result.stdout
+
+
+def test_a_command_whose_extra_is_missing_at_run_time_says_what_to_install(tmp_path: Path) -> None:
+    # `umca sim` imports pymavlink when it runs (the umca[sim] extra), not at `umca --help`.
+    result = umca_without(("pymavlink",), "sim", "--speedup", "5")
+    assert result.returncode == 2, result.stderr
+    assert one_line_error(result) == ("umca sim: the simulated vehicle needs the sim extra: pip install 'umca[sim]' "
+                                      "(missing: pymavlink)")

@@ -19,7 +19,7 @@ import pytest
 from umca.modules import contract
 
 ROOT = Path(__file__).resolve().parents[1]
-FOLDERS = ("agent", "modules", "sitl_scripts", "experiments", "benchmarks", "tests")
+FOLDERS = ("agent", "modules", "ground", "sitl_scripts", "experiments", "benchmarks", "tests")
 CONTRACT = ROOT / "modules" / "contract.py"
 SUFFIXES = frozenset(contract.SUFFIXES)
 

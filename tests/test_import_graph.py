@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 ONBOARD = ["umca.agent.cli", "umca.agent.run_cli", "umca.agent.app"]
-NOT_ONBOARD = ("umca.sitl_scripts", "umca.experiments", "umca.agent.console", "aiohttp", "matplotlib", "amqtt",
+NOT_ONBOARD = ("umca.sitl_scripts", "umca.experiments", "umca.ground", "aiohttp", "matplotlib", "amqtt",
                "pymavlink")
 
 

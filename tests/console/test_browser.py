@@ -285,7 +285,7 @@ async def tile_server() -> Any:
 
     from aiohttp import web
 
-    png = resources.files("umca.agent.console").joinpath("static", "leaflet", "images", "layers.png").read_bytes()
+    png = resources.files("umca.ground.console").joinpath("static", "leaflet", "images", "layers.png").read_bytes()
     requested: list[str] = []
 
     async def tile(request: web.Request) -> web.Response:

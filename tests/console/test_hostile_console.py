@@ -29,9 +29,9 @@ import aiomqtt
 import pytest
 
 from umca.agent.config import MqttConfig
-from umca.agent.console import guard as guard_module
-from umca.agent.console import server as server_module
-from umca.agent.console.server import ConsoleServer, ConsoleSettings
+from umca.ground.console import guard as guard_module
+from umca.ground.console import server as server_module
+from umca.ground.console.server import ConsoleServer, ConsoleSettings
 
 from .support import browser, open_console, running_console
 

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from umca.agent.console.hub import ConsoleHub
+from umca.ground.console.hub import ConsoleHub
 from umca.modules.contract import validate_event
 
 

@@ -15,7 +15,7 @@ import aiomqtt
 import pytest
 
 from umca.agent.config import MqttConfig
-from umca.agent.console.server import ConsoleServer, ConsoleSettings, is_loopback
+from umca.ground.console.server import ConsoleServer, ConsoleSettings, is_loopback
 from umca.sitl_scripts.broker import free_port
 
 

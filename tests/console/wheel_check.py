@@ -9,7 +9,7 @@ import sys
 import aiohttp
 
 from umca.agent.config import MqttConfig
-from umca.agent.console.server import ConsoleServer, ConsoleSettings
+from umca.ground.console.server import ConsoleServer, ConsoleSettings
 from umca.sitl_scripts.broker import free_port
 
 FILES = ("", "static/console.js", "static/console.css", "static/leaflet/leaflet.js", "static/leaflet/leaflet.css",

@@ -1,7 +1,7 @@
 /* UMCA operator console: the page.
  *
  * One WebSocket to the console server brings every vehicle's retained status and plan, the events
- * on the broker, the agents' replies and errors (see agent/console/hub.py for the messages). The
+ * on the broker, the agents' replies and errors (see ground/console/hub.py for the messages). The
  * page draws them on a Leaflet map and sends operator events back as {op: "send", vehicle, event};
  * the server adds the envelope (v, a fresh id, t) and publishes it. Nothing here judges an event:
  * the agent does, and its reply is shown beside the event.

@@ -80,8 +80,8 @@ def run(args: argparse.Namespace) -> int:
         print("umca demo: --speedup must be in (0, 100]", file=sys.stderr)
         return 2
     if args.console:
-        from umca.agent.console.cli import UsageError, parse_listen
-        from umca.agent.console.server import is_loopback
+        from umca.ground.console.cli import UsageError, parse_listen
+        from umca.ground.console.server import is_loopback
         try:
             args.console_address = parse_listen(args.console_listen)
         except UsageError as exc:
@@ -156,7 +156,7 @@ async def _demo(args: argparse.Namespace) -> int:
 async def _console(stack: contextlib.AsyncExitStack, args: argparse.Namespace, host: str, port: int) -> None:
     """The operator console on the demo's broker, in this process (the demo's agent uses prefix umca)."""
     from umca.agent.config import MqttConfig
-    from umca.agent.console.server import ConsoleServer, ConsoleSettings
+    from umca.ground.console.server import ConsoleServer, ConsoleSettings
 
     listen_host, listen_port = args.console_address
     settings = ConsoleSettings(mqtt=MqttConfig(host=host, port=port), host=listen_host, port=listen_port)
@@ -416,7 +416,7 @@ class _Script:
 def _report(out: Path, spec, observer: Observer, trace_path: Path | None, completed: bool) -> int:  # type: ignore[no-untyped-def]
     import shapely
 
-    from umca.agent.render import render_map
+    from umca.ground.render import render_map
     from umca.modules.geodesy import LocalFrame
     from umca.modules.mission import NoFlyZone
     from umca.sitl_scripts.sim.trace import read_trace

@@ -51,9 +51,9 @@ import aiomqtt
 from aiohttp import web
 
 from umca.agent.config import MqttConfig
-from umca.agent.console.guard import ConnectionGuard, LoginGuard, connection_limit
-from umca.agent.console.hub import ConsoleHub
 from umca.agent.mqtt import tls_context
+from umca.ground.console.guard import ConnectionGuard, LoginGuard, connection_limit
+from umca.ground.console.hub import ConsoleHub
 
 __all__ = ["MIN_PASSWORD_CHARS", "ConsoleServer", "ConsoleSettings", "is_loopback"]
 
@@ -497,7 +497,7 @@ async def _stop(task: asyncio.Task[None]) -> None:
 
 def _static_files() -> Iterator[tuple[str, tuple[bytes, str]]]:
     """Every file under the package's ``static/`` folder, read once: ``(relative path, (bytes, type))``."""
-    root = resources.files("umca.agent.console").joinpath("static")
+    root = resources.files("umca.ground.console").joinpath("static")
 
     def walk(folder: Traversable, prefix: str) -> Iterator[tuple[str, tuple[bytes, str]]]:
         for entry in folder.iterdir():

@@ -122,7 +122,7 @@ def _port(text: str | None) -> int | None:
 
 def settings_from_args(args: argparse.Namespace, env: dict[str, str] | None = None) -> Any:
     """Every option checked; raises UsageError with one line."""
-    from umca.agent.console.server import ConsoleSettings, is_loopback
+    from umca.ground.console.server import ConsoleSettings, is_loopback
 
     env = dict(os.environ if env is None else env)
     host, port = parse_listen(args.listen)
@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 async def _serve(settings: Any) -> int:
-    from umca.agent.console.server import ConsoleServer
+    from umca.ground.console.server import ConsoleServer
 
     task = asyncio.current_task()
     assert task is not None
