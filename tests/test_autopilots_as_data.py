@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 
 import pytest
+from sources import python_sources
 
 ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = ("agent", "modules", "ground", "sitl_scripts", "experiments", "benchmarks")
@@ -21,7 +22,7 @@ def name_tests(source: str) -> list[str]:
             if NAME_TEST.search(line.split("#", 1)[0])]
 
 
-SOURCES = [p for folder in FOLDERS for p in sorted((ROOT / folder).rglob("*.py")) if p not in HOMES]
+SOURCES = [p for p in python_sources(FOLDERS) if p not in HOMES]
 
 
 @pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(ROOT)))

@@ -15,6 +15,7 @@ import tokenize
 from pathlib import Path
 
 import pytest
+from sources import python_sources
 
 from umca.modules import contract
 
@@ -26,11 +27,10 @@ SUFFIXES = frozenset(contract.SUFFIXES)
 
 def _sources() -> list[Path]:
     found = []
-    for folder in FOLDERS:
-        for path in sorted((ROOT / folder).rglob("*.py")):
-            if path == CONTRACT or path.name.startswith("test_"):
-                continue
-            found.append(path)
+    for path in python_sources(FOLDERS):
+        if path == CONTRACT or path.name.startswith("test_"):
+            continue
+        found.append(path)
     return found
 
 

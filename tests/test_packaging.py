@@ -9,6 +9,8 @@ import re
 import tomllib
 from pathlib import Path
 
+from sources import python_sources
+
 REPO = Path(__file__).resolve().parents[1]
 BASE = tomllib.loads((REPO / "pyproject.toml").read_text())
 GROUND = tomllib.loads((REPO / "ground" / "pyproject.toml").read_text())
@@ -38,6 +40,6 @@ def test_the_base_wheel_packages_nothing_of_the_ground_side() -> None:
 
 
 def test_every_python_folder_of_the_ground_side_is_packaged() -> None:
-    folders = {p.parent for p in (REPO / "ground").rglob("*.py")}
+    folders = {p.parent for p in python_sources(["ground"])}
     packaged = {REPO / "ground" / Path(*p.split(".")[2:]) for p in GROUND["tool"]["setuptools"]["packages"]}
     assert folders == packaged
