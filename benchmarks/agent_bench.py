@@ -46,13 +46,12 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 
-import aiomqtt  # noqa: E402
 import shapely  # noqa: E402
 
 from umca.modules import contract  # noqa: E402
 from umca.modules.scenarios import zone_across  # noqa: E402
 from umca.sitl_scripts.broker import embedded_broker, find_mosquitto, mosquitto_broker  # noqa: E402
-from umca.sitl_scripts.sim.harness import running_sim  # noqa: E402
+from umca.sitl_scripts.rig import Observer, flight_rig  # noqa: E402
 from umca.sitl_scripts.sim.trace import read_trace  # noqa: E402
 
 VID = "bench1"
@@ -105,17 +104,13 @@ MISSION = {
     ],
 }
 
+# The vehicle's URL and id, the broker and the state directory come on the command line (the rig's).
 AGENT_CONFIG = """\
 vehicle:
-  url: {url}
-  id: {vid}
   connect_timeout_s: 30
 mqtt:
-  host: {host}
-  port: {port}
   keepalive_s: 10
 agent:
-  state_dir: {state}
   status_interval_s: 1.0
   log_level: INFO
 """
@@ -225,55 +220,41 @@ class CpuWindow:
 
 
 class Operator:
-    def __init__(self, client: aiomqtt.Client) -> None:
-        self.client = client
-        self.status: dict[str, Any] = {}
-        self.plan: dict[str, Any] = {}
-        self.replies: dict[str, tuple[float, dict[str, Any]]] = {}
-        self.battery: list[tuple[float, Any]] = []
-        self.sent_epoch: dict[str, float] = {}
-        self.changed = asyncio.Condition()
+    """The benchmark's operator, over the rig's MQTT observer (``umca.sitl_scripts.rig``)."""
 
-    async def listen(self) -> None:
-        async for message in self.client.messages:
-            now = time.perf_counter()
-            try:
-                data = json.loads(bytes(message.payload))  # type: ignore[arg-type]
-            except ValueError:
-                continue
-            topic = str(message.topic)
-            if topic == TOPICS.status and data.get("state") == "online":
-                self.status = data
-                self.battery.append((time.monotonic(), data.get("battery")))
-            elif topic == TOPICS.plan:
-                self.plan = data.get("plan") or {}
-            elif topic == TOPICS.reply:
-                self.replies[data.get("id")] = (now, data)
-            async with self.changed:
-                self.changed.notify_all()
+    def __init__(self, observer: Observer) -> None:
+        self.observer = observer
+        self.sent_epoch: dict[str, float] = {}
+
+    @property
+    def status(self) -> dict[str, Any]:
+        return self.observer.status()
+
+    @property
+    def plan(self) -> dict[str, Any]:
+        return (self.observer.plans[-1].get("plan") or {}) if self.observer.plans else {}
+
+    @property
+    def battery(self) -> list[tuple[float, Any]]:
+        return [(s["_wall"], s.get("battery")) for s in self.observer.statuses if s.get("state") == "online"]
 
     async def wait(self, predicate, timeout: float, what: str) -> Any:  # type: ignore[no-untyped-def]
         try:
-            async with asyncio.timeout(timeout), self.changed:
-                while not (value := predicate()):
-                    await self.changed.wait()
-                return value
-        except TimeoutError:
-            raise RuntimeError(f"timed out after {timeout:g} s waiting for {what}") from None
+            return await self.observer.wait_for(predicate, timeout, what)
+        except AssertionError as exc:
+            raise RuntimeError(str(exc)) from None
 
     async def send(self, event: dict[str, Any], timeout: float) -> tuple[float | None, dict[str, Any] | None]:
         """Publish (QoS 1) and wait for the reply: (latency ms or None on timeout, reply)."""
         event = {**contract.envelope(f"bench-{event['type']}-{uuid.uuid4().hex[:8]}", event["type"]), **event}
-        event["_sent_epoch"] = time.time()  # for matching the agent's log timestamps; popped below
-        sent_epoch = event.pop("_sent_epoch")
-        self.sent_epoch[event["id"]] = sent_epoch
-        t0 = time.perf_counter()
-        await self.client.publish(TOPICS.events, json.dumps(event), qos=1)
+        self.sent_epoch[event["id"]] = time.time()  # for matching the agent's log timestamps
+        sent = time.monotonic()
+        await self.observer.publish(json.dumps(event).encode())
         try:
-            t1, reply = await self.wait(lambda: self.replies.get(event["id"]), timeout, f"reply to {event['id']}")
+            reply = await self.wait(lambda: self.observer.replies.get(event["id"]), timeout, f"reply to {event['id']}")
         except RuntimeError:
             return None, None
-        return (t1 - t0) * 1e3, reply
+        return (reply["_wall"] - sent) * 1e3, reply
 
     def progress(self) -> dict[str, Any]:
         return self.status.get("progress") or {}
@@ -351,75 +332,46 @@ async def run_flavour(
     d.mkdir(parents=True)
     mission_file = d / "mission.json"
     mission_file.write_text(json.dumps(MISSION))
-    log_file = d / "agent.log"
     result: dict[str, Any] = {"flavour": label, "speedup": speedup, "events": [], "problems": []}
     started = time.monotonic()
-    sim_args = ("--battery-wh", str(args.battery_wh))
-    async with running_sim(flavour=flavour, speedup=speedup, trace=d / "trace.jsonl", extra_args=sim_args) as sim:
-        config = d / "agent.yaml"
-        config.write_text(AGENT_CONFIG.format(url=sim.connection_url, vid=VID, host=host, port=port, state=d / "state"))
-        async with aiomqtt.Client(host, port=port, identifier=f"bench-{uuid.uuid4().hex[:8]}") as client:
-            await client.subscribe(f"{contract.PREFIX}/{VID}/#", qos=1)
-            op = Operator(client)
-            op.added_targets = []  # type: ignore[attr-defined]
-            listener = asyncio.create_task(op.listen())
-            with log_file.open("w") as log:
-                agent = await asyncio.create_subprocess_exec(
-                    sys.executable,
-                    "-m",
-                    "umca.agent.cli",
-                    "run",
-                    "--config",
-                    str(config),
-                    "--mission",
-                    str(mission_file),
-                    cwd=str(ROOT),
-                    stdin=asyncio.subprocess.DEVNULL,
-                    stdout=log,
-                    stderr=asyncio.subprocess.STDOUT,
-                )
-            try:
-                await op.wait(
-                    lambda: (
-                        op.progress().get("phase") == "airborne"
-                        and op.plan
-                        and (op.status.get("position") or {}).get("rel_alt_m", 0) > 10
-                    ),
-                    90,
-                    "airborne",
-                )
-                result["airborne_after_s"] = time.monotonic() - started
-                await asyncio.sleep(2.0)  # let the take-off transients settle
-                window = CpuWindow(agent.pid)
+    sim = {"flavour": flavour, "speedup": speedup, "extra_args": ("--battery-wh", str(args.battery_wh))}
+    async with flight_rig(d, config=AGENT_CONFIG, mission=mission_file, vehicle_id=VID, broker=(host, port), sim=sim,
+                          agent_cwd=ROOT, name="bench") as rig:
+        op = Operator(rig.observer)
+        op.added_targets = []  # type: ignore[attr-defined]
+        agent = rig.agent
+        try:
+            await op.wait(
+                lambda: (
+                    op.progress().get("phase") == "airborne"
+                    and op.plan
+                    and (op.status.get("position") or {}).get("rel_alt_m", 0) > 10
+                ),
+                90,
+                "airborne",
+            )
+            result["airborne_after_s"] = time.monotonic() - started
+            await asyncio.sleep(2.0)  # let the take-off transients settle
+            window = CpuWindow(agent.pid)
+            window.start()
+            await asyncio.sleep(args.steady)
+            result["steady"] = window.stop()
+            result["steady"]["phase_after"] = op.progress().get("phase")
+            if with_burst:
                 window.start()
-                await asyncio.sleep(args.steady)
-                result["steady"] = window.stop()
-                result["steady"]["phase_after"] = op.progress().get("phase")
-                if with_burst:
-                    window.start()
-                    await burst(op, args, result)
-                    result["burst"] = window.stop()
-                result["final_phase"] = op.progress().get("phase")
-                result["battery"] = op.battery
-            except Exception as exc:  # reported; the other flavour still runs
-                result["problems"].append(f"{type(exc).__name__}: {exc}")
-            finally:
-                if agent.returncode is None:
-                    agent.send_signal(signal.SIGTERM)
-                    try:
-                        async with asyncio.timeout(15):
-                            await agent.wait()
-                    except TimeoutError:
-                        agent.kill()
-                        await agent.wait()
-                        result["problems"].append("agent did not exit within 15 s of SIGTERM (killed)")
-                result["agent_exit"] = agent.returncode
-                listener.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await listener
+                await burst(op, args, result)
+                result["burst"] = window.stop()
+            result["final_phase"] = op.progress().get("phase")
+            result["battery"] = op.battery
+        except Exception as exc:  # reported; the other flavour still runs
+            result["problems"].append(f"{type(exc).__name__}: {exc}")
+        finally:
+            result["agent_exit"] = await agent.stop()
+            if result["agent_exit"] == -signal.SIGKILL:
+                result["problems"].append("agent did not exit within 15 s of SIGTERM (killed)")
     trace = read_trace(str(d / "trace.jsonl"))
     result["fence_breaches"] = [e for e in trace if e["ev"] == "fence_breach"]
-    result["log"] = log_file.read_text(errors="replace")
+    result["log"] = (d / "agent.log").read_text(errors="replace")
     result["plan_lines"] = [
         (int(m[1]), m[2], int(m[3]), float(m[4]), float(m[5])) for m in PLAN_LINE.finditer(result["log"])
     ]

@@ -45,7 +45,8 @@ from umca.modules.mission import GeoPoint, VehicleLimits  # noqa: E402
 from umca.modules.mission_schema import mission_to_dict  # noqa: E402
 from umca.modules.scenarios import ScenarioKind, random_mission  # noqa: E402
 from umca.sitl_scripts.broker import MosquittoBroker  # noqa: E402
-from umca.sitl_scripts.sim.harness import running_sim, terminate  # noqa: E402
+from umca.sitl_scripts.rig import flight_rig  # noqa: E402
+from umca.sitl_scripts.sim.harness import terminate  # noqa: E402
 
 VEHICLES = ("bench1", "bench2")
 STOPS = 100
@@ -67,21 +68,13 @@ async def fleet(directory: Path, broker: MosquittoBroker) -> AsyncIterator[None]
     """Two simulated vehicles and two agents on the broker, each with its 100-target mission."""
     async with contextlib.AsyncExitStack() as stack:
         for n, (vid, home) in enumerate(zip(VEHICLES, (HOME, NORTH), strict=True)):
-            sim = await stack.enter_async_context(running_sim(
-                speedup=1.0, extra_args=("--home", f"{home.lat_deg},{home.lon_deg},{home.alt_m}")))
             files = directory / vid
             files.mkdir()
             (files / "mission.json").write_text(json.dumps(mission(n + 1, home)))
-            (files / "agent.yaml").write_text(json.dumps({
-                "vehicle": {"url": sim.connection_url, "id": vid, "connect_timeout_s": 30},
-                "mqtt": {"host": broker.host, "port": broker.port},
-                "agent": {"state_dir": str(files / "state"), "status_interval_s": 1.0}}))
-            log = stack.enter_context((files / "agent.log").open("wb"))
-            agent = await asyncio.create_subprocess_exec(
-                sys.executable, "-m", "umca.agent.cli", "run", "--config", str(files / "agent.yaml"),
-                "--mission", str(files / "mission.json"), stdout=log, stderr=asyncio.subprocess.STDOUT,
-                cwd=str(files))
-            stack.push_async_callback(terminate, agent)
+            await stack.enter_async_context(flight_rig(
+                files, config=json.dumps({"vehicle": {"connect_timeout_s": 30}, "agent": {"status_interval_s": 1.0}}),
+                mission=files / "mission.json", vehicle_id=vid, broker=broker, agent_cwd=files,
+                sim={"speedup": 1.0, "extra_args": ("--home", f"{home.lat_deg},{home.lon_deg},{home.alt_m}")}))
         yield
 
 

@@ -15,24 +15,19 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import itertools
 import json
-import signal
 import statistics
 import sys
 import tempfile
 import time
-import uuid
 from pathlib import Path
-from typing import Any
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-import aiomqtt  # noqa: E402
 from agent_bench import AGENT_CONFIG, MISSION, TOPICS, VID, machine_info  # noqa: E402
 from hostile import hostile_events  # noqa: E402
 
@@ -41,8 +36,7 @@ from umca.modules import contract  # noqa: E402
 from umca.modules.contract import parse_event  # noqa: E402
 from umca.modules.geodesy import LocalFrame  # noqa: E402
 from umca.modules.mission import GeoPoint  # noqa: E402
-from umca.sitl_scripts.broker import mosquitto_broker  # noqa: E402
-from umca.sitl_scripts.sim.harness import running_sim  # noqa: E402
+from umca.sitl_scripts.rig import flight_rig  # noqa: E402
 
 FLOODER = """
 import asyncio, sys, aiomqtt
@@ -78,79 +72,55 @@ def pct(xs: list[float], q: float) -> float:
 
 async def run(args: argparse.Namespace) -> int:
     work = Path(tempfile.mkdtemp(prefix="umca-flood-"))
-    replies: dict[str, tuple[float, dict[str, Any]]] = {}
-    statuses: list[dict[str, Any]] = []
-    async with mosquitto_broker() as (host, port), running_sim(flavour="px4", speedup=args.speedup,
-                                                         trace=work / "trace.jsonl") as sim:
-        mission = work / "mission.json"
-        mission.write_text(json.dumps(MISSION))
-        config = work / "agent.yaml"
-        config.write_text(AGENT_CONFIG.format(url=sim.connection_url, vid=VID, host=host, port=port,
-                                              state=work / "state"))
-        async with aiomqtt.Client(host, port=port, identifier=f"obs-{uuid.uuid4().hex[:6]}") as client:
-            await client.subscribe(TOPICS.status, qos=1)
-            await client.subscribe(TOPICS.reply, qos=1)
-
-            async def listen() -> None:
-                async for m in client.messages:
-                    data = json.loads(bytes(m.payload))  # type: ignore[arg-type]
-                    if str(m.topic) == TOPICS.status and data.get("state") == "online":
-                        statuses.append(data)
-                    elif str(m.topic) == TOPICS.reply:
-                        replies.setdefault(data["id"], (time.monotonic(), data))
-            listener = asyncio.create_task(listen())
-            with (work / "agent.log").open("w") as log:
-                agent = await asyncio.create_subprocess_exec(
-                    sys.executable, "-m", "umca.agent.cli", "run", "--config", str(config), "--mission", str(mission),
-                    cwd=str(ROOT), stdin=asyncio.subprocess.DEVNULL, stdout=log, stderr=asyncio.subprocess.STDOUT)
-            try:
-                async with asyncio.timeout(90):
-                    while not (statuses and ((statuses[-1].get("position") or {}).get("rel_alt_m", 0) > 10)):
-                        await asyncio.sleep(0.2)
-                payloads, _ = flood(args.events)
-                path = work / "flood.bin"
-                path.write_bytes(b"".join(p + b"\0\n" for p in payloads))
-                started = time.monotonic()
-                flooder = await asyncio.create_subprocess_exec(sys.executable, "-c", FLOODER, host,
-                                                               str(port), TOPICS.events, str(path))
-                async with asyncio.timeout(60):
-                    while not any("busy" in (r.get("reason") or "") for _, r in replies.values()):
-                        await asyncio.sleep(0.01)
-                home_sent = time.monotonic()
-                await client.publish(TOPICS.events, json.dumps(contract.envelope("home", "return_home")), qos=1)
-                await flooder.wait()
-                sent_done = time.monotonic()
-                ids = {json.loads(p)["id"] for p in payloads if b'"id": "flood-' in p[:40]}
-                async with asyncio.timeout(120):
-                    while not (ids <= set(replies) and "home" in replies):
-                        await asyncio.sleep(0.1)
-                finished = time.monotonic()
-            finally:
-                agent.send_signal(signal.SIGTERM)
-                with contextlib.suppress(TimeoutError):
-                    async with asyncio.timeout(15):
-                        await agent.wait()
-                listener.cancel()
-                with contextlib.suppress(asyncio.CancelledError):
-                    await listener
-    handled = [r["handled_ms"] for _, r in replies.values() if "handled_ms" in r]
+    mission = work / "mission.json"
+    mission.write_text(json.dumps(MISSION))
+    async with flight_rig(work, config=AGENT_CONFIG, mission=mission, vehicle_id=VID, sim={"speedup": args.speedup},
+                          agent_cwd=ROOT, name="flood-obs") as rig:
+        observer, agent = rig.observer, rig.agent
+        host, port = rig.host, rig.port
+        replies = observer.replies
+        try:
+            await observer.wait_for(lambda: (observer.status().get("position") or {}).get("rel_alt_m", 0) > 10,
+                                    90, "airborne above 10 m")
+            payloads, _ = flood(args.events)
+            path = work / "flood.bin"
+            path.write_bytes(b"".join(p + b"\0\n" for p in payloads))
+            started = time.monotonic()
+            flooder = await asyncio.create_subprocess_exec(sys.executable, "-c", FLOODER, host,
+                                                           str(port), TOPICS.events, str(path))
+            await observer.wait_for(lambda: any("busy" in (r.get("reason") or "") for r in replies.values()),
+                                    60, "a busy refusal")
+            home_sent = time.monotonic()
+            await observer.publish(json.dumps(contract.envelope("home", "return_home")).encode())
+            await flooder.wait()
+            sent_done = time.monotonic()
+            ids = {json.loads(p)["id"] for p in payloads if b'"id": "flood-' in p[:40]}
+            await observer.wait_for(lambda: ids <= set(replies) and "home" in replies, 120, "every reply")
+            finished = time.monotonic()
+        finally:
+            agent_exit = await agent.stop()
+    statuses = [s for s in observer.statuses if s.get("state") == "online"]
+    twice = sorted(i for i, n in observer.reply_counts.items() if n > 1)
+    handled = [r["handled_ms"] for r in replies.values() if "handled_ms" in r]
     results: dict[str, int] = {}
-    for _, r in replies.values():
+    for r in replies.values():
         key = r["result"] + (" (busy)" if (r.get("reason") or "").startswith("busy:") else "")
         results[key] = results.get(key, 0) + 1
     times = [s["t"] for s in statuses if s["t"] >= time.time() - (time.monotonic() - started)]
     gap = max((b - a for a, b in itertools.pairwise(times)), default=float("nan"))
-    home_t, home = replies["home"]
+    home = replies["home"]
+    home_t = home["_wall"]
     print("\n".join(machine_info()))
     print(f"flood: {len(payloads)} events ({len(ids)} valid add_target, the rest hostile), speed-up {args.speedup:g}")
     print(f"  published in {sent_done - started:.2f} s; every id answered after {finished - started:.2f} s")
-    print(f"  replies: {len(replies)} ({', '.join(f'{k} {v}' for k, v in sorted(results.items()))})")
+    print(f"  replies: {len(replies)} ({', '.join(f'{k} {v}' for k, v in sorted(results.items()))}); "
+          f"answered twice: {', '.join(twice) or 'none'}")
     print(f"  reply latency, receipt -> reply (handled_ms): p50 {pct(handled, 50):.1f} ms, "
           f"p99 {pct(handled, 99):.1f} ms, max {max(handled):.1f} ms")
     print(f"  return_home: {home['result']} {home['handled_ms']:.1f} ms after receipt, "
           f"{(home_t - home_sent) * 1e3:.0f} ms after it was published into the flood")
     print(f"  longest gap between two published statuses: {gap:.2f} s (interval 1 s)")
-    print(f"  agent exit {agent.returncode}; logs in {work}")
+    print(f"  agent exit {agent_exit}; logs in {work}")
     return 0
 
 

@@ -19,7 +19,6 @@ import json
 import math
 import os
 import shutil
-import signal
 import sys
 import time
 from collections.abc import Callable
@@ -33,6 +32,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from umca.modules import contract
 from umca.sitl_scripts.broker import MosquittoBroker
 from umca.sitl_scripts.external import FIXED_PORTS
+from umca.sitl_scripts.rig import AgentProcess, agent_command
 from umca.sitl_scripts.sim.harness import SimHandle, running_external, running_sim
 
 AGENT_NICE = 10
@@ -418,30 +418,17 @@ async def fly(
                 agent_config(strategy, sim.connection_url, broker.host, broker.port, directory / "state", vehicle_id)
             )
         )
-        with (directory / "agent.log").open("wb") as agent_log:
-            agent = await asyncio.create_subprocess_exec(
-                sys.executable,
-                "-m",
-                "umca.agent.cli",
-                "run",
-                "--config",
-                str(config_file),
-                "--mission",
-                str(mission_file),
-                stdin=asyncio.subprocess.DEVNULL,
-                stdout=agent_log,
-                stderr=asyncio.subprocess.STDOUT,
-                preexec_fn=_limit_compute(core),
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            )
-            try:
-                await _operate(broker, clock, agent, events, log, speedup, flight_budget_s, vehicle_id)
-            finally:
-                t = time.monotonic()
-                log.cpu_s["agent"] = process_cpu_s(agent.pid)
-                log.cpu_s["sim"] = station.sim_cpu_since_last(sim)
-                log.agent_exit = await _stop(agent)
-                t = log.mark("agent_stop", t)
+        agent = AgentProcess(agent_command(config_file, mission=mission_file), directory / "agent.log",
+                             preexec=_limit_compute(core))
+        await agent.start()
+        try:
+            await _operate(broker, clock, agent, events, log, speedup, flight_budget_s, vehicle_id)
+        finally:
+            t = time.monotonic()
+            log.cpu_s["agent"] = process_cpu_s(agent.pid)
+            log.cpu_s["sim"] = station.sim_cpu_since_last(sim)
+            log.agent_exit = await agent.stop()
+            t = log.mark("agent_stop", t)
     finally:
         transport.close()
         if sitl:
@@ -460,7 +447,7 @@ async def fly(
 async def _operate(
     broker: MosquittoBroker,
     clock: VehicleClock,
-    agent: asyncio.subprocess.Process,
+    agent: AgentProcess,
     events: list[dict[str, Any]],
     log: FlightLog,
     speedup: float,
@@ -483,7 +470,7 @@ async def _operate(
 async def _script(
     client: Any,
     clock: VehicleClock,
-    agent: asyncio.subprocess.Process,
+    agent: AgentProcess,
     events: list[dict[str, Any]],
     log: FlightLog,
     speedup: float,
@@ -494,11 +481,11 @@ async def _script(
     wall = lambda sim_s: sim_s / speedup + 30.0  # noqa: E731  (wall allowance for a span of vehicle time)
     t = time.monotonic()
     # Armed and above 1 m: before its estimate is ready the vehicle's relative altitude means nothing.
-    if not await clock.wait(lambda: (clock.armed and clock.rel_alt_m > 1.0) or agent.returncode is not None, wall(180)):
+    if not await clock.wait(lambda: (clock.armed and clock.rel_alt_m > 1.0) or agent.exited is not None, wall(180)):
         log.timed_out = "no take-off within 180 s of vehicle time"
         return
-    if agent.returncode is not None:
-        log.timed_out = f"the agent exited with code {agent.returncode} before take-off"
+    if agent.exited is not None:
+        log.timed_out = f"the agent exited with code {agent.exited} before take-off"
         return
     log.takeoff_t = clock.t
     t = log.mark("agent_start_to_takeoff", t)
@@ -518,12 +505,12 @@ async def _script(
             }
         )
     landed = await clock.wait(
-        lambda: (not clock.armed and clock.rel_alt_m < 1.0) or agent.returncode is not None, wall(budget_s)
+        lambda: (not clock.armed and clock.rel_alt_m < 1.0) or agent.exited is not None, wall(budget_s)
     )
     if not landed:
         log.timed_out = f"still flying {budget_s:.0f} s of vehicle time after take-off"
-    elif agent.returncode is not None:
-        log.timed_out = f"the agent exited with code {agent.returncode} in flight"
+    elif agent.exited is not None:
+        log.timed_out = f"the agent exited with code {agent.exited} in flight"
     t = log.mark("takeoff_to_landed", t)
     await _settle(log, since=t, timeout_s=0.5)
     log.mark("after_landing_wait", t)
@@ -566,15 +553,3 @@ async def _watch(client: Any, log: FlightLog, clock: VehicleClock) -> None:
             if plan and plan.get("generation") not in generations:
                 generations.add(plan.get("generation"))
                 log.plans.append(plan)
-
-
-async def _stop(proc: asyncio.subprocess.Process, timeout_s: float = 15.0) -> int:
-    if proc.returncode is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            async with asyncio.timeout(timeout_s):
-                await proc.wait()
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
-    return int(proc.returncode or 0)

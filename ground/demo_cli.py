@@ -20,19 +20,22 @@ import asyncio
 import contextlib
 import json
 import math
-import os
+import shutil
 import sys
-import tempfile
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from umca.modules import contract
+from umca.sitl_scripts.rig import AgentProcess, Observer, flight_rig
 
 DEMO_VEHICLE = "demo1"
 
 DEFAULT_MISSION = "dynamic.yaml"
+# The agent's configuration for the demo (the vehicle, the broker and the state directory are given on
+# its command line by the rig): a status twice a second for the operator's console line.
+AGENT_CONFIG = json.dumps({"vehicle": {"connect_timeout_s": 30}, "mqtt": {"keepalive_s": 10},
+                           "agent": {"status_interval_s": 0.5}})
 SPEEDUP, CONSOLE_SPEEDUP = 20.0, 5.0  # with the console a newcomer needs time to watch and act
 TIMEOUT_S, CONSOLE_TIMEOUT_S = 240.0, 900.0
 LINGER_S = 300.0
@@ -104,20 +107,42 @@ class DemoError(RuntimeError):
     pass
 
 
-@dataclass
-class Observer:
-    """What the operator sees on MQTT."""
+class Operator:
+    """What the operator sees on MQTT (the rig's observer), and when it sent each event."""
 
-    status: dict[str, Any] = field(default_factory=dict)
-    plans: list[dict[str, Any]] = field(default_factory=list)
-    replies: dict[str, dict[str, Any]] = field(default_factory=dict)
-    errors: list[dict[str, Any]] = field(default_factory=list)
-    sent_at: dict[str, float] = field(default_factory=dict)
-    reply_at: dict[str, float] = field(default_factory=dict)
-    changed: asyncio.Event = field(default_factory=asyncio.Event)
+    def __init__(self, observer: Observer) -> None:
+        self.observer = observer
+        self.sent_at: dict[str, float] = {}
+
+    @property
+    def status(self) -> dict[str, Any]:
+        return self.observer.status()
 
     def progress(self) -> dict[str, Any]:
         return self.status.get("progress") or {}
+
+    @property
+    def plans(self) -> list[dict[str, Any]]:
+        return [p.get("plan", {}) for p in self.observer.plans]
+
+    @property
+    def replies(self) -> dict[str, dict[str, Any]]:
+        return self.observer.replies
+
+    @property
+    def errors(self) -> list[dict[str, Any]]:
+        return self.observer.errors
+
+    def latency_ms(self, event_id: str) -> float:
+        """From sending the event to its reply (the reply's receipt if it was not ours)."""
+        received = self.replies[event_id]["_wall"]
+        return (received - self.sent_at.get(event_id, received)) * 1e3
+
+    async def next_message(self, timeout: float) -> None:
+        """Until the next message on the vehicle's topics, or ``timeout`` seconds."""
+        seen = self.observer.received
+        with contextlib.suppress(AssertionError):
+            await self.observer.wait_for(lambda: self.observer.received > seen, timeout, "a message")
 
 
 async def _demo(args: argparse.Namespace) -> int:
@@ -131,26 +156,29 @@ async def _demo(args: argparse.Namespace) -> int:
         raise DemoError(str(exc)) from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    # A fresh flight: the state of an earlier demo in the same directory would say its mission was flown.
+    shutil.rmtree(out / "state", ignore_errors=True)
+    (out / "trace.jsonl").unlink(missing_ok=True)
     async with contextlib.AsyncExitStack() as stack:
         host, port = await _broker(stack, args)
         if args.console:
             await _console(stack, args, host, port)
-        sim = await _simulator(stack, args, spec, out)
-        agent = await _agent(stack, args, mission_path, sim.connection_url, host, port, out)
-        observer = Observer()
-        async with asyncio.TaskGroup() as tg:
-            client = await stack.enter_async_context(_mqtt_client(host, port))
-            watcher = tg.create_task(_watch(client, observer))
-            script = _Script(spec)
-            try:
-                completed = await _operate(client, observer, script, agent, args)
-                if args.console:
-                    await _linger(args.linger)
-            finally:
-                watcher.cancel()
-        await _stop_agent(agent)
+        home = f"{spec.origin.lat_deg},{spec.origin.lon_deg},{spec.origin.alt_m}"
+        sim = {"flavour": args.flavour, "speedup": args.speedup, "seed": args.seed,
+               "extra_args": ("--home", home, "--wind", args.wind, "--gps-noise", str(args.gps_noise))}
+        rig = await stack.enter_async_context(flight_rig(
+            out, config=AGENT_CONFIG, mission=mission_path, vehicle_id=DEMO_VEHICLE, broker=(host, port), sim=sim,
+            name="umca-demo-operator"))
+        print(f"vehicle  simulated {args.flavour} vehicle at {args.speedup:g}x, "
+              f"MAVLink on {rig.vehicle.connection_url}")
+        print(f"agent    umca run (pid {rig.agent.pid}), log in {rig.agent.log}")
+        operator = Operator(rig.observer)
+        script = _Script(spec)
+        completed = await _operate(operator, script, rig.agent, args)
+        if args.console:
+            await _linger(args.linger)
     # The simulator has stopped and flushed its trace: judge the flight from it, not from the agent.
-    return _report(out, script.mission_now(), observer, sim.trace, completed)
+    return _report(out, script.mission_now(), operator, rig.vehicle.trace, completed)
 
 
 async def _console(stack: contextlib.AsyncExitStack, args: argparse.Namespace, host: str, port: int) -> None:
@@ -198,95 +226,22 @@ async def _broker(stack: contextlib.AsyncExitStack, args: argparse.Namespace) ->
     return host, port
 
 
-async def _simulator(stack: contextlib.AsyncExitStack, args: argparse.Namespace, spec, out: Path):  # type: ignore[no-untyped-def]
-    from umca.sitl_scripts.sim.harness import running_sim
-    home = f"{spec.origin.lat_deg},{spec.origin.lon_deg},{spec.origin.alt_m}"
-    trace = out / "trace.jsonl"
-    trace.unlink(missing_ok=True)
-    extra = ("--home", home, "--wind", args.wind, "--gps-noise", str(args.gps_noise))
-    sim = await stack.enter_async_context(running_sim(flavour=args.flavour, speedup=args.speedup, trace=trace,
-                                                      seed=args.seed, extra_args=extra))
-    print(f"vehicle  simulated {args.flavour} vehicle at {args.speedup:g}x, MAVLink on {sim.connection_url}")
-    return sim
-
-
-async def _agent(stack: contextlib.AsyncExitStack, args: argparse.Namespace, mission: Path, url: str,
-                 host: str, port: int, out: Path) -> asyncio.subprocess.Process:
-    state = stack.enter_context(tempfile.TemporaryDirectory(prefix="umca-demo-"))
-    config = Path(state) / "agent.yaml"
-    config.write_text(json.dumps({
-        "vehicle": {"url": url, "id": DEMO_VEHICLE, "connect_timeout_s": 30},
-        "mqtt": {"host": host, "port": port, "keepalive_s": 10},
-        "agent": {"state_dir": str(Path(state) / "state"), "status_interval_s": 0.5},
-    }))
-    log = (out / "agent.log").open("wb")
-    stack.callback(log.close)
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "umca.agent.cli", "run", "--config", str(config), "--mission", str(mission),
-        stdout=log, stderr=asyncio.subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
-    print(f"agent    umca run (pid {proc.pid}), log in {out / 'agent.log'}")
-    stack.push_async_callback(_stop_agent, proc)
-    return proc
-
-
-async def _stop_agent(proc: asyncio.subprocess.Process) -> None:
-    from umca.sitl_scripts.sim.harness import terminate
-    await terminate(proc)
-
-
-@contextlib.asynccontextmanager
-async def _mqtt_client(host: str, port: int):  # type: ignore[no-untyped-def]
-    import aiomqtt
-    async with aiomqtt.Client(host, port=port, identifier=f"umca-demo-operator-{os.getpid()}") as client:
-        await client.subscribe(f"{contract.PREFIX}/{DEMO_VEHICLE}/#", qos=1)
-        yield client
-
-
-async def _watch(client, observer: Observer) -> None:  # type: ignore[no-untyped-def]
-    async for message in client.messages:
-        try:
-            data = json.loads(message.payload)
-        except ValueError:
-            continue
-        suffix = (contract.Topics.split(str(message.topic), contract.PREFIX) or ("", ""))[1]
-        if suffix == contract.STATUS:
-            observer.status = data
-        elif suffix == contract.PLAN:
-            observer.plans.append(data.get("plan", {}))
-        elif suffix == contract.REPLY:
-            observer.replies[data.get("id")] = data
-            observer.reply_at[data.get("id")] = time.monotonic()
-        elif suffix == contract.ERRORS:
-            observer.errors.append(data)
-        observer.changed.set()
-
-
-async def _send(client, observer: Observer, event: dict[str, Any], timeout: float = 20.0) -> dict[str, Any]:  # type: ignore[no-untyped-def]
-    observer.sent_at[event["id"]] = time.monotonic()
-    await client.publish(contract.Topics.for_vehicle(contract.PREFIX, DEMO_VEHICLE).events, json.dumps(event), qos=1)
-    deadline = time.monotonic() + timeout
-    while event["id"] not in observer.replies:
-        if time.monotonic() > deadline:
-            raise DemoError(f"no reply to {event['type']} within {timeout:g} s (see agent.log)")
-        await _wait_change(observer, 0.5)
-    reply = observer.replies[event["id"]]
-    latency = (observer.reply_at[event["id"]] - observer.sent_at[event["id"]]) * 1e3
+async def _send(operator: Operator, event: dict[str, Any], timeout: float = 20.0) -> dict[str, Any]:
+    operator.sent_at[event["id"]] = time.monotonic()
+    await operator.observer.publish(json.dumps(event).encode())
+    try:
+        reply = await operator.observer.wait_for(lambda: operator.replies.get(event["id"]), timeout, "a reply")
+    except AssertionError:
+        raise DemoError(f"no reply to {event['type']} within {timeout:g} s (see agent.log)") from None
     dropped = f", dropped {reply['dropped']}" if reply.get("dropped") else ""
-    print(f"operator {event['type']:<16} -> {reply['result']} in {latency:.0f} ms{dropped}"
+    print(f"operator {event['type']:<16} -> {reply['result']} in {operator.latency_ms(event['id']):.0f} ms{dropped}"
           + (f" ({reply['reason']})" if reply.get("reason") else ""))
     return reply
 
 
-async def _wait_change(observer: Observer, timeout: float) -> None:
-    observer.changed.clear()
-    with contextlib.suppress(TimeoutError):
-        async with asyncio.timeout(timeout):
-            await observer.changed.wait()
-
-
-def _status_line(observer: Observer) -> str:
-    s = observer.status
-    p = observer.progress()
+def _status_line(operator: Operator) -> str:
+    s = operator.status
+    p = operator.progress()
     pos = s.get("position") or {}
     battery = (s.get("battery") or {}).get("remaining")
     where = (f"({pos.get('x_m', 0):6.0f},{pos.get('y_m', 0):6.0f}) alt {pos.get('rel_alt_m', 0):4.0f} m" if pos
@@ -298,27 +253,26 @@ def _status_line(observer: Observer) -> str:
             f"item {p.get('current_item')}/{p.get('items')}  done {done}  pending {pending}")
 
 
-async def _operate(client, observer: Observer, script: _Script, agent: asyncio.subprocess.Process,  # type: ignore[no-untyped-def]
-                   args: argparse.Namespace) -> bool:
+async def _operate(operator: Operator, script: _Script, agent: AgentProcess, args: argparse.Namespace) -> bool:
     """Fly the mission as an operator would, injecting the three events of the paper's dynamic runs."""
     deadline = time.monotonic() + args.timeout
     last_line = 0.0
     while time.monotonic() < deadline:
-        if agent.returncode is not None:
-            raise DemoError(f"the agent exited with code {agent.returncode} (see agent.log)")
-        await _wait_change(observer, 0.5)
-        if time.monotonic() - last_line >= 1.0 and observer.status:
-            print(_status_line(observer), flush=True)
+        if agent.exited is not None:
+            raise DemoError(f"the agent exited with code {agent.exited} (see agent.log)")
+        await operator.next_message(0.5)
+        if time.monotonic() - last_line >= 1.0 and operator.status:
+            print(_status_line(operator), flush=True)
             last_line = time.monotonic()
-        progress = observer.progress()
+        progress = operator.progress()
         if progress.get("phase") == "finished":
-            if (observer.status.get("armed") is False) or time.monotonic() > deadline - 5:
-                print(_status_line(observer))
+            if (operator.status.get("armed") is False) or time.monotonic() > deadline - 5:
+                print(_status_line(operator))
                 return True
             continue
-        event = script.next_event(observer)
+        event = script.next_event(operator)
         if event is not None:
-            await _send(client, observer, event)
+            await _send(operator, event)
     return False
 
 
@@ -341,7 +295,7 @@ class _Script:
         extra = tuple(parse_target(t, "target", frame) for t in self.added_targets)
         return dataclasses.replace(self.spec, targets=self.spec.targets + extra)
 
-    def next_event(self, observer: Observer) -> dict[str, Any] | None:
+    def next_event(self, observer: Operator) -> dict[str, Any] | None:
         done = observer.progress().get("done", [])
         phase = observer.progress().get("phase")
         if phase != "airborne" or not observer.plans:
@@ -388,7 +342,7 @@ class _Script:
                     return [round(p[0], 1), round(p[1], 1)]
         return [self.spec.home[0] + 30.0, self.spec.home[1] + 30.0]
 
-    def _zone_ahead(self, plan: dict[str, Any], observer: Observer) -> dict[str, Any] | None:
+    def _zone_ahead(self, plan: dict[str, Any], observer: Operator) -> dict[str, Any] | None:
         """A zone across the next leg the vehicle will fly (not the one it is on: fair warning)."""
         import shapely
 
@@ -413,7 +367,7 @@ class _Script:
         return None
 
 
-def _report(out: Path, spec, observer: Observer, trace_path: Path | None, completed: bool) -> int:  # type: ignore[no-untyped-def]
+def _report(out: Path, spec, observer: Operator, trace_path: Path | None, completed: bool) -> int:  # type: ignore[no-untyped-def]
     import shapely
 
     from umca.ground.render import render_map
@@ -465,7 +419,7 @@ def _report(out: Path, spec, observer: Observer, trace_path: Path | None, comple
              "", "## Operator events", "",
              "| event | result | reply latency (ms) | dropped | reason |", "|---|---|---|---|---|"]
     for event_id, reply in observer.replies.items():
-        latency = (observer.reply_at[event_id] - observer.sent_at.get(event_id, observer.reply_at[event_id])) * 1e3
+        latency = observer.latency_ms(event_id)
         lines.append(f"| {event_id} | {reply['result']} | {latency:.0f} | {', '.join(reply.get('dropped', {}))} | "
                      f"{reply.get('reason') or ''} |")
     lines += ["", "## Plans", ""]

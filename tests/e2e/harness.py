@@ -7,29 +7,26 @@
     trace = f.trace            # the vehicle's ground truth, complete once the block has exited
     f.statuses, f.plans, f.replies, f.errors   # everything the agent published
 
-The agent runs as ``python -m umca.agent.cli run ...`` with its stdout/stderr in ``agent.log`` in the
-test's directory; ``f.log_tail()`` gives its end (the e2e conftest prints it when a test fails).
-The observer is a plain aiomqtt client on ``umca/uav1/#`` that reconnects by itself, so it
-survives a broker restart. Nothing here is mocked.
+The rig is ``umca.sitl_scripts.rig`` (the demo's, the experiments' and the benchmarks' too): the
+agent runs as ``python -m umca.agent.cli run ...`` with its stdout/stderr in ``agent.log`` in the
+test's directory (``f.log_tail()`` gives its end; the e2e conftest prints it when a test fails), and
+the observer is a plain aiomqtt client on ``umca/uav1/#`` that reconnects by itself, so it survives
+a broker restart. Nothing here is mocked.
 """
 
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import json
 import math
 import signal
-import sys
-import time
 import uuid
 from collections.abc import AsyncIterator, Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import aiomqtt
 from shapely.geometry import Point as ShapelyPoint
 from shapely.geometry import Polygon
 
@@ -37,7 +34,8 @@ from umca.modules import contract
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import GeoPoint
 from umca.sitl_scripts.broker import MosquittoBroker
-from umca.sitl_scripts.sim.harness import SimHandle, running_sim
+from umca.sitl_scripts.rig import AgentProcess, Observer, Rig, flight_rig
+from umca.sitl_scripts.sim.harness import SimHandle
 from umca.sitl_scripts.sim.trace import read_trace
 
 VID = "uav1"
@@ -129,171 +127,81 @@ def services_near(trace: list[dict[str, Any]], at: tuple[float, float], radius_m
     return out
 
 
-# --- the MQTT observer ---------------------------------------------------------------------------
-
-class Observer:
-    """Records every message under ``umca/VID/#`` (default ``umca/uav1``); publishes events; reconnects
-    by itself. ``events`` keeps the raw payloads seen on the events topic (ours and anyone else's)."""
-
-    def __init__(self, host: str, port: int, vehicle_id: str = VID) -> None:
-        self.host, self.port = host, port
-        self.vehicle_id = vehicle_id
-        self.topics = contract.Topics.for_vehicle(contract.PREFIX, vehicle_id)
-        self.events: list[bytes] = []
-        self.replies: dict[str, dict[str, Any]] = {}
-        self.reply_counts: collections.Counter[str] = collections.Counter()  # replies per event id
-        self.errors: list[dict[str, Any]] = []
-        self.statuses: list[dict[str, Any]] = []
-        self.plans: list[dict[str, Any]] = []
-        self.connects = 0
-        self._client: aiomqtt.Client | None = None
-        self._connected = asyncio.Event()
-        self._changed = asyncio.Condition()
-        self._task: asyncio.Task[None] | None = None
-
-    async def start(self) -> None:
-        self._task = asyncio.get_running_loop().create_task(self._run())
-        async with asyncio.timeout(10):
-            await self._connected.wait()
-
-    async def stop(self) -> None:
-        if self._task is not None:
-            self._task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-
-    async def _run(self) -> None:
-        while True:
-            try:
-                async with aiomqtt.Client(self.host, port=self.port, identifier=f"e2e-{uuid.uuid4().hex[:8]}",
-                                          keepalive=5) as client:
-                    await client.subscribe(f"{contract.PREFIX}/{self.vehicle_id}/#", qos=1)
-                    self._client = client
-                    self.connects += 1
-                    self._connected.set()
-                    async for message in client.messages:
-                        await self._record(str(message.topic), bytes(message.payload))  # type: ignore[arg-type]
-            except aiomqtt.MqttError:
-                pass
-            finally:
-                self._client = None
-                self._connected.clear()
-            await asyncio.sleep(0.2)
-
-    async def _record(self, topic: str, payload: bytes) -> None:
-        if topic == self.topics.events:
-            self.events.append(payload)  # not parsed: often our own hostile test payloads
-            async with self._changed:
-                self._changed.notify_all()
-            return
-        try:
-            data = json.loads(payload)
-        except (ValueError, RecursionError):
-            return
-        data["_wall"] = time.monotonic()
-        suffix = (contract.Topics.split(topic, contract.PREFIX) or ("", ""))[1]
-        if suffix == contract.REPLY:
-            self.replies[data.get("id")] = data
-            self.reply_counts[data.get("id")] += 1
-        elif suffix == contract.ERRORS:
-            self.errors.append(data)
-        elif suffix == contract.STATUS:
-            self.statuses.append(data)
-        elif suffix == contract.PLAN:
-            self.plans.append(data)
-        async with self._changed:
-            self._changed.notify_all()
-
-    async def wait_for(self, predicate: Callable[[], Any], timeout: float, what: str) -> Any:
-        try:
-            async with asyncio.timeout(timeout), self._changed:
-                while not (value := predicate()):
-                    await self._changed.wait()
-                return value
-        except TimeoutError:
-            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}") from None
-
-    async def publish(self, payload: bytes, timeout: float = 10.0) -> None:
-        async with asyncio.timeout(timeout):
-            while True:
-                await self._connected.wait()
-                client = self._client
-                if client is None:
-                    continue
-                try:
-                    await client.publish(self.topics.events, payload, qos=1)
-                    return
-                except aiomqtt.MqttError:
-                    await asyncio.sleep(0.1)
-
-
 # --- the flight ----------------------------------------------------------------------------------
 
 @dataclass
 class Flight:
-    directory: Path
+    """A test's hold on a flight rig (``umca.sitl_scripts.rig``): what the agent published, and waits on it."""
+
+    rig: Rig
     flavour: str
-    broker: MosquittoBroker
-    sim: SimHandle
-    observer: Observer
-    mission_file: Path | None
-    state_dir: Path
-    config_file: Path
-    log_file: Path
-    agent: asyncio.subprocess.Process | None = None
-    vehicle_id: str = VID
-    agent_exits: list[int] = field(default_factory=list)
-    trace: list[dict[str, Any]] = field(default_factory=list)
+    trace: list[dict[str, Any]] = field(default_factory=list)  # the vehicle's, complete after the block
     _seq: int = 0
+
+    @property
+    def directory(self) -> Path:
+        return self.rig.directory
+
+    @property
+    def broker(self) -> MosquittoBroker:
+        assert self.rig.broker is not None, "the flight's broker is not a mosquitto"
+        return self.rig.broker
+
+    @property
+    def sim(self) -> SimHandle:
+        return self.rig.vehicle
+
+    @property
+    def observer(self) -> Observer:
+        return self.rig.observer
+
+    @property
+    def vehicle_id(self) -> str:
+        return self.rig.vehicle_id
+
+    @property
+    def mission_file(self) -> Path | None:
+        return self.rig.mission_file
+
+    @property
+    def state_dir(self) -> Path:
+        return self.rig.state_dir
+
+    @property
+    def config_file(self) -> Path:
+        return self.rig.config_file
+
+    @property
+    def log_file(self) -> Path:
+        return self.rig.agent.log
 
     # agent process ------------------------------------------------------------------------------
 
+    @property
+    def agent_process(self) -> AgentProcess:
+        return self.rig.agent
+
+    @property
+    def agent(self) -> asyncio.subprocess.Process | None:
+        return self.agent_process.process
+
+    @property
+    def agent_exits(self) -> list[int]:
+        return self.agent_process.exits
+
     async def start_agent(self, *, with_mission: bool = True) -> None:
-        args = [sys.executable, "-m", "umca.agent.cli", "run", "--config", str(self.config_file),
-                "--vehicle-url", self.sim.connection_url, "--vehicle-id", self.vehicle_id,
-                "--mqtt-host", self.broker.host, "--mqtt-port", str(self.broker.port),
-                "--state-dir", str(self.state_dir)]
-        if with_mission and self.mission_file is not None:
-            args += ["--mission", str(self.mission_file)]
-        with self.log_file.open("a") as log:
-            log.write(f"===== e2e: starting agent: {' '.join(args[1:])}\n")
-            log.flush()
-            self.agent = await asyncio.create_subprocess_exec(
-                # In the flight's own directory: the agent must not depend on the checkout.
-                *args, cwd=str(self.directory), stdin=asyncio.subprocess.DEVNULL, stdout=log,
-                stderr=asyncio.subprocess.STDOUT)
+        await self.rig.start_agent(with_mission=with_mission)
 
     async def stop_agent(self, sig: int = signal.SIGTERM, timeout: float = 15.0) -> int:
         """Signal the agent and wait for its exit code (killed after ``timeout``)."""
-        proc, self.agent = self.agent, None
-        if proc is None:
-            return 0
-        if proc.returncode is None:
-            proc.send_signal(sig)
-            try:
-                async with asyncio.timeout(timeout):
-                    await proc.wait()
-            except TimeoutError:
-                proc.kill()
-                await proc.wait()
-        code = proc.returncode
-        assert code is not None
-        self.agent_exits.append(code)
-        with self.log_file.open("a") as log:
-            log.write(f"===== e2e: agent exited with {code} after signal {sig}\n")
-        return code
+        return await self.agent_process.stop(sig, timeout)
 
     def check_agent_alive(self) -> None:
-        if self.agent is not None and self.agent.returncode is not None:
-            raise AgentDied(f"the agent exited with code {self.agent.returncode}:\n{self.log_tail()}")
+        if self.agent_process.exited is not None:
+            raise AgentDied(f"the agent exited with code {self.agent_process.exited}:\n{self.log_tail()}")
 
     def log_tail(self, lines: int = 60) -> str:
-        try:
-            text = self.log_file.read_text(errors="replace").splitlines()
-        except OSError:
-            return "(no agent log)"
-        text = [line for line in text if "|Debug]" not in line]  # MAVSDK's chatter
-        return "\n".join(text[-lines:])
+        return self.agent_process.tail(lines)
 
     def log_text(self) -> str:
         return self.log_file.read_text(errors="replace") if self.log_file.exists() else ""
@@ -343,10 +251,7 @@ class Flight:
 
     def status(self) -> dict[str, Any]:
         """The latest online status (empty before the first)."""
-        for s in reversed(self.statuses):
-            if s.get("state") == "online":
-                return s
-        return {}
+        return self.observer.status()
 
     async def wait_status(self, predicate: Callable[[dict[str, Any]], Any], timeout: float = 30.0,
                           what: str = "a status") -> dict[str, Any]:
@@ -412,33 +317,16 @@ async def flight(directory: Path, flavour: str, mission: dict[str, Any] | None =
     simulator; it is left running and ``f.trace`` stays empty.
     """
     directory.mkdir(parents=True, exist_ok=True)
-    config = directory / "agent.yaml"
-    config.write_text(agent_config)
     mission_file = write_mission(directory, mission) if mission is not None else None
-    own_broker = broker is None
-    if broker is None:
-        broker = MosquittoBroker()
-        await broker.start()
-    try:
-        vehicle_cm = contextlib.nullcontext(vehicle) if vehicle is not None else running_sim(
-            flavour=flavour, speedup=speedup, trace=directory / "trace.jsonl", extra_args=sim_args)
-        async with vehicle_cm as sim:
-            observer = Observer(broker.host, broker.port, vehicle_id)
-            await observer.start()
-            f = Flight(directory, flavour, broker, sim, observer, mission_file, directory / "state", config,
-                       directory / "agent.log", vehicle_id=vehicle_id)
-            if registry is not None:
-                registry.append(f)
-            try:
-                if start_agent:
-                    await f.start_agent(with_mission=with_mission)
-                yield f
-            finally:
-                await f.stop_agent()
-                await observer.stop()
-        if vehicle is None:
-            f.trace = read_trace(str(directory / "trace.jsonl"))
-    finally:
-        if own_broker:
-            await broker.stop()
-            broker.cleanup()
+    sim = {"flavour": flavour, "speedup": speedup, "extra_args": sim_args}
+    async with flight_rig(directory, config=agent_config, mission=mission_file, vehicle_id=vehicle_id, broker=broker,
+                          vehicle=vehicle, sim=sim, start_agent=False, append_log=True, agent_cwd=directory,
+                          name="e2e") as rig:
+        f = Flight(rig, flavour)
+        if registry is not None:
+            registry.append(f)
+        if start_agent:
+            await f.start_agent(with_mission=with_mission)
+        yield f
+    if vehicle is None:
+        f.trace = read_trace(str(directory / "trace.jsonl"))
