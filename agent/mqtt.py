@@ -68,6 +68,27 @@ class _Outgoing:
     retain: bool
 
 
+class _LateSubackFilter(logging.Filter):
+    """aiomqtt logs a SUBACK whose subscribe was cancelled meanwhile (the client stopped, or gave up on
+    a slow broker, while subscribing: aiomqtt issue #356) as an error with a KeyError traceback. That
+    is the cancellation's echo, not a fault: it becomes one line at debug, without the traceback."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.msg, str) and record.msg.startswith("Unexpected message ID") \
+                and "on_subscribe" in record.msg:
+            record.levelno, record.levelname = logging.DEBUG, "DEBUG"
+            record.exc_info, record.exc_text = None, None
+        return True
+
+
+def client_logger(name: str) -> logging.Logger:
+    """The logger to give an aiomqtt client (its ``logger=``): ``name``, with the late-SUBACK filter."""
+    logger = logging.getLogger(name)
+    if not any(isinstance(f, _LateSubackFilter) for f in logger.filters):
+        logger.addFilter(_LateSubackFilter())
+    return logger
+
+
 def tls_context(tls: TlsConfig) -> ssl.SSLContext | None:
     """The client's TLS context (None when TLS is off): CA file or the system store, an optional
     client certificate, and with ``insecure`` no certificate or host-name check."""
@@ -237,7 +258,7 @@ class MqttLink:
             cfg.host, cfg.port, username=cfg.username, password=cfg.password,
             identifier=cfg.client_id, will=will, keepalive=cfg.keepalive_s, clean_session=True,
             tls_context=tls_context(cfg.tls), tls_insecure=True if cfg.tls.insecure else None,
-            timeout=10.0,
+            timeout=10.0, logger=client_logger("umca.agent.mqtt.client"),
             # Replies are small and latency matters: do not let Nagle hold them for an ACK.
             socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),))
 

@@ -118,12 +118,15 @@ async def _publish(args: argparse.Namespace, payload: bytes, event_id: str) -> i
 
     import aiomqtt
 
+    from umca.agent.mqtt import client_logger
+
     topics = Topics.for_vehicle(args.prefix, args.vehicle_id)
     context = ssl.create_default_context(cafile=args.ca_file) if args.tls else None
     client = aiomqtt.Client(
         args.mqtt_host, args.mqtt_port, tls_context=context,
         username=args.username or os.environ.get("UMCA_MQTT_USERNAME"),
-        password=args.password or os.environ.get("UMCA_MQTT_PASSWORD"), timeout=10)
+        password=args.password or os.environ.get("UMCA_MQTT_PASSWORD"), timeout=10,
+        logger=client_logger("umca.inject.mqtt"))
     try:
         async with client:
             if args.wait is not None:

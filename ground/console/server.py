@@ -51,7 +51,7 @@ import aiomqtt
 from aiohttp import web
 
 from umca.agent.config import MqttConfig
-from umca.agent.mqtt import tls_context
+from umca.agent.mqtt import client_logger, tls_context
 from umca.ground.console.guard import ConnectionGuard, LoginGuard, connection_limit
 from umca.ground.console.hub import ConsoleHub
 
@@ -241,7 +241,8 @@ class ConsoleServer:
         return aiomqtt.Client(
             cfg.host, cfg.port, username=cfg.username, password=cfg.password,
             identifier=f"umca-console-{uuid.uuid4().hex[:12]}", keepalive=cfg.keepalive_s, clean_session=True,
-            tls_context=tls_context(cfg.tls), tls_insecure=True if cfg.tls.insecure else None, timeout=10.0)
+            tls_context=tls_context(cfg.tls), tls_insecure=True if cfg.tls.insecure else None, timeout=10.0,
+            logger=client_logger("umca.console.mqtt"))
 
     async def _mqtt_loop(self) -> None:
         cfg = self.settings.mqtt

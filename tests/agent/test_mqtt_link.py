@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -15,7 +16,7 @@ import aiomqtt
 import pytest
 
 from umca.agent.config import MqttConfig
-from umca.agent.mqtt import MqttLink
+from umca.agent.mqtt import MqttLink, client_logger
 from umca.modules.contract import reply_payload, status_payload
 from umca.sitl_scripts.broker import MosquittoBroker, free_port
 
@@ -207,3 +208,15 @@ async def test_outbox_is_bounded_and_drops_the_oldest() -> None:
         assert state.queued == 3 and state.dropped_outgoing == 2
         with pytest.raises(ValueError):
             await link.publish("status", {"v": 1, "x": float("nan")})
+
+
+async def test_a_suback_after_its_subscribe_was_cancelled_is_one_debug_line_not_a_traceback(
+        caplog: pytest.LogCaptureFixture) -> None:
+    # aiomqtt's own path (its issue #356): a SUBACK whose subscribe is no longer pending -- the client
+    # was stopped while subscribing (CI caught the console's shutdown doing it, with a traceback).
+    client = aiomqtt.Client("127.0.0.1", 1, logger=client_logger("umca.test.mqtt"))
+    caplog.set_level(logging.DEBUG)
+    client._on_subscribe(client._client, None, 4242, [])  # the callback paho calls on a SUBACK
+    records = [r for r in caplog.records if "Unexpected message ID" in r.getMessage()]
+    assert [r.levelno for r in records] == [logging.DEBUG]
+    assert "Traceback" not in caplog.text and "KeyError" not in caplog.text
