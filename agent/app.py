@@ -308,6 +308,16 @@ class Agent:
             return False
         return True
 
+    def _resume_at(self, ended: mc.TransferEnded) -> int:
+        """Mission control's answer, mid-transfer, to where the vehicle goes on (:class:`mc.ResumeAt`)."""
+        at = ended.resume
+        for command in self._step(ended):
+            if isinstance(command, mc.ResumeAt):
+                at = command.index
+            elif not self._carry_out_now(command):
+                raise TypeError(f"{command!r} in answer to a transfer's end")
+        return at
+
     async def _carry_out(self, command: mc.Command) -> None:
         if self._carry_out_now(command):
             return
@@ -551,11 +561,11 @@ class Agent:
         """Upload and confirm, retrying; the previous mission stays until this one is confirmed.
         A cancellation (a safety event) is fed back as such, then goes on up."""
         vehicle = self.vehicle
-        # Read when the transfer ends: stops the vehicle did meanwhile are not flown again.
+        # Asked when the transfer ends: stops the vehicle did meanwhile are not flown again.
         resume = command.resume
         new_mission = command.job is not None and command.job.new_mission
         resume_now = None if resume is None else \
-            (lambda: mc.resume_after_transfer(self.control, command.items, resume, new_mission=new_mission))
+            (lambda: self._resume_at(mc.TransferEnded(command.items, resume, new_mission)))
         if command.restore:
             await self._restore_previous(command, resume_now)
             return

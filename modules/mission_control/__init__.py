@@ -28,7 +28,8 @@ messages -> state -> torn, first_leg, assessment -> replanning -> operator, supe
 
 - :mod:`.messages` -- the inputs and the commands;
 - :mod:`.state` -- :class:`MissionState`, its phase, what is persisted;
-- :mod:`.torn` -- what the vehicle may hold while uploads are written in place (ArduPilot);
+- :mod:`.torn` -- what the vehicle may hold while uploads are written in place (ArduPilot), and where
+  it goes on when such a transfer ends;
 - :mod:`.first_leg` -- the lead-in and the first leg of a plan made in flight;
 - :mod:`.assessment` -- SAM and TSM over the plan in force, the pre-upload check;
 - handlers by the input's source: :mod:`.vehicle_reports`, :mod:`.operator`, :mod:`.replanning`
@@ -76,6 +77,7 @@ from umca.modules.mission_control.messages import (
     Restore,
     Restored,
     Resume,
+    ResumeAt,
     ReturnHome,
     SelectMode,
     SetCurrent,
@@ -86,6 +88,7 @@ from umca.modules.mission_control.messages import (
     Supervise,
     TakeOff,
     TakeOffEnded,
+    TransferEnded,
     UnderLock,
     Upload,
     Uploaded,
@@ -123,7 +126,7 @@ from umca.modules.mission_control.state import (
     persisted,
 )
 from umca.modules.mission_control.supervision import on_supervise
-from umca.modules.mission_control.torn import done_by_every, resume_after_transfer
+from umca.modules.mission_control.torn import done_by_every, on_transfer_ended, resume_after_transfer
 from umca.modules.mission_control.vehicle_reports import (
     on_fence_restored,
     on_item_reached,
@@ -151,7 +154,7 @@ _HANDLERS: dict[type, Any] = {
     Resume: on_resume, ReturnHome: on_return_home, GoHome: on_go_home, Replan: on_replan,
     Supervise: on_supervise, Planned: on_planned, Uploaded: on_uploaded, ModeSet: on_mode_set,
     TakeOffEnded: on_take_off_ended, FenceRestored: on_fence_restored, SetCurrentFailed: on_set_current_failed,
-    Restored: on_restored,
+    Restored: on_restored, TransferEnded: on_transfer_ended,
 }
 
 __all__ = [  # what the agent"s shell and the tests use
@@ -160,8 +163,8 @@ __all__ = [  # what the agent"s shell and the tests use
     "FenceRestored", "Flight", "GoHome", "Input", "ItemReached", "LinkDown", "LinkUp", "Log", "MakePlan",
     "MissionState", "ModeName", "ModeSet", "Out", "Pause", "Persist", "Phase", "PlanJob", "Planned",
     "PositionFix", "Progress", "PublishPlan", "Ready", "Record", "Replan", "Reply", "Restore", "Restored",
-    "Resume", "ReturnHome", "SelectMode", "SetCurrent", "SetCurrentFailed", "SetSpeed", "Settings",
-    "StartMission", "Status", "Supervise", "TakeOff", "TakeOffEnded", "UnderLock", "Upload", "UploadFence",
-    "Uploaded", "beyond_reach", "check_before_upload", "current_plan_blocked", "done_by_every", "home_only",
-    "nav_points", "persisted", "resume_after_transfer", "situation_of", "step",
+    "Resume", "ResumeAt", "ReturnHome", "SelectMode", "SetCurrent", "SetCurrentFailed", "SetSpeed", "Settings",
+    "StartMission", "Status", "Supervise", "TakeOff", "TakeOffEnded", "TransferEnded", "UnderLock", "Upload",
+    "UploadFence", "Uploaded", "beyond_reach", "check_before_upload", "current_plan_blocked", "done_by_every",
+    "home_only", "nav_points", "persisted", "resume_after_transfer", "situation_of", "step",
 ]

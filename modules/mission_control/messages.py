@@ -243,9 +243,20 @@ class SetCurrentFailed:
     vehicle: VehicleState
 
 
+@dataclass(frozen=True, slots=True)
+class TransferEnded:
+    """An in-flight transfer of ``items`` to an autopilot that writes uploads in place (ArduPilot) has
+    ended: the vehicle flies on into them at once, so where it goes on is decided now, before the
+    read-back (which takes seconds on a lossy link). Answered by one :class:`ResumeAt`."""
+
+    items: tuple[MissionItem, ...]
+    resume: int  # the plan's resume item
+    new_mission: bool = False
+
+
 Input = (Restore | LinkUp | LinkDown | Status | ModeName | Progress | ItemReached | PositionFix | Ready | StartMission
          | ChangeGoals | Pause | Resume | ReturnHome | GoHome | Replan | Supervise | Planned | Uploaded | ModeSet
-         | TakeOffEnded | FenceRestored | SetCurrentFailed | Restored)
+         | TakeOffEnded | FenceRestored | SetCurrentFailed | Restored | TransferEnded)
 
 
 @dataclass(frozen=True, slots=True)
@@ -353,9 +364,17 @@ class Log:
     message: str
 
 
+@dataclass(frozen=True, slots=True)
+class ResumeAt:
+    """The answer to :class:`TransferEnded`: make ``index`` current at once (the plan's resume item,
+    or past the stops at its head the vehicle did while the transfer ran)."""
+
+    index: int
+
+
 Command = (Reply | MakePlan | Upload | SelectMode | TakeOff | SetSpeed | SetCurrent | CancelReplan | UnderLock
            | UploadFence
-           | PublishPlan | Persist | Record | Log)
+           | PublishPlan | Persist | Record | Log | ResumeAt)
 
 
 Out = list[Command]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from umca.modules.mission_control.messages import Log, Out, ResumeAt, TransferEnded
 from umca.modules.mission_control.state import MissionState
 from umca.modules.task_supervision import done_stops, last_item_of_stops
 from umca.modules.trajectory import MissionItem
@@ -60,6 +61,17 @@ def resume_after_transfer(state: MissionState, items: Sequence[MissionItem], res
     if at == resume:
         return resume
     return next((j for j in range(at, len(items)) if items[j].is_navigation), resume)
+
+
+def on_transfer_ended(state: MissionState, t: TransferEnded, now: float) -> tuple[MissionState, Out]:
+    """Where the vehicle goes on once an in-place transfer has ended (see :func:`resume_after_transfer`);
+    a move past the plan's resume item is logged, and the confirmation carries it (``Uploaded.resumed_at``)."""
+    at = resume_after_transfer(state, t.items, t.resume, new_mission=t.new_mission)
+    out: Out = [ResumeAt(at)]
+    if at != t.resume:
+        out.append(Log("info", f"mission: going on at item {at}, not {t.resume}: the stops between were done "
+                               "while the transfer ran"))
+    return state, out
 
 
 def resume_item(items: Sequence[MissionItem]) -> int:

@@ -36,6 +36,7 @@ class UploadStep:
 
     seconds: float = 0.0
     fails: bool = False
+    during: Callable[[], None] | None = None  # what happens while the transfer runs (the vehicle flies on)
 
 
 class FakeVehicle:
@@ -101,10 +102,19 @@ class FakeVehicle:
         self._record("upload", len(items), resume)
         step = self.uploads.pop(0) if self.uploads else UploadStep()
         await asyncio.sleep(step.seconds)
+        if step.during is not None:
+            step.during()
         if step.fails:
             raise LinkError("upload: timeout (no MISSION_ACK)")
         self.confirmation = UploadConfirmation("readback", None)
-        if in_flight and resume is not None:
+        if in_flight and resume is not None and not self.dialect.atomic_upload:
+            # As VehicleLink: an autopilot writing in place is set to go on at the transfer's end.
+            at = resume_now() if resume_now is not None else resume
+            # Its set_current, never refused here: set_current_refused scripts the SetCurrent command.
+            self._record("resume_at", at)
+            self.emit(MissionCurrentSample(at + self.dialect.offset, len(items) + self.dialect.offset, 3))
+            self.confirmation = UploadConfirmation("readback", None, resumed_at=at)
+        elif in_flight and resume is not None:
             # MISSION_CURRENT at the resume item comes after the agent started waiting for it.
             current = MissionCurrentSample(resume + self.dialect.offset, len(items) + self.dialect.offset, 3)
             asyncio.get_running_loop().call_later(0.01, self.emit, current)

@@ -283,3 +283,35 @@ async def test_set_current_goes_to_the_vehicle_and_a_refusal_is_planned_around(t
             assert len(vehicle.called("upload")) == before
         await agent._carry_out(mc.SetCurrent(3, agent.control.generation - 1))  # an older plan's: ignored
         assert len(vehicle.called("set_current")) == 1
+
+
+async def test_where_a_torn_transfer_goes_on_is_mission_controls_answer(tmp_path: Path,
+                                                                        caplog: pytest.LogCaptureFixture) -> None:
+    """ArduPilot flies on into an upload as soon as its transfer ends; where it goes on is decided
+    then, by ``step`` (TransferEnded -> ResumeAt, logged), not by the shell. A stop done while the
+    transfer ran is passed over: the vehicle is set past it, and the confirmation says so."""
+    import dataclasses
+
+    vehicle = FakeVehicle(dialect="ardupilot")
+    async with flying_agent(tmp_path, vehicle) as (agent, broker):
+        head: list[str] = []
+
+        def first_stop_done() -> None:  # the vehicle does the plan's first stop while the transfer runs
+            world, sending = agent.control.world, agent.control.sending
+            assert world is not None and sending
+            head.append(next(i.stop for i in sending if i.stop is not None))
+            agent.control = dataclasses.replace(agent.control, world=world.with_done(frozenset(head)))
+
+        vehicle.uploads = [UploadStep(0.05, during=first_stop_done)]
+        before = len(vehicle.called("resume_at"))
+        change = event("add_target", target=ADD)
+        with caplog.at_level("INFO", logger=agent.log.name):
+            broker.send(change)
+            assert (await broker.reply(str(change["id"])))["result"] == "replanned"
+        [sent] = vehicle.called("upload")[-1:]
+        at = vehicle.called("resume_at")[before].args[0]
+        resume = sent.args[1]
+        assert head and at > resume, (head, at, resume)
+        assert f"going on at item {at}, not {resume}" in caplog.text
+        # The confirmation carried it in (Uploaded.resumed_at): mission control plans again without the stop.
+        await until(lambda: f"(resumed at item {at}, past them)" in caplog.text, timeout=5)

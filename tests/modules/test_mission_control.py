@@ -1125,6 +1125,11 @@ def test_the_resume_item_moves_past_the_head_stops_done_during_the_transfer() ->
     at = mc.resume_after_transfer(state, items, resume)
     first_last = max(k for k, item in enumerate(items) if item.stop == first)
     assert at > first_last and items[at].is_navigation and items[at].stop == second
+    # Asked at the transfer's end (step, not the shell): the same answer, logged.
+    same, out = mc.step(state, mc.TransferEnded(items, resume), NOW)
+    assert same is state and only(out, mc.ResumeAt).index == at
+    assert f"going on at item {at}, not {resume}" in only(out, mc.Log).message
+    assert mc.step(state, mc.TransferEnded(items, resume, new_mission=True), NOW)[1] == [mc.ResumeAt(resume)]
     # Confirmed there: the state numbers it so, and the plan is made again without the stop at once.
     new, out = mc.step(state, mc.Uploaded(job, plan, attempts=1, resumed_at=at, vehicle=vehicle(at=(100.0, 0.0))),
                        NOW)
