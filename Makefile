@@ -5,9 +5,12 @@
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# Test processes in parallel (pytest-xdist): one per CPU (most of the suite waits on simulated flights).
-# Not more: with 4 workers on 2 CPUs the agent's status in test_hostile_storm fell 3-5 s behind. TEST_JOBS=0: serial.
-TEST_JOBS ?= auto
+# Test processes in parallel (pytest-xdist): two per CPU, each test handed to whichever worker is free
+# (worksteal). Most of the suite waits on simulated flights at wall-clock pace: with one worker per CPU the
+# 2-core machine stayed ~2/3 idle and the long flights bunched at the end (935 s); two per CPU with
+# worksteal: 356 s, the flights' own durations unchanged (2026-12-22). TEST_JOBS=0: serial.
+TEST_JOBS ?= $(shell echo $$(( 2 * $$(nproc 2>/dev/null || echo 1) )))
+TEST_DIST ?= worksteal
 
 .PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console clean
 
@@ -25,13 +28,13 @@ demo: install
 test: install lint
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
 	@command -v chromium >/dev/null || ( apt-get update -qq && apt-get install -y -qq chromium chromium-driver )
-	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --durations=15
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist $(TEST_DIST) --durations=15
 	$(MAKE) --no-print-directory wheel-check
 
 # The pure modules, fuzzing, the shell with fakes, the console's server and CLI: no flight, no browser.
 test-fast: install lint
 	@command -v mosquitto >/dev/null || ( apt-get update -qq && apt-get install -y -qq mosquitto )
-	$(BIN)/python -m pytest -q -n $(TEST_JOBS) -m "not e2e and not slow" --durations=10
+	$(BIN)/python -m pytest -q -n $(TEST_JOBS) --dist $(TEST_DIST) -m "not e2e and not slow" --durations=10
 
 # ruff under the project's configuration (pyproject.toml), at the version it is clean with (a newer
 # ruff brings new rules: upgrade on purpose, not by a fresh install).
