@@ -12,7 +12,7 @@ BIN := $(VENV)/bin
 TEST_JOBS ?= $(shell echo $$(( 2 * $$(nproc 2>/dev/null || echo 1) )))
 TEST_DIST ?= worksteal
 
-.PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console clean
+.PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console bench-cli clean
 
 $(BIN)/umca: pyproject.toml ground/pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -84,6 +84,11 @@ bench: install
 # In-flight replanning (pure, ~10 s) and the real agent end to end (mosquitto + both simulated flavours, ~2.5 min).
 bench-agent: install
 	$(BIN)/python benchmarks/replan_bench.py && $(BIN)/python benchmarks/agent_bench.py
+
+# Command-line start-up: cold `umca plan` over 24 seeded missions beside `python -c pass` (~1.5 min), run from
+# an empty directory as a user would.
+bench-cli: install
+	mkdir -p /tmp/umca-bench-cli && cd /tmp/umca-bench-cli && $(CURDIR)/$(BIN)/python $(CURDIR)/benchmarks/cli_bench.py
 
 # The operator console: page load with 2 vehicles and 100-stop plans, server CPU with 20 open pages (~1 min);
 # then against a hostile network and broker: guessing rate, slowloris, memory (~1 min).

@@ -12,8 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-
-from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
+from typing import TYPE_CHECKING
 
 from umca.modules.command_refusal import ARDUPILOT_PASSING, PX4_PASSING
 from umca.modules.fence_status import (
@@ -29,6 +28,9 @@ from umca.modules.mavlink_commands import AUTOPILOT_ARDUPILOTMEGA, AUTOPILOT_PX4
 from umca.modules.mission_readback import ARDUPILOT_READBACK, PX4_READBACK, ReadbackRules
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN
 from umca.modules.trajectory import MissionItem
+
+if TYPE_CHECKING:  # MAVSDK's wire type, imported where one is built: `umca plan` needs none of MAVSDK
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
 
 FenceParams = Mapping[str, int | None]
 
@@ -72,11 +74,17 @@ def ardupilot_mode_name(custom_mode: int) -> str:
 PX4_MIN_ACCEPTANCE_M = 2.0
 
 
+def _wire_item(**fields: object) -> WireItem:
+    from mavsdk.asyncio.plugins.mission_raw import MissionItem as WireItem
+
+    return WireItem(**fields)  # type: ignore[arg-type]
+
+
 def _wire(item: MissionItem, seq: int, current: bool, min_acceptance_m: float = 0.0) -> WireItem:
     param2 = float(item.param2)
     if item.command == NAV_WAYPOINT and 0.0 < param2 < min_acceptance_m:
         param2 = min_acceptance_m
-    return WireItem(seq=seq, frame=item.frame, command=item.command, current=1 if current else 0,
+    return _wire_item(seq=seq, frame=item.frame, command=item.command, current=1 if current else 0,
                     autocontinue=item.autocontinue, param1=float(item.param1), param2=param2,
                     param3=float(item.param3), param4=float(item.param4), x=int(item.x), y=int(item.y),
                     z=float(item.z), mission_type=item.mission_type)
@@ -154,7 +162,7 @@ class ArduPilotDialect(Dialect):
                 resume: int | None) -> list[WireItem]:
         lat, lon, amsl = home
         # ArduPilot ignores the current flag (the current item is set afterwards); MAVSDK wants one.
-        placeholder = WireItem(seq=0, frame=FRAME_GLOBAL, command=NAV_WAYPOINT, current=1, autocontinue=1,
+        placeholder = _wire_item(seq=0, frame=FRAME_GLOBAL, command=NAV_WAYPOINT, current=1, autocontinue=1,
                                param1=0.0, param2=0.0, param3=0.0, param4=0.0,
                                x=round(lat * 1e7), y=round(lon * 1e7), z=float(amsl), mission_type=0)
         return [placeholder] + [_wire(item, k + 1, False) for k, item in enumerate(items)]

@@ -89,10 +89,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_images:
         try:
             from umca.ground.render import render_map, render_tree
-        except ImportError:  # matplotlib is in the umca[demo] extra, not on every companion computer
+        except ImportError:  # the pictures are the ground side's (umca-ground, Pillow), not every companion computer's
             for name in ("map.png", "tree.png"):
                 (out / name).unlink(missing_ok=True)
-            print("umca plan: map.png and tree.png skipped (the plots need umca-ground and matplotlib: "
+            print("umca plan: map.png and tree.png skipped (the pictures need umca-ground and Pillow: "
                   "pip install 'umca[demo]')",
                   file=sys.stderr)
         else:

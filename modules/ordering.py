@@ -94,6 +94,12 @@ def order_stops(dist: np.ndarray, start: int, visits: Sequence[int], end: int | 
     return Ordering(chosen, route_length(dist, start, chosen, end), exact)
 
 
+def _distinct(values: np.ndarray) -> np.ndarray:
+    """``np.unique`` of a 1-D array without its first-call import of numpy.ma (~10 ms of a command's start)."""
+    ordered = np.sort(values)
+    return ordered[np.concatenate(([True], ordered[1:] != ordered[:-1]))] if len(ordered) else ordered
+
+
 def _held_karp(local: np.ndarray, pred: np.ndarray) -> list[int]:
     """Exact order by dynamic programming over the subsets that the precedence admits.
 
@@ -121,7 +127,7 @@ def _held_karp(local: np.ndarray, pred: np.ndarray) -> list[int]:
         rows, js = np.nonzero(free & ready & np.isfinite(best))
         new_masks = layer[rows] | bits[js]
         dp[new_masks, js] = best[rows, js]
-        layer = np.unique(new_masks)
+        layer = _distinct(new_masks)
     final = dp[size - 1] + local[:n, end]
     last = int(np.argmin(final))
     if not np.isfinite(final[last]):

@@ -23,8 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components, dijkstra
 
 from umca.modules.mission import Point, Polygon
 
@@ -238,15 +236,71 @@ def connect_stops(space: FreeSpace, stops: Sequence[Point]) -> StopGraph:
     cols.append(b)
     weights.append(np.hypot(*(node_points[a] - node_points[b]).T))
     r, q, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
-    # Zero-length edges would vanish from a sparse matrix; keep them as a tiny positive length.
-    w = np.maximum(w, 1e-9)
-    total = s + c
-    graph = csr_matrix((w, (r, q)), shape=(total, total))
-    dist, pred = dijkstra(graph, directed=False, indices=np.arange(s), return_predecessors=True)
-    _, labels = connected_components(graph, directed=False)
+    dist, pred = stop_paths(s + c, s, r, q, w)
     stop_dist = dist[:, :s]
     np.fill_diagonal(stop_dist, 0.0)
-    return StopGraph(pts, stop_dist, pred, node_points, clear, labels[:s])
+    component = np.isfinite(stop_dist).argmax(axis=1)  # the first stop each one can reach
+    return StopGraph(pts, stop_dist, pred, node_points, clear, component)
+
+
+NO_PREDECESSOR = -9999  # as scipy.sparse.csgraph
+# Up to this many (source, edge) pairs, relaxation rounds over the edge list beat loading scipy
+# (~0.1-0.3 s of a command's start-up, benchmarks/cli_bench.py) and keep pace with its Dijkstra on
+# paper-size missions (tens of nodes, a few hundred edges); beyond it, scipy's Dijkstra.
+EDGE_LIST_PAIRS = 200_000
+
+
+def stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray,
+               w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shortest paths from nodes ``0..s-1`` over the undirected graph of edges ``r``-``q`` of length
+    ``w`` on ``total`` nodes: distances (s, total), inf where none, and predecessors (s, total),
+    the smallest node index among equal ways in."""
+    if s * 2 * len(w) > EDGE_LIST_PAIRS:
+        return _sparse_stop_paths(total, s, r, q, w)
+    # Both directions, grouped by the node they lead to. A zero-length edge is kept a tiny length (as
+    # for scipy) so that every predecessor is strictly nearer its source: no cycle of predecessors.
+    length = np.maximum(np.concatenate([w, w]).astype(np.float64), 1e-9)
+    frm, to = np.concatenate([r, q]), np.concatenate([q, r])
+    order = np.lexsort((frm, to))
+    frm, to, length = frm[order], to[order], length[order]
+    dist = np.full((s, total), np.inf)
+    dist[np.arange(s), np.arange(s)] = 0.0
+    pred = np.full((s, total), NO_PREDECESSOR, dtype=np.int32)
+    if len(to) == 0:
+        return dist, pred
+    starts = np.flatnonzero(np.concatenate(([True], to[1:] != to[:-1])))  # not np.unique: it loads numpy.ma
+    heads = to[starts]
+    # Bellman-Ford, every source at once: round k settles the shortest paths of k edges; a
+    # visibility graph's shortest paths have few, so few rounds.
+    every = len(heads) == total
+    for _ in range(total):
+        best = np.minimum.reduceat(dist[:, frm] + length, starts, axis=1)  # (source, head)
+        now = dist if every else dist[:, heads]
+        if not (best < now).any():
+            break
+        if every:
+            np.minimum(dist, best, out=dist)
+        else:
+            dist[:, heads] = np.minimum(now, best)
+    # The predecessor: the first node (smallest index) whose way in is the shortest.
+    way_in = dist[:, frm] + length
+    on_path = way_in == dist[:, to]
+    candidates = np.where(on_path, frm, total)
+    via = np.minimum.reduceat(candidates, starts, axis=1)
+    found = via < total
+    pred[:, heads] = np.where(found, via, NO_PREDECESSOR)
+    pred[np.arange(s), np.arange(s)] = NO_PREDECESSOR
+    return dist, pred
+
+
+def _sparse_stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray,
+                       w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    from scipy.sparse import csr_matrix  # large graphs only: scipy takes a while to load
+    from scipy.sparse.csgraph import dijkstra
+
+    # Zero-length edges would vanish from a sparse matrix; keep them as a tiny positive length.
+    graph = csr_matrix((np.maximum(w, 1e-9), (r, q)), shape=(total, total))
+    return dijkstra(graph, directed=False, indices=np.arange(s), return_predecessors=True)
 
 
 def _inside_inflated(space: FreeSpace, points: np.ndarray) -> np.ndarray:

@@ -13,9 +13,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import pymap3d
 import shapely
 
+from umca.modules.geodesy import geodetic_to_enu
 from umca.modules.mavlink_commands import (
     FRAME_GLOBAL_INT,
     FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -52,7 +52,7 @@ def _to_local(spec: MissionSpec, items: Sequence[MissionItem]) -> np.ndarray:
     lat = np.array([i.x / 1e7 for i in items])
     lon = np.array([i.y / 1e7 for i in items])
     o = spec.origin
-    east, north, _ = pymap3d.geodetic2enu(lat, lon, np.full(len(items), o.alt_m), o.lat_deg, o.lon_deg, o.alt_m)
+    east, north, _ = geodetic_to_enu(lat, lon, np.full(len(items), o.alt_m), o.lat_deg, o.lon_deg, o.alt_m)
     return np.column_stack([east, north])
 
 

@@ -339,7 +339,7 @@ async def test_password_tiles_and_a_vehicle_that_appears(tmp_path: Path, flights
         await page.click('.vehicle-marker[data-vehicle="uav1"]')
         assert await page.text_content("#hands-vehicle") == "uav1"
         # On the tile map: the tiles under the mission are fetched, and a local point is drawn where
-        # the agent's own geodesy (pymap3d) puts it.
+        # the agent's own geodesy (WGS84 through ECEF) puts it.
         zoom = await page.evaluate("() => umcaConsole.map.getZoom()")
         await f.observer.wait_for(lambda: tile_of(ORIGIN["lat"], ORIGIN["lon"], zoom) in requested, 10, "the home tile")
         assert "test tiles" in await page.inner_text(".leaflet-control-attribution")

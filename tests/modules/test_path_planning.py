@@ -188,3 +188,52 @@ def test_a_stop_inside_a_corner_polygon_but_clear_of_the_margin_is_reached_direc
     path = graph.path(0, 1)
     assert clearance(path, [shapely.Polygon(zone.polygon)]) >= MARGIN
     assert graph.distance[0, 1] <= reference_length([zone], space.clearance_m, a, b) * 1.01 + 0.1
+
+
+@st.composite
+def graphs(draw):  # type: ignore[no-untyped-def]
+    """Random undirected graphs as the planner builds them: nodes, sources first, each edge once (a
+    sparse matrix would add up a repeated one) with its length, zero too."""
+    total = draw(st.integers(1, 30))
+    s = draw(st.integers(1, total))
+    pairs = draw(st.lists(st.tuples(st.integers(0, total - 1), st.integers(0, total - 1))
+                          .filter(lambda e: e[0] < e[1]), max_size=80, unique=True))
+    lengths = draw(st.lists(st.sampled_from([0.0, 1.0, 2.5]) | st.floats(0.0, 1e4), min_size=len(pairs),
+                            max_size=len(pairs)))
+    r = np.array([a for a, _ in pairs], dtype=int)
+    q = np.array([b for _, b in pairs], dtype=int)
+    return total, s, r, q, np.array(lengths, dtype=float)
+
+
+def _walk(pred: np.ndarray, a: int, b: int, limit: int) -> list[int]:
+    nodes = [b]
+    while nodes[-1] != a:
+        nodes.append(int(pred[a, nodes[-1]]))
+        assert nodes[-1] >= 0 and len(nodes) <= limit, nodes  # no dead end, no cycle
+    return nodes[::-1]
+
+
+@settings(max_examples=300, deadline=None)
+@given(graphs())
+def test_the_edge_list_shortest_paths_are_scipys(graph) -> None:  # type: ignore[no-untyped-def]
+    """Small graphs are solved without scipy (its loading is most of a command's start-up): the same
+    distances as scipy's Dijkstra, and every predecessor chain a shortest path of that length."""
+    from umca.modules.path_planning import _sparse_stop_paths, stop_paths
+
+    total, s, r, q, w = graph
+    dist, pred = stop_paths(total, s, r, q, w)
+    expected, _ = _sparse_stop_paths(total, s, r, q, w)
+    assert np.array_equal(np.isinf(dist), np.isinf(expected))
+    finite = np.isfinite(expected)
+    assert np.allclose(dist[finite], expected[finite], rtol=1e-12, atol=1e-6)
+    edge = {}
+    for a, b, length in zip(r.tolist(), q.tolist(), w.tolist(), strict=True):
+        for key in ((a, b), (b, a)):
+            edge[key] = min(edge.get(key, math.inf), max(length, 1e-9))
+    for a in range(s):
+        for b in range(total):
+            if a == b or not finite[a, b]:
+                continue
+            nodes = _walk(pred, a, b, total + 1)
+            walked = sum(edge[(u, v)] for u, v in itertools.pairwise(nodes))
+            assert math.isclose(walked, dist[a, b], rel_tol=1e-9, abs_tol=1e-6), (nodes, walked, dist[a, b])
