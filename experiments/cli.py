@@ -71,6 +71,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "the broker is one per job either way)",
     )
     parser.add_argument("--report-only", action="store_true", help="rebuild results.json and the report from runs/")
+    parser.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:PORT",
+        help="fly each run as a task on this Dask cluster (pip install 'umca[cluster]'; see docs/experiments.md), "
+        "the results streamed into --out; default: here, --jobs at a time",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,12 +99,30 @@ def run(args: argparse.Namespace) -> int:
     ):
         print("umca experiment: --runs and --jobs must be >= 1, speed-ups in (0, 100]", file=sys.stderr)
         return 2
+    if args.scheduler is not None and (why := _bad_scheduler(args)) is not None:
+        print(f"umca experiment: --scheduler: {why}", file=sys.stderr)
+        return 2
     try:
         return asyncio.run(_terminable(_experiment(args, runs, strategies)))
     except asyncio.CancelledError:
         print(f"umca experiment: terminated; the runs flown so far are kept in {args.out} "
               f"(the same command resumes)", file=sys.stderr)
         return 128 + signal.SIGTERM
+
+
+def _bad_scheduler(args: argparse.Namespace) -> str | None:
+    """Why ``--scheduler`` cannot be used as given, or None."""
+    scheme, _, rest = args.scheduler.partition("://")
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("tcp", "tls") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return f"expected tcp://HOST:PORT (a Dask scheduler's address), got {args.scheduler!r}"
+    if args.flavour.endswith("-sitl"):
+        return f"--flavour {args.flavour}: a real SITL is flown here, one at a time, not on a cluster"
+    import importlib.util
+
+    if importlib.util.find_spec("distributed") is None:
+        return "Dask's distributed package is not installed here: pip install 'umca[cluster]'"
+    return None
 
 
 async def _terminable(work: Coroutine[Any, Any, int]) -> int:
@@ -133,6 +157,7 @@ def _invocation(meta: dict) -> dict:
         "wall_s": meta["wall_s_this_invocation"],
         "cpu_s": meta["cpu_s_this_invocation"],
         "jobs": meta["jobs"],
+        "scheduler": meta.get("scheduler"),
         "speedup": meta["speedup"],
         "check_speedup": meta["check_speedup"],
         "reuse": meta["reuse"],
@@ -186,6 +211,15 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
             print(f"umca experiment: --report-only: no finished run of this campaign in {out} "
                   f"(flown with other --flavour, --strategies or --runs?)", file=sys.stderr)
             return 2
+    elif args.scheduler is not None:
+        from umca.experiments.cluster import run_on_cluster
+
+        try:
+            records = await run_on_cluster(out, plan, args.scheduler, disturbances)
+        except (OSError, TimeoutError) as exc:
+            print(f"umca experiment: --scheduler {args.scheduler}: cannot reach the Dask scheduler: {exc}",
+                  file=sys.stderr)
+            return 2
     else:
         records = await run_all(out, plan, args.jobs, disturbances, reuse=not args.no_reuse)
     meta = {
@@ -199,6 +233,7 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
         "check_missions": args.check_missions,
         "flavour_speedups": speedups,
         "jobs": args.jobs,
+        "scheduler": args.scheduler,
         "reuse": not args.no_reuse,
         "disturbances": disturbances.__dict__
         if hasattr(disturbances, "__dict__")
