@@ -14,7 +14,7 @@ process (`python -m umca.agent.cli run --config ... --mission ...`). Per flavour
    mission is uploaded and the vehicle's MISSION_CURRENT confirmed it, so publish -> reply is
    event -> mission accepted by the vehicle. CPU is measured over the burst too.
 
-The agent's own log lines ("plan N (reason): ... planned in X ms, uploaded in Y ms") give the
+The agent's own log lines ("plan N (reason): planned in X ms, uploaded in Y ms") give the
 breakdown: compute, upload + confirmation, and the rest (MQTT, queueing, the event loop).
 
 Options: --flavours px4,ardupilot  --speedup 8  --events 24  --steady 20  --interval 1.5  --keep DIR
@@ -61,7 +61,8 @@ PAGE_KIB = os.sysconf("SC_PAGE_SIZE") // 1024
 LOG_TIME = r"(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d{3})"
 EVENT_LINE = re.compile(LOG_TIME + r" INFO umca\.agent: event (\S+): (\w+)")
 PLAN_LINE_T = re.compile(LOG_TIME + r" INFO umca\.agent: plan (\d+) \(([^)]*)\):")
-PLAN_LINE = re.compile(r"plan (\d+) \(([^)]*)\): (\d+) stops .*?; planned in ([\d.]+) ms, uploaded in ([\d.]+) ms")
+# The agent's record of each replan (agent/app.py, Agent._record); the stops are on a line of their own.
+PLAN_LINE = re.compile(r"plan (\d+) \(([^)]*)\): planned in ([\d.]+) ms, uploaded in ([\d.]+) ms")
 CYCLE = ("add_target", "set_priority", "add_no_fly_zone", "remove_no_fly_zone")
 
 # A lawn-mower patrol: 10 waypoints, ~2.2 km plus the way home, at 5 m/s (~9 simulated minutes):
@@ -373,7 +374,7 @@ async def run_flavour(
     result["fence_breaches"] = [e for e in trace if e["ev"] == "fence_breach"]
     result["log"] = (d / "agent.log").read_text(errors="replace")
     result["plan_lines"] = [
-        (int(m[1]), m[2], int(m[3]), float(m[4]), float(m[5])) for m in PLAN_LINE.finditer(result["log"])
+        (int(m[1]), m[2], 0, float(m[3]), float(m[4])) for m in PLAN_LINE.finditer(result["log"])
     ]
     result["wall_s"] = time.monotonic() - started
     breakdown(result)
