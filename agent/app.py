@@ -64,7 +64,7 @@ from umca.modules.perception import AddTarget, AddZone, Change, RemoveTarget, Re
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from umca.modules.plan_export import plan_report
 from umca.modules.planning import Plan, PlanningFailure
-from umca.modules.routing import world_of
+from umca.modules.routing import WorldKey, padded_world, world_of
 from umca.modules.state_estimation import Freshness, StateEstimator, VehicleState
 
 log = logging.getLogger("umca.agent")
@@ -168,7 +168,7 @@ class Agent:
         self.mission_current_count = 0
         self.last_position: PositionSample | None = None
         self.status_text: list[str] = []
-        self._space_cache: tuple[tuple, FreeSpace] | None = None
+        self._space_cache: tuple[WorldKey, FreeSpace] | None = None
         self._space_lock = threading.Lock()  # the planner runs in worker threads (see _make_plan)
         self._report: tuple[Plan, dict[str, Any]] | None = None  # plan_report of the plan in force
         self._plan_lock = asyncio.Lock()
@@ -516,16 +516,14 @@ class Agent:
         full`` rebuilds it for every plan: the full-regeneration baseline)."""
         if self.config.agent.replan_mode == "full":
             return world_of(spec, tracking=True)
-        key = (spec.safety_margin_m, spec.vehicle.tracking_error_m, spec.cruise_altitude_m,
-               tuple(spec.blocking_obstacles()), spec.no_fly_zones)
         with self._space_lock:  # plans run in worker threads, two at once when a safety event cuts in
             cached = self._space_cache
-        if cached is not None and cached[0] == key:
-            return cached[1]
-        space = world_of(spec, tracking=True)
-        with self._space_lock:
-            self._space_cache = (key, space)
-        return space
+        # The same keep-outs: reused; a zone added: the graph updated, not rebuilt (padded_world).
+        world = padded_world(spec, cached)
+        if world is not cached:
+            with self._space_lock:
+                self._space_cache = world
+        return world[1]
 
     def _plan_now(self, job: mc.PlanJob) -> tuple[Plan | None, str | None, dict[str, float]]:
         """The planning chain (pure) for ``job``: (plan, None, stage times) or (None, why, {})."""

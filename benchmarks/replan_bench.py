@@ -5,10 +5,10 @@ mid-flight: the first stops of its initial plan are done and it is on the next l
 event kind is applied to the world model with `umca.modules.perception.apply_change` and the mission
 is replanned with the agent's in-flight policy (`plan_dropping_unreachable`):
 
-- incremental: with the cached FreeSpace of the initial plan (`space=plan.space`) when the
-  keep-outs did not change (new target, priority change). A new no-fly zone changes the
-  keep-outs, so the world (inflated keep-outs + corner visibility graph) must be rebuilt: for a
-  zone, "incremental" is the same call as from scratch, and the world-build share is shown;
+- incremental: as the agent does, the padded world of the mission flown (`routing.padded_world`)
+  reused when the keep-outs did not change (new target, priority change), and updated when a
+  no-fly zone is added (`path_planning.with_keepouts`: the new zone's corners and the pairs they
+  see, the pairs it blocks dropped; the same graph as a rebuild, by a property test);
 - from scratch: the same call without `space` (world rebuilt).
 
 Also the full initial planning time (on the ground, from home), the paper's 1.8 s reference.
@@ -48,7 +48,7 @@ from umca.modules.domain import parse_domain  # noqa: E402
 from umca.modules.mission import Target  # noqa: E402
 from umca.modules.perception import AddTarget, AddZone, SetPriorities, World, apply_change  # noqa: E402
 from umca.modules.planning import PlanningFailure, VehicleSituation, plan_dropping_unreachable, plan_mission  # noqa: E402
-from umca.modules.routing import world_of  # noqa: E402
+from umca.modules.routing import padded_world, world_of  # noqa: E402
 from umca.modules.scenarios import KINDS, random_mission, zone_across  # noqa: E402
 
 KINDS_ORDER = ("new target", "no-fly zone", "priority")
@@ -154,10 +154,14 @@ def bench_mission(seed: int, domain, repeats: int) -> dict:
     for kind, change in events.items():
         new_world, geometry = apply_change(world, change)
         nspec = new_world.spec
-        cached = None if geometry else plan0.space
+        # As the agent does (Agent._space_for): the padded world of the mission flown, reused while the
+        # keep-outs stay, updated (routing.padded_world) when a zone is added; a zone removed rebuilds it.
+        previous = padded_world(spec)
 
-        def incremental(st, nspec=nspec, cached=cached):
-            return plan_dropping_unreachable(nspec, domain, situation, space=cached, stage=st or NO_TIMER)
+        def incremental(st, nspec=nspec, previous=previous):
+            with (st or NO_TIMER)("world"):
+                space = padded_world(nspec, previous)[1]
+            return plan_dropping_unreachable(nspec, domain, situation, space=space, stage=st or NO_TIMER)
 
         def scratch(st, nspec=nspec):
             return plan_dropping_unreachable(nspec, domain, situation, stage=st or NO_TIMER)
@@ -257,12 +261,12 @@ def main() -> int:
             geometry=geometry,
         )
         out.append(
-            f"{kind:<13}{len(ok):>4}{'rebuilt' if geometry else 'cached':>9}{statistics.median(inc):>10.2f}"
+            f"{kind:<13}{len(ok):>4}{'updated' if geometry else 'cached':>9}{statistics.median(inc):>10.2f}"
             f"{p90(inc):>10.2f}{statistics.median(scr):>9.2f}{p90(scr):>9.2f}{statistics.median(iwms):>9.2f}{statistics.median(wms):>9.2f}"
             f"{statistics.median(saved):>10.0f}%{statistics.median(vs_full):>14.0f}%"
         )
     out += [
-        "  world = the FreeSpace: cached from the initial plan, or rebuilt (a new zone changes the keep-outs);",
+        "  world = the FreeSpace: cached from the initial plan, or updated from it (a zone added);",
         "  i.world / s.world = median 'world' stage of the incremental / from-scratch replan: world_of",
         "  (keep-outs + corner visibility graph; skipped when cached) + reachability (connecting the stops,",
         "  Dijkstra; always run). saved = 1 - incremental / from scratch per mission; saved vs full =",
@@ -272,7 +276,7 @@ def main() -> int:
     if zone_world:
         out.append(
             f"  no-fly zone: world_of(spec) alone (inflate + corner visibility) median "
-            f"{statistics.median(zone_world):.2f} ms; incremental = from scratch for a zone (nothing reusable)"
+            f"{statistics.median(zone_world):.2f} ms; the update instead is part of i.world"
         )
 
     out += [
@@ -306,13 +310,6 @@ def main() -> int:
     out += ["", "Headline"]
     if summary:
         for kind, s in summary.items():
-            if s["geometry"]:
-                out.append(
-                    f"  {kind}: world rebuilt (keep-outs changed), nothing cached: replan {s['scratch']:.2f} ms "
-                    f"(p90 {s['scratch_p90']:.2f}), the same call either way ({s['incr']:.2f} ms in the"
-                    " 'incremental' runs: noise)"
-                )
-                continue
             out.append(
                 f"  {kind}: incremental {s['incr']:.2f} ms (p90 {s['incr_p90']:.2f}) vs from scratch "
                 f"{s['scratch']:.2f} ms (p90 {s['scratch_p90']:.2f}): {s['saved']:.0f}% saved; "

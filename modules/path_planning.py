@@ -138,6 +138,23 @@ def _tangent_at(origin: np.ndarray, prev: np.ndarray, nxt: np.ndarray, other: np
     return ca * cb >= -1e-9
 
 
+def _inflated_corners(originals: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The convex corners of each keep-out inflated by ``radius``, in the keep-outs' order, with
+    their ring neighbours (for the tangency test)."""
+    corner_list, prev_list, next_list = [], [], []
+    for poly in originals:
+        inflated = _circumscribed_buffer(poly, radius)
+        parts = inflated.geoms if isinstance(inflated, shapely.MultiPolygon) else [inflated]
+        for part in parts:
+            c, p, n = _convex_corners(np.asarray(part.exterior.coords))
+            corner_list.append(c)
+            prev_list.append(p)
+            next_list.append(n)
+    if not corner_list:
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
+    return np.concatenate(corner_list), np.concatenate(prev_list), np.concatenate(next_list)
+
+
 def build_free_space(keepouts: Sequence[Keepout], margin_m: float) -> FreeSpace:
     """Inflate the keep-outs, find the usable corners and the visibility among them."""
     slack = slack_for(margin_m)
@@ -146,27 +163,68 @@ def build_free_space(keepouts: Sequence[Keepout], margin_m: float) -> FreeSpace:
     originals = (shapely.polygons([shapely.linearrings(k.polygon) for k in keepouts]) if keepouts
                  else np.empty(0, dtype=object))
     tree = shapely.STRtree(originals) if len(originals) else None
-    corner_list, prev_list, next_list = [], [], []
-    for poly in originals:
-        inflated = _circumscribed_buffer(poly, margin_m + slack)
-        parts = inflated.geoms if isinstance(inflated, shapely.MultiPolygon) else [inflated]
-        for part in parts:
-            c, p, n = _convex_corners(np.asarray(part.exterior.coords))
-            corner_list.append(c)
-            prev_list.append(p)
-            next_list.append(n)
-    if corner_list:
-        corners = np.concatenate(corner_list)
-        prev = np.concatenate(prev_list)
-        nxt = np.concatenate(next_list)
-    else:
-        corners = prev = nxt = np.zeros((0, 2))
+    corners, prev, nxt = _inflated_corners(originals, margin_m + slack)
     space = FreeSpace(tuple(keepouts), margin_m, clearance, originals, tree, corners, prev, nxt,
                       (np.zeros(0, int), np.zeros(0, int), np.zeros(0)))
     usable = space.points_clear(corners)  # corners swallowed by a neighbouring keep-out are useless
     corners, prev, nxt = corners[usable], prev[usable], nxt[usable]
     edges = _corner_visibility(space, corners, prev, nxt)
     return FreeSpace(tuple(keepouts), margin_m, clearance, originals, tree, corners, prev, nxt, edges)
+
+
+def with_keepouts(space: FreeSpace, added: Sequence[Keepout]) -> FreeSpace:
+    """``space`` with ``added`` keep-outs (a no-fly zone announced in flight) at the same margin: the
+    very world :func:`build_free_space` makes of ``space.keepouts + added``, by an update instead of a
+    rebuild. The corners the new keep-outs swallow are dropped, theirs added; the visible corner
+    pairs are kept unless a new keep-out blocks them, and only pairs with a new corner are tested
+    against every keep-out (the rebuild tests every pair against every one). The arrays come out in
+    the rebuild's order, so that everything downstream is the same (``tests/modules/test_path_planning.py``)."""
+    if not added:
+        return space
+    margin_m, clearance = space.margin_m, space.clearance_m
+    new_originals = shapely.polygons([shapely.linearrings(k.polygon) for k in added])
+    originals = np.concatenate([space.originals, new_originals])
+    tree = shapely.STRtree(originals)
+    new_tree = shapely.STRtree(new_originals)
+    corners, prev, nxt = _inflated_corners(new_originals, margin_m + slack_for(margin_m))
+    # Old corners stay unless a new keep-out swallows them; new ones must be clear of every keep-out.
+    old_kept = np.ones(space.corner_count, dtype=bool)
+    if space.corner_count:
+        old_kept[new_tree.query(shapely.points(space.corners), predicate="dwithin", distance=clearance)[0]] = False
+    everything = FreeSpace(tuple(space.keepouts) + tuple(added), margin_m, clearance, originals, tree,
+                           corners, prev, nxt, (np.zeros(0, int), np.zeros(0, int), np.zeros(0)))
+    new_kept = everything.points_clear(corners)
+    all_corners = np.concatenate([space.corners[old_kept], corners[new_kept]])
+    all_prev = np.concatenate([space.corner_prev[old_kept], prev[new_kept]])
+    all_next = np.concatenate([space.corner_next[old_kept], nxt[new_kept]])
+    # The old visible pairs, renumbered, unless a new keep-out comes between.
+    renumber = np.cumsum(old_kept) - 1
+    i, j, _ = space.corner_edges
+    both = old_kept[i] & old_kept[j]
+    i, j = renumber[i[both]], renumber[j[both]]
+    if len(i) and len(new_originals):
+        segments = np.stack([all_corners[i], all_corners[j]], axis=1)
+        hit = np.zeros(len(i), dtype=bool)
+        hit[new_tree.query(shapely.linestrings(segments), predicate="dwithin", distance=clearance)[0]] = True
+        i, j = i[~hit], j[~hit]
+    # Pairs with a new corner: the rebuild's tangency and visibility tests.
+    n_old, n = int(old_kept.sum()), len(all_corners)
+    a, b = np.triu_indices(n, k=1)
+    fresh = b >= n_old
+    a, b = a[fresh], b[fresh]
+    keep = _tangent_at(all_corners[a], all_prev[a], all_next[a], all_corners[b]) & \
+        _tangent_at(all_corners[b], all_prev[b], all_next[b], all_corners[a])
+    a, b = a[keep], b[keep]
+    world = FreeSpace(everything.keepouts, margin_m, clearance, originals, tree, all_corners, all_prev, all_next,
+                      (np.zeros(0, int), np.zeros(0, int), np.zeros(0)))
+    if len(a):
+        visible = ~world.blocked(np.stack([all_corners[a], all_corners[b]], axis=1))
+        a, b = a[visible], b[visible]
+    i, j = np.concatenate([i, a]), np.concatenate([j, b])
+    order = np.lexsort((j, i))  # the rebuild's (np.triu_indices) order
+    i, j = i[order], j[order]
+    edges = (i, j, np.hypot(*(all_corners[i] - all_corners[j]).T))
+    return FreeSpace(world.keepouts, margin_m, clearance, originals, tree, all_corners, all_prev, all_next, edges)
 
 
 def _corner_visibility(space: FreeSpace, corners: np.ndarray, prev: np.ndarray,

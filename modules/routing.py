@@ -26,6 +26,7 @@ from umca.modules.path_planning import (
     connect_stops,
     slack_for,
     why_unreachable,
+    with_keepouts,
 )
 
 CORNER_ALLOWANCE_M = 0.5
@@ -53,6 +54,30 @@ def world_of(spec: MissionSpec, tracking: bool = False, unpadded: frozenset[str]
     # sqrt(2) x the tracking error: see crowded_keepouts), then every keep-out gets the margin.
     grown = tuple(k if k.id in unpadded else Keepout(k.id, k.kind, _grown(k.polygon, extra)) for k in keepouts)
     return build_free_space(grown, margin)
+
+
+WorldKey = tuple[float, float, float, tuple[Obstacle, ...], tuple[NoFlyZone, ...]]
+
+
+def world_key(spec: MissionSpec) -> WorldKey:
+    """What the padded world of :func:`world_of` depends on."""
+    return (spec.safety_margin_m, spec.vehicle.tracking_error_m, spec.cruise_altitude_m,
+            tuple(spec.blocking_obstacles()), spec.no_fly_zones)
+
+
+def padded_world(spec: MissionSpec, previous: tuple[WorldKey, FreeSpace] | None = None) -> tuple[WorldKey, FreeSpace]:
+    """``world_of(spec, tracking=True)`` with its key: ``previous`` itself while the keep-outs are the
+    same, updated from it when the only change is no-fly zones added after its own (a zone announced
+    in flight: :func:`with_keepouts`, the rebuilt world by an update), else built afresh."""
+    key = world_key(spec)
+    if previous is not None:
+        old_key, old_space = previous
+        if old_key == key:
+            return previous
+        zones, old_zones = key[4], old_key[4]
+        if old_key[:4] == key[:4] and len(zones) > len(old_zones) and zones[:len(old_zones)] == old_zones:
+            return key, with_keepouts(old_space, keepouts_of((), zones[len(old_zones):]))
+    return key, world_of(spec, tracking=True)
 
 
 def _grown(polygon: Polygon, by_m: float) -> Polygon:

@@ -237,3 +237,23 @@ def test_the_edge_list_shortest_paths_are_scipys(graph) -> None:  # type: ignore
             nodes = _walk(pred, a, b, total + 1)
             walked = sum(edge[(u, v)] for u, v in itertools.pairwise(nodes))
             assert math.isclose(walked, dist[a, b], rel_tol=1e-9, abs_tol=1e-6), (nodes, walked, dist[a, b])
+
+
+@settings(max_examples=200, deadline=None)
+@given(worlds(), st.integers(0, 5), st.sampled_from([2.0, 5.0, 11.0]))
+def test_a_keepout_added_by_update_is_the_rebuilt_world(world, split: int, margin: float) -> None:  # type: ignore[no-untyped-def]
+    """A no-fly zone announced in flight updates the corner graph (issue 21, item 3): the same
+    corners, neighbours and visible pairs, in the same order, as building the world afresh."""
+    from umca.modules.path_planning import with_keepouts
+
+    keepouts, stops = world
+    k = min(split, len(keepouts))
+    updated = with_keepouts(build_free_space(keepouts[:k], margin), keepouts[k:])
+    rebuilt = build_free_space(keepouts, margin)
+    assert updated.keepouts == rebuilt.keepouts and updated.clearance_m == rebuilt.clearance_m
+    for name in ("corners", "corner_prev", "corner_next"):
+        assert np.array_equal(getattr(updated, name), getattr(rebuilt, name)), name
+    for got, want in zip(updated.corner_edges, rebuilt.corner_edges, strict=True):
+        assert np.array_equal(got, want)
+    a, b = connect_stops(updated, stops), connect_stops(rebuilt, stops)
+    assert np.array_equal(a.distance, b.distance) and np.array_equal(a.predecessors, b.predecessors)
