@@ -100,10 +100,8 @@ def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Po
     """
     if radius <= 0:
         return polygon
-    ring = np.asarray(polygon.exterior.coords)
-    sides = 4 * QUAD_SEGS
-    angles = (2 * np.arange(sides) + 1) * np.pi / sides
-    gon = np.column_stack([np.cos(angles), np.sin(angles)]) * (radius / math.cos(math.pi / sides))
+    ring = shapely.get_coordinates(polygon.exterior)
+    gon = _gon(radius)
     if polygon.area >= shapely.convex_hull(polygon).area * (1 - 1e-9):
         # Convex: the Minkowski sum is the hull of every vertex plus every gon vertex (fast path).
         return shapely.convex_hull(shapely.multipoints((ring[:-1, None, :] + gon[None, :, :]).reshape(-1, 2)))
@@ -117,15 +115,31 @@ def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Po
     return shapely.simplify(merged, 0.0) if isinstance(merged, shapely.Polygon) else merged
 
 
-def _convex_corners(ring: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Convex vertices of a closed ring (counter-clockwise or not), with their neighbours."""
-    pts = ring[:-1]
-    prev = np.roll(pts, 1, axis=0)
-    nxt = np.roll(pts, -1, axis=0)
-    cross = (pts[:, 0] - prev[:, 0]) * (nxt[:, 1] - pts[:, 1]) - (pts[:, 1] - prev[:, 1]) * (nxt[:, 0] - pts[:, 0])
-    area2 = np.sum(pts[:, 0] * nxt[:, 1] - nxt[:, 0] * pts[:, 1])
-    convex = cross * np.sign(area2) > 1e-12
-    return pts[convex], prev[convex], nxt[convex]
+def _circumscribed_buffers(originals: np.ndarray, radius: float) -> np.ndarray:
+    """:func:`_circumscribed_buffer` of each polygon; the convex ones (most obstacles) in one
+    vectorised hull (GEOS calls per polygon were most of the world stage)."""
+    if radius <= 0 or len(originals) == 0:
+        return originals
+    out = np.empty(len(originals), dtype=object)
+    convex = shapely.area(originals) >= shapely.area(shapely.convex_hull(originals)) * (1 - 1e-9)
+    idx = np.flatnonzero(convex)
+    if len(idx):
+        gon = _gon(radius)
+        coords, owner = shapely.get_coordinates(shapely.get_exterior_ring(originals[idx]), return_index=True)
+        last = np.r_[owner[1:] != owner[:-1], True]  # each ring's closing vertex repeats its first
+        coords, owner = coords[~last], owner[~last]
+        points = (coords[:, None, :] + gon[None, :, :]).reshape(-1, 2)
+        out[idx] = shapely.convex_hull(shapely.multipoints(points, indices=np.repeat(owner, len(gon))))
+    for i in np.flatnonzero(~convex):
+        out[i] = _circumscribed_buffer(originals[i], radius)
+    return out
+
+
+def _gon(radius: float) -> np.ndarray:
+    """The regular polygon circumscribing a circle of ``radius`` about the origin."""
+    sides = 4 * QUAD_SEGS
+    angles = (2 * np.arange(sides) + 1) * np.pi / sides
+    return np.column_stack([np.cos(angles), np.sin(angles)]) * (radius / math.cos(math.pi / sides))
 
 
 def _tangent_at(origin: np.ndarray, prev: np.ndarray, nxt: np.ndarray, other: np.ndarray) -> np.ndarray:
@@ -140,19 +154,24 @@ def _tangent_at(origin: np.ndarray, prev: np.ndarray, nxt: np.ndarray, other: np
 
 def _inflated_corners(originals: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The convex corners of each keep-out inflated by ``radius``, in the keep-outs' order, with
-    their ring neighbours (for the tangency test)."""
-    corner_list, prev_list, next_list = [], [], []
-    for poly in originals:
-        inflated = _circumscribed_buffer(poly, radius)
-        parts = inflated.geoms if isinstance(inflated, shapely.MultiPolygon) else [inflated]
-        for part in parts:
-            c, p, n = _convex_corners(np.asarray(part.exterior.coords))
-            corner_list.append(c)
-            prev_list.append(p)
-            next_list.append(n)
-    if not corner_list:
+    their ring neighbours (for the tangency test), every ring at once (a corner is convex where
+    the turn from its neighbours has the ring's own orientation)."""
+    if len(originals) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros((0, 2))
-    return np.concatenate(corner_list), np.concatenate(prev_list), np.concatenate(next_list)
+    parts = shapely.get_parts(_circumscribed_buffers(originals, radius))
+    coords, owner = shapely.get_coordinates(shapely.get_exterior_ring(parts), return_index=True)
+    closing = np.r_[owner[1:] != owner[:-1], True]  # each ring's last vertex repeats its first
+    pts, owner = coords[~closing], owner[~closing]
+    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    sizes = np.diff(np.r_[starts, len(pts)])
+    first, size = np.repeat(starts, sizes), np.repeat(sizes, sizes)
+    k = np.arange(len(pts)) - first
+    prev = pts[first + (k - 1) % size]
+    nxt = pts[first + (k + 1) % size]
+    cross = (pts[:, 0] - prev[:, 0]) * (nxt[:, 1] - pts[:, 1]) - (pts[:, 1] - prev[:, 1]) * (nxt[:, 0] - pts[:, 0])
+    area2 = np.add.reduceat(pts[:, 0] * nxt[:, 1] - nxt[:, 0] * pts[:, 1], starts)
+    convex = cross * np.repeat(np.sign(area2), sizes) > 1e-12
+    return pts[convex], prev[convex], nxt[convex]
 
 
 def build_free_space(keepouts: Sequence[Keepout], margin_m: float) -> FreeSpace:
