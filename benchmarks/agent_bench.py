@@ -370,6 +370,11 @@ async def run_flavour(
             result["agent_exit"] = await agent.stop()
             if result["agent_exit"] == -signal.SIGKILL:
                 result["problems"].append("agent did not exit within 15 s of SIGTERM (killed)")
+        if with_burst and args.bare:
+            try:  # the same vehicle, still flying the agent's last mission, now a bare MAVSDK client's
+                result["bare_ms"] = await bare_uploads(rig.vehicle.connection_url, args.bare)
+            except Exception as exc:
+                result["problems"].append(f"bare MAVSDK uploads: {type(exc).__name__}: {exc}")
     trace = read_trace(str(d / "trace.jsonl"))
     result["fence_breaches"] = [e for e in trace if e["ev"] == "fence_breach"]
     result["log"] = (d / "agent.log").read_text(errors="replace")
@@ -379,6 +384,32 @@ async def run_flavour(
     result["wall_s"] = time.monotonic() - started
     breakdown(result)
     return result
+
+
+async def bare_uploads(url: str, n: int) -> list[float]:
+    """What a bare MAVSDK 4 client pays for the agent's transfer, on the same vehicle in the same run:
+    the mission the vehicle flies (downloaded once), uploaded again and its current item set (MAVSDK
+    returns once MISSION_CURRENT shows it), ``n`` times; wall ms each. The floor under the agent's
+    event -> mission accepted, which adds MQTT, planning, the pre-upload check, the fence and the reply."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
+
+    async with Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER)) as mavsdk:
+        await mavsdk.add_any_connection(url)
+        system = await mavsdk.first_autopilot(timeout_s=30)
+        if system is None:
+            raise TimeoutError(f"no autopilot on {url}")
+        mission = MissionRawAsync(system)
+        items = await mission.download_mission()
+        current = next((k for k, item in enumerate(items) if item.current), 1 if len(items) > 1 else 0)
+        times = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            await mission.upload_mission(items)
+            await mission.set_current_mission_item(current)
+            times.append((time.perf_counter() - t0) * 1e3)
+            await asyncio.sleep(0.2)
+        return times
 
 
 def log_epoch(day_time: str, ms: str) -> float:
@@ -546,6 +577,25 @@ def report(results: list[dict[str, Any]], args: argparse.Namespace) -> list[str]
     out.append("  publish->plan logged = MQTT in + parsing + apply + plan + pre-upload check + upload/confirm;")
     out.append("  plan logged->reply logged = state persisted, plan summary built and published (retained)")
 
+    out += ["", "Table 1c - the agent beside a bare MAVSDK 4 client on the same vehicle, same run (ms, medians)"]
+    head = (f"{'flavour':<10}{'agent n':>8}{'agent':>8}{'bare n':>8}{'bare':>8}{'bare p90':>10}{'gap':>8}"
+            f"{'goal gap':>10}")
+    out += [head, "-" * len(head)]
+    for r in results:
+        lat = [e["latency_ms"] for e in r["events"]
+               if e.get("latency_ms") and e.get("result", "").startswith("replanned")]
+        bare = r.get("bare_ms") or []
+        if not lat or not bare:
+            continue
+        gap = statistics.median(lat) - statistics.median(bare)
+        out.append(f"{r['flavour']:<10}{len(lat):>8}{statistics.median(lat):>8.0f}{len(bare):>8}"
+                   f"{statistics.median(bare):>8.0f}{p90(bare):>10.0f}{gap:>8.0f}{'<= 10':>10}")
+        headline.append(f"  {r['flavour']}: event -> mission accepted {statistics.median(lat):.0f} ms against a bare "
+                        f"MAVSDK upload + set current of the same items {statistics.median(bare):.0f} ms: "
+                        f"gap {gap:.0f} ms (goal <= 10)")
+    out.append("  bare = upload_mission + set_current_mission_item of the mission the vehicle holds, "
+               "after the agent stopped")
+
     out += ["", "Table 2 - agent process at steady state (flying, no events) and during the event burst"]
     head = (
         f"{'flavour':<13}{'x':>3} {'window':<8}{'wall s':>7}{'agent CPU%':>11}{'RSS MiB':>9}{'HWM MiB':>9}"
@@ -701,6 +751,7 @@ def main() -> int:
         default=200.0,
         help="simulated battery (the sim's default 80 Wh makes the agent return home on this mission)",
     )
+    ap.add_argument("--bare", type=int, default=12, help="bare MAVSDK uploads per flavour after the burst (0: none)")
     ap.add_argument("--keep", help="keep logs and traces in this directory")
     ap.add_argument("--json")
     return asyncio.run(main_async(ap.parse_args()))
