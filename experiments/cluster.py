@@ -63,6 +63,16 @@ def keep(out: Path, run: RunPlan, files: dict[str, bytes]) -> dict[str, Any] | N
     return finished(out, run)
 
 
+async def _reachable(scheduler: str, timeout_s: float = 10.0) -> None:
+    """Raise OSError at once if nothing listens at the scheduler's address (Dask's client would
+    retry for its whole connect timeout before saying so)."""
+    host, _, port = scheduler.partition("://")[2].rpartition(":")
+    async with asyncio.timeout(timeout_s):
+        _, writer = await asyncio.open_connection(host.strip("[]"), int(port))
+    writer.close()
+    await writer.wait_closed()
+
+
 async def run_on_cluster(out: Path, runs: list[RunPlan], scheduler: str,
                          disturbances: Disturbances) -> list[dict[str, Any]]:
     """Fly what is not finished yet on the Dask cluster at ``scheduler``, streaming the results in."""
@@ -73,6 +83,8 @@ async def run_on_cluster(out: Path, runs: list[RunPlan], scheduler: str,
     (out / "runs").mkdir(parents=True, exist_ok=True)
     done = {r.id: rec for r in runs if (rec := finished(out, r)) is not None}
     todo = [r for r in runs if r.id not in done]
+    if todo:
+        await _reachable(scheduler)
     progress = Progress(len(runs), len(done))
     if todo:
         async with Client(scheduler, asynchronous=True, timeout="30s") as client:
