@@ -151,7 +151,9 @@ async def test_in_flight_reupload_takes_effect_like_the_autopilot(flavour, tmp_p
         new = line(flavour, new_pts, current=first + 2)
         await d.mission_raw.upload_mission(new)
         if flavour == "px4":
-            assert await asyncio.wait_for(wait_current(2), 5) == 2
+            # Promptly on at the marked item (not from 0); which item came first is the trace's word
+            # below: a loaded machine's first MISSION_CURRENT here can already be 3 (CI, 2026-12-22).
+            assert await asyncio.wait_for(wait_current(2), 5) >= 2
         else:
             # ArduPilot keeps flying the old item, then goes on in the new list; the client
             # must set the current item itself
