@@ -91,20 +91,16 @@ class FreeSpace:
 
 
 def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Polygon:
-    """A polygon containing the round buffer of ``radius`` whose boundary keeps ``radius`` from it.
+    """A polygon containing the round buffer of ``radius`` whose boundary keeps ``radius`` from it,
+    for a concave ``polygon`` (:func:`_circumscribed_buffers` does the convex ones at once).
 
     Built as the Minkowski sum is: the polygon, a ``2 radius`` wide rectangle along each edge,
     and at each vertex a regular polygon circumscribing the circle. (GEOS's own round buffer
     cannot be scaled into a circumscribing one: it spans a small fillet with one chord of up
     to 1.5 angle quanta, whose middle then comes up to 10% inside the margin.)
     """
-    if radius <= 0:
-        return polygon
     ring = shapely.get_coordinates(polygon.exterior)
     gon = _gon(radius)
-    if polygon.area >= shapely.convex_hull(polygon).area * (1 - 1e-9):
-        # Convex: the Minkowski sum is the hull of every vertex plus every gon vertex (fast path).
-        return shapely.convex_hull(shapely.multipoints((ring[:-1, None, :] + gon[None, :, :]).reshape(-1, 2)))
     a, b = ring[:-1], ring[1:]
     d = b - a
     d /= np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)[:, None]
@@ -117,7 +113,8 @@ def _circumscribed_buffer(polygon: shapely.Polygon, radius: float) -> shapely.Po
 
 def _circumscribed_buffers(originals: np.ndarray, radius: float) -> np.ndarray:
     """:func:`_circumscribed_buffer` of each polygon; the convex ones (most obstacles) in one
-    vectorised hull (GEOS calls per polygon were most of the world stage)."""
+    vectorised hull: their Minkowski sum with the gon is the hull of every vertex plus every gon
+    vertex (GEOS calls per polygon were most of the world stage)."""
     if radius <= 0 or len(originals) == 0:
         return originals
     out = np.empty(len(originals), dtype=object)
