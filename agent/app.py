@@ -59,7 +59,7 @@ from umca.modules.domain import Domain
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import MissionSpec
 from umca.modules.mission_schema import mission_to_dict
-from umca.modules.path_planning import FreeSpace
+from umca.modules.path_planning import FreeSpace, StopGraph
 from umca.modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from umca.modules.plan_export import plan_report
@@ -169,6 +169,7 @@ class Agent:
         self.last_position: PositionSample | None = None
         self.status_text: list[str] = []
         self._space_cache: tuple[WorldKey, FreeSpace] | None = None
+        self._last_graph: StopGraph | None = None  # the last plan's, for the next one (connect_stops)
         self._space_lock = threading.Lock()  # the planner runs in worker threads (see _make_plan)
         self._report: tuple[Plan, dict[str, Any]] | None = None  # plan_report of the plan in force
         self._plan_lock = asyncio.Lock()
@@ -527,11 +528,19 @@ class Agent:
 
     def _plan_now(self, job: mc.PlanJob) -> tuple[Plan | None, str | None, dict[str, float]]:
         """The planning chain (pure) for ``job``: (plan, None, stage times) or (None, why, {})."""
+        space = self._space_for(job.world.spec)
+        incremental = self.config.agent.replan_mode != "full"
+        with self._space_lock:
+            previous = self._last_graph if incremental else None
         try:
-            plan, times = timed_plan(job.spec, self.domain, job.situation, space=self._space_for(job.world.spec),
-                                     drop_unreachable=job.drop_unreachable, ordering=self.config.planning.ordering)
+            plan, times = timed_plan(job.spec, self.domain, job.situation, space=space,
+                                     drop_unreachable=job.drop_unreachable, ordering=self.config.planning.ordering,
+                                     previous=previous)
         except PlanningFailure as failure:
             return None, failure.reason, {}
+        if incremental:
+            with self._space_lock:
+                self._last_graph = plan.reach.graph  # any graph of this world will do (it is immutable)
         return plan, None, times.as_dict()
 
     async def _make_plan(self, job: mc.PlanJob) -> None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 from umca.modules.domain import Domain
 from umca.modules.mission import MissionSpec
-from umca.modules.path_planning import FreeSpace
+from umca.modules.path_planning import FreeSpace, StopGraph
 from umca.modules.planning import Plan, VehicleSituation, plan_dropping_unreachable, plan_mission
 
 
@@ -41,12 +41,13 @@ ON_THE_GROUND = VehicleSituation()
 
 def timed_plan(spec: MissionSpec, domain: Domain, situation: VehicleSituation = ON_THE_GROUND, *,
                space: FreeSpace | None = None, drop_unreachable: bool = False,
-               ordering: str = "optimal") -> tuple[Plan, StageTimes]:
-    """Plan, and return the per-stage wall times in milliseconds (also when planning fails)."""
+               ordering: str = "optimal", previous: StopGraph | None = None) -> tuple[Plan, StageTimes]:
+    """Plan, and return the per-stage wall times in milliseconds (also when planning fails).
+    ``previous``: the last plan's stop graph, whose rows a replan in the same ``space`` keeps."""
     times = StageTimes()
     planner = plan_dropping_unreachable if drop_unreachable else plan_mission
     try:
-        plan = planner(spec, domain, situation, space=space, stage=times.stage, ordering=ordering)
+        plan = planner(spec, domain, situation, space=space, stage=times.stage, ordering=ordering, previous=previous)
     except Exception as exc:
         exc.stage_times = times  # type: ignore[attr-defined]
         raise

@@ -8,7 +8,9 @@ is replanned with the agent's in-flight policy (`plan_dropping_unreachable`):
 - incremental: as the agent does, the padded world of the mission flown (`routing.padded_world`)
   reused when the keep-outs did not change (new target, priority change), and updated when a
   no-fly zone is added (`path_planning.with_keepouts`: the new zone's corners and the pairs they
-  see, the pairs it blocks dropped; the same graph as a rebuild, by a property test);
+  see, the pairs it blocks dropped; the same graph as a rebuild, by a property test); in a world
+  kept, the initial plan's stop graph too: only the vehicle's position and a new target are
+  connected and solved (`path_planning.connect_stops(previous=...)`, also property-tested);
 - from scratch: the same call without `space` (world rebuilt).
 
 Also the full initial planning time (on the ground, from home), the paper's 1.8 s reference.
@@ -122,7 +124,8 @@ def bench_mission(seed: int, domain, repeats: int) -> dict:
     rng = np.random.default_rng(1000 + seed)
     plan_mission(spec, domain)  # warm-up
     initial_ms, initial_world = timed(lambda st: plan_mission(spec, domain, stage=st), repeats)
-    plan0 = plan_mission(spec, domain)
+    base = padded_world(spec)  # the world the agent keeps (Agent._space_for)
+    plan0 = plan_mission(spec, domain, space=base[1])
     order = plan0.route.order
     k = min(DONE_STOPS, len(order) - 1)
     done = frozenset(order[:k])
@@ -154,14 +157,15 @@ def bench_mission(seed: int, domain, repeats: int) -> dict:
     for kind, change in events.items():
         new_world, geometry = apply_change(world, change)
         nspec = new_world.spec
-        # As the agent does (Agent._space_for): the padded world of the mission flown, reused while the
-        # keep-outs stay, updated (routing.padded_world) when a zone is added; a zone removed rebuilds it.
-        previous = padded_world(spec)
+        # As the agent does (Agent._space_for, _plan_now): the padded world of the mission flown, reused
+        # while the keep-outs stay, updated (routing.padded_world) when a zone is added; and the last
+        # plan's stop graph, whose rows a replan in the same world keeps (path_planning.connect_stops).
 
-        def incremental(st, nspec=nspec, previous=previous):
+        def incremental(st, nspec=nspec):
             with (st or NO_TIMER)("world"):
-                space = padded_world(nspec, previous)[1]
-            return plan_dropping_unreachable(nspec, domain, situation, space=space, stage=st or NO_TIMER)
+                space = padded_world(nspec, base)[1]
+            return plan_dropping_unreachable(nspec, domain, situation, space=space, stage=st or NO_TIMER,
+                                             previous=plan0.reach.graph)
 
         def scratch(st, nspec=nspec):
             return plan_dropping_unreachable(nspec, domain, situation, stage=st or NO_TIMER)

@@ -269,6 +269,10 @@ class StopGraph:
     node_points: np.ndarray  # (S + C, 2) stops then corners
     clear: np.ndarray  # (S,) stop keeps the clearance
     component: np.ndarray  # (S,) connected-component label of each stop
+    # What a later query in the same world starts from (:func:`connect_stops`'s ``previous``):
+    space: FreeSpace | None = None
+    node_distance: np.ndarray | None = None  # (S, S + C) distances from each stop to every node
+    stop_edges: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # visible stop-stop/stop-corner pairs
 
     def path(self, a: int, b: int) -> list[Point]:
         """The polyline from stop ``a`` to stop ``b`` (both included)."""
@@ -280,41 +284,180 @@ class StopGraph:
         return [(float(self.node_points[k, 0]), float(self.node_points[k, 1])) for k in reversed(nodes)]
 
 
-def connect_stops(space: FreeSpace, stops: Sequence[Point]) -> StopGraph:
-    """Connect the stops to the corner graph and solve all stop-to-stop shortest paths."""
+def connect_stops(space: FreeSpace, stops: Sequence[Point], previous: StopGraph | None = None) -> StopGraph:
+    """Connect the stops to the corner graph and solve all stop-to-stop shortest paths.
+
+    ``previous``: the graph of an earlier query in the same ``space`` (the plan before a replan). The
+    stops it shares with this query (by position; the first stop, the start, is always new) keep
+    their rows; only the new ones are connected and solved (:func:`_reconnected`): a priority change
+    connects the vehicle's position, a new target that and one more."""
     pts = np.asarray(stops, dtype=np.float64).reshape(-1, 2)
+    if previous is not None and previous.space is space and previous.node_distance is not None:
+        return _reconnected(space, previous, pts)
     s, c = len(pts), space.corner_count
     clear = space.points_clear(pts)
-    rows, cols, weights = [space.corner_edges[0] + s], [space.corner_edges[1] + s], [space.corner_edges[2]]
+    a, b = _stop_pairs(space, pts, clear, np.arange(s))
+    dist, pred = stop_paths(s + c, s, *_all_edges(space, s, a, b, _node_points(space, pts)))
+    return _stop_graph(space, pts, dist, pred, clear, a, b)
+
+
+def _node_points(space: FreeSpace, pts: np.ndarray) -> np.ndarray:
+    return np.concatenate([pts, space.corners]) if space.corner_count else pts
+
+
+def _stop_pairs(space: FreeSpace, pts: np.ndarray, clear: np.ndarray,
+                fresh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The visible pairs (a, b), a < b, of stops and corners with at least one end in ``fresh``
+    (stop indices, ascending); corners are numbered after the stops."""
+    s, c = len(pts), space.corner_count
+    is_fresh = np.zeros(s, dtype=bool)
+    is_fresh[fresh] = True
     # stop <-> stop
     si, sj = np.triu_indices(s, k=1)
+    either = is_fresh[si] | is_fresh[sj]
+    si, sj = si[either], sj[either]
     # stop <-> corner, only where tangent at the corner; a stop between the round margin and the
     # circumscribing polygon (clear, yet inside an inflated keep-out) keeps every corner edge: a
     # shortest path to it may leave a corner the way it came (the test's falsifying example: a
     # 144 m detour for a 78 m path).
-    sc_s, sc_c = np.meshgrid(np.arange(s), np.arange(c), indexing="ij")
+    sc_s, sc_c = np.meshgrid(fresh, np.arange(c), indexing="ij")
     sc_s, sc_c = sc_s.ravel(), sc_c.ravel()
     if c:
         tangent = _tangent_at(space.corners[sc_c], space.corner_prev[sc_c], space.corner_next[sc_c], pts[sc_s])
-        keep = tangent | _inside_inflated(space, pts)[sc_s]
+        keep = tangent | _inside_inflated(space, pts[fresh])[np.searchsorted(fresh, sc_s)]
         sc_s, sc_c = sc_s[keep], sc_c[keep]
     a = np.concatenate([si, sc_s])
     b = np.concatenate([sj, sc_c + s])
-    node_points = np.concatenate([pts, space.corners]) if c else pts
+    node_points = _node_points(space, pts)
     usable = clear[a] & np.where(b < s, clear[np.minimum(b, s - 1)], True)
     a, b = a[usable], b[usable]
-    segments = np.stack([node_points[a], node_points[b]], axis=1)
-    visible = ~space.blocked(segments)
-    a, b = a[visible], b[visible]
-    rows.append(a)
-    cols.append(b)
-    weights.append(np.hypot(*(node_points[a] - node_points[b]).T))
-    r, q, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(weights)
-    dist, pred = stop_paths(s + c, s, r, q, w)
-    stop_dist = dist[:, :s]
+    visible = ~space.blocked(np.stack([node_points[a], node_points[b]], axis=1))
+    return a[visible], b[visible]
+
+
+def _all_edges(space: FreeSpace, s: int, a: np.ndarray, b: np.ndarray,
+               node_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The corner graph's edges (renumbered after ``s`` stops) and the stop pairs (a, b)."""
+    w = np.hypot(*(node_points[a] - node_points[b]).T)
+    ci, cj, cw = space.corner_edges
+    return np.concatenate([ci + s, a]), np.concatenate([cj + s, b]), np.concatenate([cw, w])
+
+
+def _stop_graph(space: FreeSpace, pts: np.ndarray, dist: np.ndarray, pred: np.ndarray, clear: np.ndarray,
+                a: np.ndarray, b: np.ndarray) -> StopGraph:
+    s = len(pts)
+    node_points = _node_points(space, pts)
+    stop_dist = dist[:, :s].copy()
     np.fill_diagonal(stop_dist, 0.0)
     component = np.isfinite(stop_dist).argmax(axis=1)  # the first stop each one can reach
-    return StopGraph(pts, stop_dist, pred, node_points, clear, component)
+    edges = (a, b, np.hypot(*(node_points[a] - node_points[b]).T))
+    return StopGraph(pts, stop_dist, pred, node_points, clear, component, space, dist, edges)
+
+
+def _reconnected(space: FreeSpace, previous: StopGraph, pts: np.ndarray) -> StopGraph:
+    """:func:`connect_stops` of ``pts`` from ``previous`` (same space): the visible pairs of the
+    stops kept are reused (the visibility tests are most of the cost), and so are their rows, but for
+    a row whose shortest ways pass a stop left out (the old start, on a tie at the same point as
+    home): that one is solved again, with the new stops.
+
+    Exact: a shortest path between two kept stops either avoids the new stops (its length is
+    the kept one) or passes one, f, first: d(a, x) = d(f, a) + d(f, x), both from f's own solve
+    (the graph is undirected). Where the way by f is shorter, x's predecessor is f's, and f's is the
+    node after f on f's way to a; so every predecessor step stays tight and each chain ends at
+    its stop (``tests/modules/test_path_planning.py`` checks the result against a rebuild)."""
+    assert previous.node_distance is not None and previous.stop_edges is not None
+    s, c = len(pts), space.corner_count
+    total = s + c
+    old_of = _shared_stops(previous.points, pts)
+    new_of_old = np.full(len(previous.points), -1, dtype=np.int64)
+    new_of_old[old_of[old_of >= 0]] = np.flatnonzero(old_of >= 0)
+    nodemap = np.concatenate([new_of_old, np.arange(s, total)])  # old node -> new node (-1: left out)
+    old_cols = np.flatnonzero(nodemap >= 0)
+    fresh = np.flatnonzero(old_of < 0)
+    kept = np.flatnonzero(old_of >= 0)
+    kept_pred = previous.predecessors[np.ix_(old_of[kept], old_cols)]
+    through_gone = (kept_pred >= 0) & (nodemap[np.maximum(kept_pred, 0)] < 0)
+    tainted = through_gone.any(axis=1)
+    kept, kept_pred = kept[~tainted], kept_pred[~tainted]
+    solved = np.flatnonzero(np.isin(np.arange(s), kept, invert=True))  # new stops and tainted rows
+    dist = np.full((s, total), np.inf)
+    pred = np.full((s, total), NO_PREDECESSOR, dtype=np.int32)
+    dist[np.ix_(kept, nodemap[old_cols])] = previous.node_distance[np.ix_(old_of[kept], old_cols)]
+    pred[np.ix_(kept, nodemap[old_cols])] = np.where(kept_pred >= 0, nodemap[np.maximum(kept_pred, 0)],
+                                                     NO_PREDECESSOR)
+    clear = np.zeros(s, dtype=bool)
+    shared = old_of >= 0
+    clear[shared] = previous.clear[old_of[shared]]
+    clear[fresh] = space.points_clear(pts[fresh])
+    # The kept stop pairs, renumbered, and the new stops' own.
+    oa, ob, _ = previous.stop_edges
+    both = (nodemap[oa] >= 0) & (nodemap[ob] >= 0)
+    na, nb = _stop_pairs(space, pts, clear, fresh)
+    a = np.concatenate([nodemap[oa[both]], na])
+    b = np.concatenate([nodemap[ob[both]], nb])
+    s_dist, s_pred = stop_paths(total, s, *_all_edges(space, s, a, b, _node_points(space, pts)), sources=solved)
+    dist[solved], pred[solved] = s_dist, s_pred
+    if len(kept) and len(fresh):
+        rows = np.searchsorted(solved, fresh)
+        _through_fresh(dist, pred, kept, fresh, s_dist[rows], s_pred[rows])
+    return _stop_graph(space, pts, dist, pred, clear, a, b)
+
+
+def _shared_stops(old: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """For each stop of ``pts``, the index of the same point among ``old`` (each used once), -1 for
+    a new one; the first of each (the start) is always new."""
+    where: dict[tuple[float, float], list[int]] = {}
+    for k in range(len(old) - 1, 0, -1):
+        where.setdefault((float(old[k, 0]), float(old[k, 1])), []).append(k)
+    old_of = np.full(len(pts), -1, dtype=np.int64)
+    for j in range(1, len(pts)):
+        same = where.get((float(pts[j, 0]), float(pts[j, 1])))
+        if same:
+            old_of[j] = same.pop()
+    return old_of
+
+
+SHORTER_BY_M = 1e-9  # a way by a new stop must be shorter than this to replace the kept one
+
+
+def _through_fresh(dist: np.ndarray, pred: np.ndarray, kept: np.ndarray, fresh: np.ndarray,
+                   f_dist: np.ndarray, f_pred: np.ndarray) -> None:
+    """The kept stops' rows, shortened where a way by a new stop is shorter (in place)."""
+    total = dist.shape[1]
+    via = f_dist[:, kept][:, :, None] + f_dist[:, None, :]  # (fresh, kept, node): a -> f -> x
+    best = via.argmin(axis=0)
+    shorter = np.take_along_axis(via, best[None], axis=0)[0]
+    better = shorter < dist[kept] - SHORTER_BY_M
+    if not better.any():
+        return
+    rows = dist[kept]
+    rows[better] = shorter[better]
+    dist[kept] = rows
+    new_pred = f_pred[best, np.arange(total)[None, :]]  # x's predecessor on f's way to x
+    # ... and f's own predecessor from a: the node after f on f's way to a.
+    for k, f in enumerate(fresh):
+        at_f = better[:, f] & (best[:, f] == k)
+        if at_f.any():
+            new_pred[at_f, f] = _first_hops(f_pred[k], f)[kept[at_f]]
+    prow = pred[kept]
+    prow[better] = new_pred[better]
+    pred[kept] = prow
+
+
+def _first_hops(parents: np.ndarray, root: int) -> np.ndarray:
+    """For each node, the node next to ``root`` on root's shortest way to it (itself if adjacent)."""
+    node = np.arange(len(parents))
+    up = parents.copy()
+    climbing = (up != root) & (up >= 0)
+    for _ in range(len(parents)):
+        if not climbing.any():
+            break
+        node[climbing] = up[climbing]
+        up = parents[node]
+        climbing = (up != root) & (up >= 0)
+    else:
+        raise AssertionError(f"predecessor cycle {parents.tolist()} root {root}")
+    return node
 
 
 NO_PREDECESSOR = -9999  # as scipy.sparse.csgraph
@@ -324,13 +467,15 @@ NO_PREDECESSOR = -9999  # as scipy.sparse.csgraph
 EDGE_LIST_PAIRS = 200_000
 
 
-def stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray,
-               w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Shortest paths from nodes ``0..s-1`` over the undirected graph of edges ``r``-``q`` of length
-    ``w`` on ``total`` nodes: distances (s, total), inf where none, and predecessors (s, total),
-    the smallest node index among equal ways in."""
+def stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray, w: np.ndarray,
+               sources: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Shortest paths from nodes ``sources`` (``0..s-1`` by default) over the undirected graph of
+    edges ``r``-``q`` of length ``w`` on ``total`` nodes: distances (sources, total), inf where none,
+    and predecessors (sources, total), the smallest node index among equal ways in."""
+    src = np.arange(s) if sources is None else np.asarray(sources, dtype=np.int64)
+    s = len(src)
     if s * 2 * len(w) > EDGE_LIST_PAIRS:
-        return _sparse_stop_paths(total, s, r, q, w)
+        return _sparse_stop_paths(total, src, r, q, w)
     # Both directions, grouped by the node they lead to. A zero-length edge is kept a tiny length (as
     # for scipy) so that every predecessor is strictly nearer its source: no cycle of predecessors.
     length = np.maximum(np.concatenate([w, w]).astype(np.float64), 1e-9)
@@ -338,7 +483,7 @@ def stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray,
     order = np.lexsort((frm, to))
     frm, to, length = frm[order], to[order], length[order]
     dist = np.full((s, total), np.inf)
-    dist[np.arange(s), np.arange(s)] = 0.0
+    dist[np.arange(s), src] = 0.0
     pred = np.full((s, total), NO_PREDECESSOR, dtype=np.int32)
     if len(to) == 0:
         return dist, pred
@@ -358,23 +503,23 @@ def stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray,
             dist[:, heads] = np.minimum(now, best)
     # The predecessor: the first node (smallest index) whose way in is the shortest.
     way_in = dist[:, frm] + length
-    on_path = way_in == dist[:, to]
+    on_path = (way_in == dist[:, to]) & np.isfinite(way_in)  # none for a node out of reach (as scipy)
     candidates = np.where(on_path, frm, total)
     via = np.minimum.reduceat(candidates, starts, axis=1)
     found = via < total
     pred[:, heads] = np.where(found, via, NO_PREDECESSOR)
-    pred[np.arange(s), np.arange(s)] = NO_PREDECESSOR
+    pred[np.arange(s), src] = NO_PREDECESSOR
     return dist, pred
 
 
-def _sparse_stop_paths(total: int, s: int, r: np.ndarray, q: np.ndarray,
+def _sparse_stop_paths(total: int, sources: np.ndarray, r: np.ndarray, q: np.ndarray,
                        w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     from scipy.sparse import csr_matrix  # large graphs only: scipy takes a while to load
     from scipy.sparse.csgraph import dijkstra
 
     # Zero-length edges would vanish from a sparse matrix; keep them as a tiny positive length.
     graph = csr_matrix((np.maximum(w, 1e-9), (r, q)), shape=(total, total))
-    return dijkstra(graph, directed=False, indices=np.arange(s), return_predecessors=True)
+    return dijkstra(graph, directed=False, indices=sources, return_predecessors=True)
 
 
 def _inside_inflated(space: FreeSpace, points: np.ndarray) -> np.ndarray:

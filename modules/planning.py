@@ -21,7 +21,7 @@ import numpy as np
 from umca.modules.decision import DecisionContext, GoalTree, build_goal_tree
 from umca.modules.domain import Domain
 from umca.modules.mission import Finish, MissionSpec, Point
-from umca.modules.path_planning import FreeSpace
+from umca.modules.path_planning import FreeSpace, StopGraph
 from umca.modules.routing import (
     Leg,
     Reachability,
@@ -221,15 +221,16 @@ class Plan:
 
 def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
                  space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0,
-                 ordering: str = "optimal") -> Plan:
+                 ordering: str = "optimal", previous: StopGraph | None = None) -> Plan:
     """Plan ``spec`` from ``situation``; raise :class:`PlanningFailure` with the reason if impossible.
 
     ``ordering`` is PPM phase 1 (:data:`umca.modules.ordering.ORDERINGS`): the evaluation flies the
-    paper's distance sorting as a baseline with the very same chain.
+    paper's distance sorting as a baseline with the very same chain. ``previous``: the last plan's
+    stop graph (``plan.reach.graph``); where ``space`` is its world, its rows are kept (a replan).
     """
     start = situation.position if situation.position is not None else spec.home
     with stage("world"):
-        space, reach = _world_and_reach(spec, space, start, situation)
+        space, reach = _world_and_reach(spec, space, start, situation, previous)
     with stage("decision"):
         ctx = DecisionContext(spec, reach.unreachable,
                               reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
@@ -260,8 +261,8 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
     return Plan(spec, situation, space, reach, tree, tasks, route, flight)
 
 
-def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
-                     situation: VehicleSituation) -> tuple[FreeSpace, Reachability]:
+def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point, situation: VehicleSituation,
+                     previous: StopGraph | None = None) -> tuple[FreeSpace, Reachability]:
     """The keep-outs grown by the margin and the vehicle's tracking error (``space``, if given, is
     that world), unless that costs something: a stop or home out of reach, or the vehicle inside
     the extra band. Then the margin alone around the keep-outs with a stop, home or the vehicle in
@@ -270,7 +271,7 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point,
     In each world, routes begin at the lead-in when its way is clear there."""
     done = situation.done_stops
     padded = space if space is not None else world_of(spec, tracking=True)
-    reach = reachability(spec, padded, start, done, lead_in_path(spec, padded, situation))
+    reach = reachability(spec, padded, start, done, lead_in_path(spec, padded, situation), previous)
     if spec.vehicle.tracking_error_m <= 0 or not (reach.unreachable or reach.home_unreachable or reach.escape):
         return padded, reach
     plain = world_of(spec)
@@ -338,7 +339,7 @@ def _misses(reach: Reachability) -> tuple[int, bool, bool]:
 
 def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
                               space: FreeSpace | None = None, stage: StageTimer = _no_timer, seed: int = 0,
-                              ordering: str = "optimal") -> Plan:
+                              ordering: str = "optimal", previous: StopGraph | None = None) -> Plan:
     """As :func:`plan_mission`, but leave out targets that no path reaches, and say which.
 
     This is the in-flight policy: a new no-fly zone that swallows a target must not ground the
@@ -346,7 +347,8 @@ def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: Vehi
     that fail for any other reason.
     """
     try:
-        return plan_mission(spec, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering)
+        return plan_mission(spec, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering,
+                            previous=previous)
     except PlanningFailure as failure:
         droppable = {t.id: failure.unreachable[t.id] for t in spec.targets if t.id in failure.unreachable}
         if failure.stage != "decision" or not droppable or set(failure.unreachable) - set(droppable):
@@ -356,5 +358,6 @@ def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: Vehi
         reduced = replace(spec, targets=kept)
         if not reduced.waypoints and not [t for t in kept if t.id not in situation.done_stops]:
             raise
-        plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering)
+        plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering,
+                            previous=previous)
         return replace(plan, dropped=droppable)

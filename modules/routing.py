@@ -144,11 +144,14 @@ def escape_point(space: FreeSpace, point: Point) -> Escape | None:
 
 
 def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
-                 done_stops: frozenset[str] = frozenset(), lead_in: tuple[Point, ...] | None = None) -> Reachability:
+                 done_stops: frozenset[str] = frozenset(), lead_in: tuple[Point, ...] | None = None,
+                 previous: StopGraph | None = None) -> Reachability:
     """Connect start, pending stops and home; say which cannot be reached, and why.
 
     ``lead_in``: routes begin at its last point instead, by way of the others (the caller has
-    checked those legs); a vehicle inside a keep-out's margin leaves by the shortest way instead."""
+    checked those legs); a vehicle inside a keep-out's margin leaves by the shortest way instead.
+    ``previous``: the last plan's graph; in the same ``space`` only the stops new to it are
+    connected (:func:`~umca.modules.path_planning.connect_stops`)."""
     escape = escape_point(space, start)
     if escape is not None or not lead_in:
         lead_in = None
@@ -157,7 +160,7 @@ def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
     stops = [(w.id, w.at) for w in spec.waypoints if w.id not in done_stops]
     stops += [(t.id, t.at) for t in spec.targets if t.id not in done_stops]
     points = [origin] + [p for _, p in stops] + [spec.home]
-    graph = connect_stops(space, points)
+    graph = connect_stops(space, points, previous)
     ids = tuple(s for s, _ in stops)
     unreachable = {sid: why_unreachable(space, graph, k + 1)
                    for k, sid in enumerate(ids) if not math.isfinite(graph.distance[0, k + 1])}

@@ -222,7 +222,7 @@ def test_the_edge_list_shortest_paths_are_scipys(graph) -> None:  # type: ignore
 
     total, s, r, q, w = graph
     dist, pred = stop_paths(total, s, r, q, w)
-    expected, _ = _sparse_stop_paths(total, s, r, q, w)
+    expected, _ = _sparse_stop_paths(total, np.arange(s), r, q, w)
     assert np.array_equal(np.isinf(dist), np.isinf(expected))
     finite = np.isfinite(expected)
     assert np.allclose(dist[finite], expected[finite], rtol=1e-12, atol=1e-6)
@@ -257,3 +257,77 @@ def test_a_keepout_added_by_update_is_the_rebuilt_world(world, split: int, margi
         assert np.array_equal(got, want)
     a, b = connect_stops(updated, stops), connect_stops(rebuilt, stops)
     assert np.array_equal(a.distance, b.distance) and np.array_equal(a.predecessors, b.predecessors)
+
+
+def _assert_same_graph(got, want, limit: int) -> None:
+    """Same reachability and distances as a rebuild; every predecessor chain a tight way of that
+    length from its stop (ties may pick another corner than the rebuild does)."""
+    assert np.array_equal(np.isinf(got.distance), np.isinf(want.distance))
+    finite = np.isfinite(want.distance)
+    assert np.allclose(got.distance[finite], want.distance[finite], rtol=1e-9, atol=1e-6)
+    assert np.array_equal(got.clear, want.clear) and np.array_equal(got.node_points, want.node_points)
+    for a in range(len(got.points)):
+        for b in range(len(got.points)):
+            if a != b and finite[a, b]:
+                nodes = _walk(got.predecessors, a, b, limit)
+                walked = sum(math.dist(got.node_points[u], got.node_points[v]) for u, v in itertools.pairwise(nodes))
+                assert walked == pytest.approx(want.distance[a, b], rel=1e-9, abs=1e-6), (a, b, nodes)
+
+
+@st.composite
+def replans(draw):  # type: ignore[no-untyped-def]
+    """A world, the stops of a first plan, and a replan's: a new start, some stops kept (in another
+    order), some left out, new ones anywhere, on an old one, or in a corner's band (inside the polygon
+    circumscribing the margin, where a stop can be a shorter way past the corner than the corners)."""
+    keepouts, stops = draw(worlds())
+    margin = draw(st.sampled_from([2.0, 5.0, 11.0]))
+    space = build_free_space(keepouts, margin)
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    kept = [p for p in stops[1:] if draw(st.booleans())]
+    kept = [kept[k] for k in rng.permutation(len(kept))]
+    fresh = []
+    for _ in range(draw(st.integers(0, 3))):
+        where = draw(st.sampled_from(["anywhere", "old stop", "corner band"]))
+        if where == "old stop":
+            fresh.append(stops[int(rng.integers(len(stops)))])
+        elif where == "corner band" and space.corner_count:
+            k = int(rng.integers(space.corner_count))
+            inward = space.corners[k] - (space.corner_prev[k] + space.corner_next[k]) / 2  # neighbours' points
+            fresh.append(tuple(space.corners[k] - inward / max(np.hypot(*inward), 1e-9) * margin * rng.uniform(0, 0.2)))
+        else:
+            fresh.append(tuple(rng.uniform(0, 200, 2)))
+    new = kept + fresh
+    new = [tuple(rng.uniform(0, 200, 2))] + [new[k] for k in rng.permutation(len(new))]
+    return space, stops, new
+
+
+@settings(max_examples=300, deadline=None)
+@given(replans())
+def test_a_replans_stop_graph_from_the_last_one_is_the_rebuilt_one(replan) -> None:  # type: ignore[no-untyped-def]
+    """Issue 21, item 3: a replan keeps the rows of the stops it shares with the last plan and
+    connects only the new ones (the vehicle's position, a new target); the result is the graph
+    built afresh."""
+    space, first, second = replan
+    previous = connect_stops(space, first)
+    incremental = connect_stops(space, second, previous)
+    _assert_same_graph(incremental, connect_stops(space, second), len(incremental.node_points) + 1)
+    # ... and again from that one (a chain of replans each starting from the last)
+    third = [second[-1], *second[1:-1], first[0]]
+    _assert_same_graph(connect_stops(space, third, incremental), connect_stops(space, third),
+                       len(incremental.node_points) + 1)
+
+
+def test_a_new_stop_in_a_corners_band_shortens_the_kept_ways() -> None:
+    """A new stop can be a way between two kept ones shorter than any the last graph had: inside
+    the polygon that circumscribes a corner's round margin (5.15 m from the corner, the polygon's
+    edge 5.47 m at its vertices), A and B each see it, not each other. The kept rows take the way by
+    it (without that, A to B keeps the old way round the polygon, 6 cm longer)."""
+    space = build_free_space([keepout("O1", square(50, 0, 10))], MARGIN)
+    home, a, b, band = (0.0, 50.0), (30.9, 5.25), (44.75, 19.1), (36.36, 13.64)
+    previous = connect_stops(space, [home, a, b])
+    incremental = connect_stops(space, [home, a, b, band], previous)
+    rebuilt = connect_stops(space, [home, a, b, band])
+    assert rebuilt.clear.all() and previous.distance[1, 2] > math.dist(a, b) + 0.01  # no straight way
+    assert rebuilt.distance[1, 2] < previous.distance[1, 2] - 0.03
+    assert incremental.path(1, 2) == [a, band, b]
+    _assert_same_graph(incremental, rebuilt, len(rebuilt.node_points) + 1)
