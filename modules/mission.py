@@ -85,6 +85,101 @@ class NoFlyZone:
 
 
 @dataclass(frozen=True, slots=True)
+class Camera:
+    """A survey camera: the sensor and lens (photogrammetry's usual figures), image width across
+    the track. The ground sample distance at ``h`` metres is ``sensor_width * h / (focal * width_px)``."""
+
+    sensor_width_mm: float
+    sensor_height_mm: float
+    focal_length_mm: float
+    image_width_px: int
+    image_height_px: int
+
+    def footprint_at(self, altitude_m: float) -> tuple[float, float]:
+        """(across, along) the track, metres on flat ground."""
+        return (self.sensor_width_mm * altitude_m / self.focal_length_mm,
+                self.sensor_height_mm * altitude_m / self.focal_length_mm)
+
+    def altitude_for_gsd(self, gsd_cm: float) -> float:
+        return gsd_cm / 100.0 * self.focal_length_mm * self.image_width_px / self.sensor_width_mm
+
+
+@dataclass(frozen=True, slots=True)
+class _Imaging:
+    """What survey and corridor share: a camera or a fixed footprint, overlaps, altitude or GSD."""
+
+    camera: Camera | None = None
+    footprint_m: tuple[float, float] | None = None  # (across, along) at the area's altitude, instead of a camera
+    side_overlap: float = 0.7
+    front_overlap: float = 0.8
+    altitude_m: float | None = None
+    gsd_cm: float | None = None
+    spacing_m: float | None = None  # lines this far apart, whatever the camera (search, or set by hand)
+
+    def flight_altitude(self, default_m: float) -> float:
+        if self.gsd_cm is not None and self.camera is not None:
+            return self.camera.altitude_for_gsd(self.gsd_cm)
+        return self.altitude_m if self.altitude_m is not None else default_m
+
+    def footprint_at(self, altitude_m: float) -> tuple[float, float]:
+        if self.camera is not None:
+            return self.camera.footprint_at(altitude_m)
+        return self.footprint_m if self.footprint_m is not None else (0.0, 0.0)
+
+    def line_spacing(self, altitude_m: float) -> float:
+        if self.spacing_m is not None:
+            return self.spacing_m
+        return self.footprint_at(altitude_m)[0] * (1.0 - self.side_overlap)
+
+    def trigger_distance(self, altitude_m: float) -> float:
+        """Between photos along a pass (0: no camera)."""
+        return self.footprint_at(altitude_m)[1] * (1.0 - self.front_overlap)
+
+
+@dataclass(frozen=True, slots=True)
+class SurveyArea(_Imaging):
+    """A polygon to photograph completely (mapping, photogrammetry, crop survey); ``holes`` are
+    parts of it not to cover; ``angle_deg`` the sweep bearing, None: chosen (fewest turns)."""
+
+    id: str = ""
+    polygon: Polygon = ()
+    holes: tuple[Polygon, ...] = ()
+    angle_deg: float | None = None
+    priority: int = 0
+
+
+SEARCH_PATTERNS = ("expanding_square", "sector", "parallel")
+
+
+@dataclass(frozen=True, slots=True)
+class SearchArea:
+    """A search about a datum (IAMSAR patterns): ``extent_m`` is the square's half-width (expanding
+    square, parallel track) or the radius (sector); ``bearing_deg`` the first leg's or the tracks'."""
+
+    id: str
+    datum: Point
+    pattern: str
+    spacing_m: float
+    extent_m: float
+    bearing_deg: float = 0.0
+    altitude_m: float | None = None
+    priority: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class CorridorArea(_Imaging):
+    """A strip along a polyline (power line, pipeline, road): ``width_m`` across it to cover."""
+
+    id: str = ""
+    line: tuple[Point, ...] = ()
+    width_m: float = 0.0
+    priority: int = 0
+
+
+Area = SurveyArea | SearchArea | CorridorArea
+
+
+@dataclass(frozen=True, slots=True)
 class VehicleLimits:
     """What the vehicle can do; the task planner validates commands against it."""
 
