@@ -12,6 +12,7 @@ not by a clock, so a given input always gives the same order.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -195,11 +196,30 @@ def _apply_first_feasible(candidates: list[tuple[float, np.ndarray]], pf: np.nda
     return None
 
 
-def _two_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.ndarray) -> np.ndarray | None:
-    m = len(full)  # positions 1..m-2 are visits
+@functools.lru_cache(maxsize=64)
+def _two_opt_pairs(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """The position pairs (i, j), 1 <= i < j <= m - 2, a 2-opt move reverses (the same for every
+    step of one tour length: made once, not at every step)."""
     i, j = np.triu_indices(m - 1, k=1)
     keep = i >= 1
-    i, j = i[keep], j[keep]
+    return i[keep], j[keep]
+
+
+@functools.lru_cache(maxsize=192)
+def _or_opt_grid(m: int, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For segments of ``length`` in a tour of ``m`` positions: their starts, and for every (start,
+    insertion point) pair the start's index, the point, and whether the point lies outside it."""
+    starts = np.arange(1, m - 1 - length + 1)
+    ks = np.arange(0, m - 1)
+    s_idx, k_idx = np.meshgrid(np.arange(len(starts)), ks, indexing="ij")
+    s_pos = starts[s_idx]
+    outside = (k_idx < s_pos - 1) | (k_idx >= s_pos + length)
+    return starts, s_idx, k_idx, outside
+
+
+def _two_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.ndarray) -> np.ndarray | None:
+    m = len(full)  # positions 1..m-2 are visits
+    i, j = _two_opt_pairs(m)
     a, b, c, d = full[i - 1], full[i], full[j], full[j + 1]
     delta = local[a, c] + local[b, d] - local[a, b] - local[c, d]
     # The reversed part is traversed backwards: only valid for symmetric costs, which ours are.
@@ -218,16 +238,12 @@ def _or_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.nda
     m = len(full)
     candidates: list[tuple[float, np.ndarray]] = []
     for length in (1, 2, 3):
-        starts = np.arange(1, m - 1 - length + 1)
-        if len(starts) == 0:
+        if m - 1 - length < 1:
             continue
+        starts, s_idx, k_idx, outside = _or_opt_grid(m, length)
         seg_first, seg_last = full[starts], full[starts + length - 1]
         before, after = full[starts - 1], full[starts + length]
         removal = local[before, seg_first] + local[seg_last, after] - local[before, after]
-        ks = np.arange(0, m - 1)
-        s_idx, k_idx = np.meshgrid(np.arange(len(starts)), ks, indexing="ij")
-        s_pos = starts[s_idx]
-        outside = (k_idx < s_pos - 1) | (k_idx >= s_pos + length)
         u, v = full[k_idx], full[k_idx + 1]
         f, last = seg_first[s_idx], seg_last[s_idx]
         insert = local[u, f] + local[last, v] - local[u, v]
