@@ -102,6 +102,7 @@ def bench(seed: int, repeats: int) -> dict:
         "passes": len(coverage.passes),
         "turns": coverage.turns,
         "length_m": coverage.length_m,
+        "pass_m": coverage.pass_m,
         "angle_deg": coverage.angle_deg,
         "cells": len({p.cell for p in coverage.passes}),
         "coverage_of_surveyable": min(1.0, polygon.difference(margins).intersection(coverage.footprints()).area
@@ -134,11 +135,14 @@ def main() -> int:
     t0 = time.perf_counter()
     rows = [bench(seed, args.repeats) for seed in range(args.seeds)]
     print(f"{'seed':>4} {'km²':>5} {'cells':>5} {'passes':>6} {'turns':>5} {'length km':>9} {'cover %':>7} "
-          f"{'plan ms':>7} {'replan ms':>9} {'lost m²':>8}")
+          f"{'plan ms':>7} {'replan ms':>9} {'lost m²':>8}" + (f" {'F2C cells':>9} {'F2C passes':>10} {'F2C km':>6} "
+                                                              f"{'F2C ms':>7}" if "f2c_ms" in rows[0] else ""))
     for r in rows:
         print(f"{r['seed']:>4} {r['area_m2'] / 1e6:>5.2f} {r['cells']:>5} {r['passes']:>6} {r['turns']:>5} "
               f"{r['length_m'] / 1e3:>9.2f} {100 * r['coverage_of_surveyable']:>7.2f} {r['plan_ms']:>7.1f} "
-              f"{r['replan_ms']:>9.1f} {r['replan_newly_lost_m2']:>8.0f}")
+              f"{r['replan_ms']:>9.1f} {r['replan_newly_lost_m2']:>8.0f}"
+              + (f" {r['f2c_cells']:>9} {r['f2c_passes']:>10} {r['f2c_length_m'] / 1e3:>6.2f} {r['f2c_ms']:>7.0f}"
+                 if "f2c_ms" in r else ""))
     for key, goal in (("plan_ms", 50.0), ("replan_ms", 20.0)):
         xs = [r[key] for r in rows]
         print(f"{key}: median {statistics.median(xs):.1f} ms, worst {max(xs):.1f} ms (goal <= {goal:.0f} ms)")
@@ -148,9 +152,11 @@ def main() -> int:
     if rows and "f2c_length_m" in rows[0]:
         ratio_len = [r["length_m"] / r["f2c_length_m"] for r in rows]
         ratio_turn = [r["turns"] / max(1, r["f2c_turns"]) for r in rows]
+        ratio_swept = [r["pass_m"] / r["f2c_swath_m"] for r in rows]
         print(f"vs Fields2Cover {rows[0]['f2c_version']}: length ratio median {statistics.median(ratio_len):.3f} "
               f"worst {max(ratio_len):.3f}; turns ratio median {statistics.median(ratio_turn):.3f} "
-              f"worst {max(ratio_turn):.3f}; F2C time median {statistics.median(r['f2c_ms'] for r in rows):.1f} ms")
+              f"worst {max(ratio_turn):.3f}; swept (passes / swaths) median {statistics.median(ratio_swept):.3f} "
+              f"worst {max(ratio_swept):.3f}; F2C time median {statistics.median(r['f2c_ms'] for r in rows):.1f} ms")
     else:
         print("Fields2Cover: not importable here, comparison skipped (docs/benchmark.md says how to build it)")
     print(f"benchmark wall time: {time.perf_counter() - t0:.0f} s; load average at end: "
