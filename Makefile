@@ -12,7 +12,7 @@ BIN := $(VENV)/bin
 TEST_JOBS ?= $(shell echo $$(( 2 * $$(nproc 2>/dev/null || echo 1) )))
 TEST_DIST ?= worksteal
 
-.PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console bench-cli clean
+.PHONY: demo test test-fast lint install wheel-check bench bench-agent bench-console bench-cli bench-coverage clean
 
 $(BIN)/umca: pyproject.toml ground/pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -94,6 +94,11 @@ bench-cli: install
 # then against a hostile network and broker: guessing rate, slowloris, memory (~1 min).
 bench-console: install
 	$(BIN)/python benchmarks/console_bench.py && $(BIN)/python benchmarks/console_hostile_bench.py
+
+# Coverage planning (issue 23): 12 seeded 1 km² surveys at 2 cm/px, plan and in-flight replan times, and
+# Fields2Cover on the same areas where `import fields2cover` works (~7 s without it, ~30 s with).
+bench-coverage: install
+	$(BIN)/python benchmarks/coverage_bench.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info
