@@ -123,6 +123,10 @@ class CoverageFailure(ValueError):
 def plan_area(area: Area, space: FreeSpace, *, altitude_m: float) -> Coverage:
     """The coverage of ``area`` in ``space`` (its keep-outs and clearance); ``altitude_m`` is the
     mission's cruise altitude, used where the area sets none."""
+    spacing = area.spacing_m if isinstance(area, SearchArea) else area.line_spacing(area.flight_altitude(altitude_m))
+    if not spacing > 0:  # the mission file's parser refuses these; a caller may not have used it
+        raise CoverageFailure(f"area {area.id}: no line spacing (a camera or footprint with less than 100 % "
+                              f"side overlap, or spacing_m > 0)")
     if isinstance(area, SurveyArea):
         return plan_survey(area, space, altitude_m=altitude_m)
     if isinstance(area, SearchArea):
@@ -141,7 +145,8 @@ class Remainder:
 
 def remaining(coverage: Coverage, done: int, space: FreeSpace) -> Remainder:
     """The passes after the first ``done`` (flown: never flown again), cut where they now cross a
-    keep-out's margin (a zone announced in flight), in the same order, the ways routed again.
+    keep-out's margin (a zone announced in flight), in the same order, the ways routed again; passes
+    a new zone walls off from the others are left out (``lost[SHUT_IN]``).
 
     The area newly lost is the part of the area within the new margins that the passes flown have
     not photographed already."""
@@ -150,19 +155,12 @@ def remaining(coverage: Coverage, done: int, space: FreeSpace) -> Remainder:
     margins = _margins(space) if near.any() else shapely.Polygon()
     rest = [q for p, cut in zip(todo, near, strict=True)  # only the passes a margin reaches are cut
             for q in ([Pass(r.a, r.b, p.cell, p.line) for r in _cut([p.a, p.b], margins, p.line)] if cut else [p])]
+    rest, shut_m = _reachable(rest, space)
     _, lost_now = _coverable(coverage.outline, space, coverage.area_id)
-    seen = _footprints(coverage.passes[:done], coverage.footprint_m)
-    newly: dict[str, float] = {}
-    if len(space.originals):
-        grow = space.clearance_m / math.cos(math.pi / (4 * ARC_SEGMENTS)) + 1e-6
-        for keepout, shape in zip(space.keepouts, shapely.buffer(space.originals, grow, quad_segs=ARC_SEGMENTS),
-                                  strict=True):
-            if keepout.id in coverage.lost:
-                continue
-            taken = shapely.difference(shapely.intersection(shape, coverage.outline), seen).area
-            if taken > 0:
-                newly[keepout.id] = taken
+    newly = _newly_lost(coverage, done, space)
     lost = {**coverage.lost, **{k: v for k, v in lost_now.items() if k not in coverage.lost}}
+    if shut_m > 0:
+        lost[SHUT_IN] = lost.get(SHUT_IN, 0.0) + shut_m * coverage.spacing_m
     if not rest:
         return Remainder(None, sum(newly.values()), newly)
     ways = _routed(tuple((p.b, q.a) for p, q in itertools.pairwise(rest)), space)
@@ -170,6 +168,27 @@ def remaining(coverage: Coverage, done: int, space: FreeSpace) -> Remainder:
                     coverage.footprint_m, coverage.altitude_m, coverage.angle_deg, coverage.area_m2, lost,
                     coverage.outline)
     return Remainder(left, sum(newly.values()), newly)
+
+
+def _newly_lost(coverage: Coverage, done: int, space: FreeSpace) -> dict[str, float]:
+    """By new keep-out: its share of the area within the new margins, less what the old margins had
+    already taken and what the passes flown photographed (overlapping new margins counted once)."""
+    if not len(space.originals):
+        return {}
+    grow = space.clearance_m / math.cos(math.pi / (4 * ARC_SEGMENTS)) + 1e-6
+    shapes = shapely.buffer(space.originals, grow, quad_segs=ARC_SEGMENTS)
+    known = np.array([k.id in coverage.lost for k in space.keepouts])
+    gone = shapely.union_all([shapely.union_all(shapes[known]), _footprints(coverage.passes[:done],
+                                                                            coverage.footprint_m)])
+    fresh = np.flatnonzero(~known & shapely.intersects(shapes, coverage.outline))
+    taken = {space.keepouts[k].id: shapely.difference(shapely.intersection(shapes[k], coverage.outline), gone).area
+             for k in fresh}
+    taken = {k: v for k, v in taken.items() if v > 0}
+    if not taken:
+        return {}
+    total = shapely.difference(shapely.intersection(shapely.union_all(shapes[fresh]), coverage.outline), gone).area
+    scale = total / sum(taken.values())
+    return {k: v * scale for k, v in taken.items()}
 
 
 def _footprints(passes: Sequence[Pass], footprint: tuple[float, float]) -> shapely.Geometry:
@@ -204,12 +223,13 @@ def plan_survey(area: SurveyArea, space: FreeSpace, *, altitude_m: float) -> Cov
         raise CoverageFailure(f"survey {area.id}: no sweep line {spacing:.1f} m apart fits in what is left "
                               f"of the area ({region.area:.0f} m²)")
     scored.sort(key=lambda s: (s[0], s[1]))
+    own_altitude = area.altitude_m is not None or (area.gsd_cm is not None and area.camera is not None)
     for count, _, bearing, lines in scored[:ROUTED_BEARINGS]:
-        passes, ways = _fly_cells(_cells(lines), space)
+        passes, ways, shut = _fly_cells(_cells(lines), space)
         coverage = Coverage(area.id, "survey", passes, ways, spacing, area.trigger_distance(altitude),
-                            (across, along), altitude if area.altitude_m or area.gsd_cm else None,
-                            bearing, polygon.area, lost, polygon)
-        key = (count, coverage.length_m)
+                            (across, along), altitude if own_altitude else None,
+                            bearing, polygon.area, _with_shut_in(lost, shut, spacing), polygon)
+        key = (count + sum(len(c) for c in shut) * len(lines), coverage.length_m)
         if best is None or key < best[0]:
             best = (key, coverage)
     assert best is not None
@@ -386,9 +406,10 @@ def _variants(cell: list[tuple[Point, Point, int]]) -> list[list[tuple[Point, Po
     return out
 
 
-def _fly_cells(cells: list[list[tuple[Point, Point, int]]],
-               space: FreeSpace) -> tuple[tuple[Pass, ...], tuple[tuple[Point, ...], ...]]:
-    """The cells' snakes, in the order and from the ends of the shortest way; the ways routed."""
+def _fly_cells(cells: list[list[tuple[Point, Point, int]]], space: FreeSpace
+               ) -> tuple[tuple[Pass, ...], tuple[tuple[Point, ...], ...], list[list[tuple[Point, Point, int]]]]:
+    """The cells' snakes, in the order and from the ends of the shortest way; the ways routed; and
+    the cells left out because keep-outs shut them off from the others (none, mostly)."""
     variants = [_variants(c) for c in cells]
     # Every variant enters and leaves at a corner of its cell: the ends of its first and last line.
     index: dict[Point, int] = {}
@@ -399,6 +420,17 @@ def _fly_cells(cells: list[list[tuple[Point, Point, int]]],
     graph = connect_stops(space, list(index)) if len(cells) > 1 else None
     entry = [[index[v[0][0]] for v in vs] for vs in variants]
     leave = [[index[v[-1][1]] for v in vs] for vs in variants]
+    if graph is not None:
+        # Cells the keep-outs shut off from the rest: only the part with the most line flown is flown.
+        group = graph.component[[e[0] for e in entry]]
+        swept = {g: sum(math.dist(a, b) for c, gc in zip(cells, group, strict=True) if gc == g for a, b, _ in c)
+                 for g in set(group.tolist())}
+        keep = group == max(swept, key=lambda g: (swept[g], -g))
+        if not keep.all():
+            shut = [c for c, k in zip(cells, keep, strict=True) if not k]
+            kept = [k for k in range(len(cells)) if keep[k]]
+            passes, ways, _ = _fly_cells([cells[k] for k in kept], space)
+            return passes, ways, shut
 
     if graph is not None:
         # cost[i * 4 + v, j * 4 + w]: from leaving cell i (variant v) to entering cell j (variant w)
@@ -421,7 +453,18 @@ def _fly_cells(cells: list[list[tuple[Point, Point, int]]],
                 else:
                     ways.append((passes[-1].b, a))
             passes.append(Pass(a, b, ci, cell_lines[k][2]))
-    return tuple(passes), _routed(tuple(ways), space)
+    return tuple(passes), _routed(tuple(ways), space), []
+
+
+SHUT_IN = "shut in by keep-outs"  # the key in ``lost`` of what keep-outs wall off from the rest
+
+
+def _with_shut_in(lost: dict[str, float], shut: list[list[tuple[Point, Point, int]]],
+                  spacing: float) -> dict[str, float]:
+    """``lost`` and the lines left out (their length times the spacing: the strip they would cover)."""
+    if not shut:
+        return lost
+    return {**lost, SHUT_IN: sum(math.dist(a, b) for c in shut for a, b, _ in c) * spacing}
 
 
 def _order_cells(cost: np.ndarray) -> list[tuple[int, int]]:
@@ -515,8 +558,9 @@ def _routed(ways: tuple[tuple[Point, ...], ...], space: FreeSpace) -> tuple[tupl
     turns = np.asarray(straight)[blocked]
     graph = connect_stops(space, [p for k in turns for p in ways[k]])  # all of them in one graph
     for n, k in enumerate(turns):
-        if math.isfinite(graph.distance[2 * n, 2 * n + 1]):
-            out[k] = tuple(graph.path(2 * n, 2 * n + 1))
+        if not math.isfinite(graph.distance[2 * n, 2 * n + 1]):  # the callers keep one reachable part only
+            raise CoverageFailure(f"no way round the keep-outs from {ways[k][0]} to {ways[k][-1]}")
+        out[k] = tuple(graph.path(2 * n, 2 * n + 1))
     return tuple(out)
 
 
@@ -533,9 +577,11 @@ def plan_search(area: SearchArea, space: FreeSpace, *, altitude_m: float) -> Cov
         return Coverage(area.id, "search", coverage.passes, coverage.ways, area.spacing_m, 0.0, (0.0, 0.0),
                         area.altitude_m, area.bearing_deg, coverage.area_m2, coverage.lost, coverage.outline)
     legs = search_legs(area)
-    passes, ways = _clipped_legs(legs, space, area.id)
+    passes, ways, shut_m = _clipped_legs(legs, space, area.id)
     region = shapely.Polygon(_pattern_outline(legs))
     _, lost = _coverable(region, space, area.id)
+    if shut_m > 0:
+        lost = {**lost, SHUT_IN: shut_m * area.spacing_m}
     return Coverage(area.id, "search", passes, ways, area.spacing_m, 0.0, (0.0, 0.0), area.altitude_m,
                     area.bearing_deg, region.area, lost, region)
 
@@ -598,14 +644,30 @@ def _cut(polyline: Sequence[Point], margins: shapely.Geometry, rank: int) -> lis
 
 
 def _clipped_legs(legs: list[Point], space: FreeSpace,
-                  area_id: str) -> tuple[tuple[Pass, ...], tuple[tuple[Point, ...], ...]]:
+                  area_id: str) -> tuple[tuple[Pass, ...], tuple[tuple[Point, ...], ...], float]:
     """The pattern's legs as passes, each cut where it crosses a keep-out's margin; the gaps, and
-    the turns, routed round the keep-outs."""
+    the turns, routed round the keep-outs; and the length of the legs walled off (left out)."""
     passes = [Pass(p.a, p.b, 0, k) for k, p in enumerate(_cut(legs, _margins(space), 0))]
     if not passes:
         raise CoverageFailure(f"search {area_id}: every leg lies within a keep-out's safety margin")
+    passes, shut_m = _reachable(passes, space)
     ways = tuple((p.b, q.a) for p, q in itertools.pairwise(passes))
-    return tuple(passes), _routed(ways, space)
+    return tuple(passes), _routed(ways, space), shut_m
+
+
+def _reachable(passes: list[Pass], space: FreeSpace) -> tuple[list[Pass], float]:
+    """The passes one can fly between (the part with the most length, when keep-outs wall some off
+    from the others), in their order, and the length left out."""
+    if len(passes) < 2 or space.tree is None:
+        return passes, 0.0
+    graph = connect_stops(space, [q for p in passes for q in (p.a, p.b)])
+    group = graph.component[::2]
+    length: dict[int, float] = {}
+    for p, g in zip(passes, group.tolist(), strict=True):
+        length[g] = length.get(g, 0.0) + p.length_m
+    best = max(length, key=lambda g: (length[g], -g))
+    kept = [p for p, g in zip(passes, group.tolist(), strict=True) if g == best]
+    return kept, sum(length.values()) - length[best]
 
 
 def _square_about(centre: Point, half: float, bearing: float) -> tuple[Point, ...]:
@@ -633,15 +695,21 @@ def plan_corridor(area: CorridorArea, space: FreeSpace, *, altitude_m: float) ->
     legs: list[list[Point]] = []
     for k, off in enumerate(offsets):
         line = centre.offset_curve(float(off), join_style="mitre", mitre_limit=4.0) if off else centre
-        pts = [(float(x), float(y)) for x, y in line.coords]
+        # A tight bend can break an offset line in pieces (a MultiLineString): flown one after the other.
+        pieces = [[(float(x), float(y)) for x, y in part.coords] for part in shapely.get_parts(line)
+                  if part.length >= MIN_PASS_M]
+        pts = [q for piece in pieces for q in piece]
         legs.append(pts if k % 2 == 0 else pts[::-1])
     margins = _margins(space)
     passes = [p for k, leg in enumerate(legs) for p in _cut(leg, margins, k)]
     if not passes:
         raise CoverageFailure(f"corridor {area.id}: all of it lies within a keep-out's safety margin")
+    passes, shut_m = _reachable(passes, space)
     ways = tuple((p.b, q.a) for p, q in itertools.pairwise(passes))
     outline = centre.buffer(area.width_m / 2, cap_style="flat", join_style="mitre")
     _, lost = _coverable(outline, space, area.id)
+    if shut_m > 0:
+        lost = {**lost, SHUT_IN: shut_m * spacing}
     across, along = area.footprint_at(altitude)
     return Coverage(area.id, "corridor", tuple(passes), _routed(ways, space), spacing,
                     area.trigger_distance(altitude), (across, along), area.altitude_m,

@@ -418,15 +418,24 @@ def _shared_stops(old: np.ndarray, pts: np.ndarray) -> np.ndarray:
 
 
 SHORTER_BY_M = 1e-9  # a way by a new stop must be shorter than this to replace the kept one
+THROUGH_FRESH_CELLS = 2_000_000  # floats (16 MB) of a -> f -> x ways held at once
 
 
 def _through_fresh(dist: np.ndarray, pred: np.ndarray, kept: np.ndarray, fresh: np.ndarray,
                    f_dist: np.ndarray, f_pred: np.ndarray) -> None:
     """The kept stops' rows, shortened where a way by a new stop is shorter (in place)."""
     total = dist.shape[1]
-    via = f_dist[:, kept][:, :, None] + f_dist[:, None, :]  # (fresh, kept, node): a -> f -> x
-    best = via.argmin(axis=0)
-    shorter = np.take_along_axis(via, best[None], axis=0)[0]
+    # The way a -> f -> x for every (new stop f, kept stop a, node x), a few new stops at a time so
+    # that a replan of a large mission with many new stops stays within THROUGH_FRESH_CELLS floats.
+    shorter = np.full((len(kept), total), np.inf)
+    best = np.zeros((len(kept), total), dtype=np.int64)
+    step = max(1, THROUGH_FRESH_CELLS // max(1, len(kept) * total))
+    for lo in range(0, len(fresh), step):
+        via = f_dist[lo:lo + step, kept][:, :, None] + f_dist[lo:lo + step, None, :]
+        k = via.argmin(axis=0)
+        v = np.take_along_axis(via, k[None], axis=0)[0]
+        won = v < shorter  # strictly: on a tie the earlier new stop, as one argmin over all would
+        shorter[won], best[won] = v[won], k[won] + lo
     better = shorter < dist[kept] - SHORTER_BY_M
     if not better.any():
         return

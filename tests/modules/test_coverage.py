@@ -240,3 +240,69 @@ def test_a_zone_announced_mid_survey_never_refies_a_done_line(case, progress: fl
     assert left.newly_lost_m2 <= shapely.Polygon(area.polygon).intersection(margin).area + 1e-6
     if seen is not None:  # all flown: nothing new to lose
         assert left.newly_lost_m2 < 1.0
+
+
+def _walls(x0: float, y0: float, x1: float, y1: float) -> list[Keepout]:
+    """Four thin obstacles that wall in the box (x0, y0)-(x1, y1)."""
+    return [Keepout("W", "obstacle", rect(x0, y0, x0 + 4, y1)), Keepout("E", "obstacle", rect(x1 - 4, y0, x1, y1)),
+            Keepout("S", "obstacle", rect(x0, y0, x1, y0 + 4)), Keepout("N", "obstacle", rect(x0, y1 - 4, x1, y1))]
+
+
+def _ways_clear(coverage, space) -> bool:  # type: ignore[no-untyped-def]
+    segments = np.array([leg for way in coverage.ways for leg in itertools.pairwise(way)], dtype=float)
+    return not len(segments) or not space.blocked(segments.reshape(-1, 2, 2)).any()
+
+
+@pytest.mark.parametrize("holes", [(), tuple(rect(10 + 15 * i, 40, 14 + 15 * i, 60) for i in range(3))
+                                   + tuple(rect(150 + 15 * i, 40, 154 + 15 * i, 60) for i in range(3))])
+def test_lines_walled_in_by_keepouts_are_left_out_and_said(holes) -> None:  # type: ignore[no-untyped-def]
+    """Found in review: cells no way reaches were dropped silently (up to 7 cells: every cell but
+    one) or raised a bare ValueError (more than 7). Now the rest is flown and the walled-in part is
+    named in ``lost``; every way between passes is clear."""
+    keepouts = _walls(60, 20, 140, 80)
+    space = build_free_space(keepouts, 3.0)
+    area = SurveyArea(id="S1", polygon=rect(0, 0, 200, 100), holes=holes, spacing_m=10.0 if not holes else 3.0,
+                      angle_deg=0.0)
+    coverage = plan_area(area, space, altitude_m=50)
+    inside = shapely.box(64, 24, 136, 76)
+    assert not any(inside.intersects(shapely.LineString([p.a, p.b])) for p in coverage.passes)
+    outside = [p for p in coverage.passes if not inside.buffer(3.5).intersects(shapely.LineString([p.a, p.b]))]
+    assert len(outside) == len(coverage.passes) and coverage.pass_m > 1000
+    assert coverage.lost["shut in by keep-outs"] > 0
+    assert _ways_clear(coverage, space)
+
+
+def test_a_search_from_inside_walls_never_crosses_them() -> None:
+    """Found in review: a way with no route round the keep-outs was kept straight, through them."""
+    space = build_free_space(_walls(60, 20, 140, 80), 3.0)
+    area = SearchArea("X1", (100.0, 50.0), "expanding_square", spacing_m=10.0, extent_m=60.0)
+    coverage = plan_area(area, space, altitude_m=40)
+    assert _ways_clear(coverage, space) and coverage.lost["shut in by keep-outs"] > 0
+
+
+def test_a_corridor_with_a_jog_shorter_than_its_width() -> None:
+    """Found in review: the offset of a tight jog is two lines (a MultiLineString) and raised."""
+    area = CorridorArea(id="C1", line=((0.0, 0.0), (10.0, 0.0), (10.0, 1.0), (20.0, 1.0), (20.0, 0.0), (30.0, 0.0)),
+                        width_m=40.0, spacing_m=4.0)
+    coverage = plan_area(area, build_free_space([], MARGIN), altitude_m=40)
+    assert len({p.line for p in coverage.passes}) == 10
+
+
+def test_two_new_zones_over_the_same_ground_lose_it_once() -> None:
+    """Found in review: each new zone's share was counted in full, overlaps twice."""
+    area = SurveyArea(id="S1", polygon=rect(0, 0, 100, 100), spacing_m=10.0, angle_deg=0.0, footprint_m=(10.0, 10.0))
+    coverage = plan_area(area, build_free_space([], 3.0), altitude_m=50)
+    one = remaining(coverage, 2, build_free_space([zone("Z1", rect(40, 40, 60, 60))], 3.0))
+    two = remaining(coverage, 2, build_free_space([zone("Z1", rect(40, 40, 60, 60)), zone("Z2", rect(40, 40, 60, 60))],
+                                                  3.0))
+    assert two.newly_lost_m2 == pytest.approx(one.newly_lost_m2, rel=1e-6)
+    assert sum(two.lost_by.values()) == pytest.approx(one.newly_lost_m2, rel=1e-6)
+
+
+def test_no_line_spacing_is_a_named_failure() -> None:
+    area = SurveyArea(id="S1", polygon=rect(0, 0, 100, 100), footprint_m=(20.0, 20.0), side_overlap=1.0)
+    with pytest.raises(CoverageFailure, match="S1"):
+        plan_area(area, build_free_space([], MARGIN), altitude_m=50)
+    search = SearchArea("X1", (0.0, 0.0), "expanding_square", spacing_m=0.0, extent_m=60.0)
+    with pytest.raises(CoverageFailure, match="X1"):
+        plan_area(search, build_free_space([], MARGIN), altitude_m=50)
