@@ -155,7 +155,12 @@ def remaining(coverage: Coverage, done: int, space: FreeSpace) -> Remainder:
     margins = _margins(space) if near.any() else shapely.Polygon()
     rest = [q for p, cut in zip(todo, near, strict=True)  # only the passes a margin reaches are cut
             for q in ([Pass(r.a, r.b, p.cell, p.line) for r in _cut([p.a, p.b], margins, p.line)] if cut else [p])]
-    rest, shut_m = _reachable(rest, space)
+    shut_m = 0.0
+    try:
+        ways = _routed(tuple((p.b, q.a) for p, q in itertools.pairwise(rest)), space)
+    except CoverageFailure:  # the new zone walls some passes off: the rest is what one can fly between
+        rest, shut_m = _reachable(rest, space)
+        ways = _routed(tuple((p.b, q.a) for p, q in itertools.pairwise(rest)), space)
     _, lost_now = _coverable(coverage.outline, space, coverage.area_id)
     newly = _newly_lost(coverage, done, space)
     lost = {**coverage.lost, **{k: v for k, v in lost_now.items() if k not in coverage.lost}}
@@ -163,7 +168,6 @@ def remaining(coverage: Coverage, done: int, space: FreeSpace) -> Remainder:
         lost[SHUT_IN] = lost.get(SHUT_IN, 0.0) + shut_m * coverage.spacing_m
     if not rest:
         return Remainder(None, sum(newly.values()), newly)
-    ways = _routed(tuple((p.b, q.a) for p, q in itertools.pairwise(rest)), space)
     left = Coverage(coverage.area_id, coverage.kind, tuple(rest), ways, coverage.spacing_m, coverage.trigger_m,
                     coverage.footprint_m, coverage.altitude_m, coverage.angle_deg, coverage.area_m2, lost,
                     coverage.outline)

@@ -306,3 +306,14 @@ def test_no_line_spacing_is_a_named_failure() -> None:
     search = SearchArea("X1", (0.0, 0.0), "expanding_square", spacing_m=0.0, extent_m=60.0)
     with pytest.raises(CoverageFailure, match="X1"):
         plan_area(search, build_free_space([], MARGIN), altitude_m=50)
+
+
+def test_a_zone_announced_round_the_rest_of_some_lines_leaves_them_out() -> None:
+    area = SurveyArea(id="S1", polygon=rect(0, 0, 200, 100), spacing_m=10.0, angle_deg=0.0, footprint_m=(10.0, 10.0))
+    coverage = plan_area(area, build_free_space([], 3.0), altitude_m=50)
+    space = build_free_space(_walls(60, 20, 140, 80), 3.0)
+    left = remaining(coverage, 1, space)
+    assert left.coverage is not None and _ways_clear(left.coverage, space)
+    assert left.coverage.lost["shut in by keep-outs"] > 0
+    inside = shapely.box(64, 24, 136, 76)
+    assert not any(inside.intersects(shapely.LineString([p.a, p.b])) for p in left.coverage.passes)
