@@ -342,8 +342,11 @@ def _commanded(f, event_id: str) -> list[tuple[str, int]]:
 async def test_pause_and_return_home_are_commanded_within_200_ms_during_a_lossy_upload(tmp_path, flights) -> None:
     """One flight over 20 % loss: a pause during a replan's upload, resume, then a return home
     during the next replan's upload. Each cancels the upload and is commanded within 200 ms."""
+    # The retry budget of the other lossy flights: with the default 3, a loaded machine's slower replies
+    # once exhausted the first upload (no take-off, the test timed out before any safety event).
     async with flight(tmp_path, "ardupilot", mission("e2e-safety", LOSS_TARGETS), registry=flights,
-                      speedup=LOSS_SPEEDUP, sim_args=("--loss", str(LOSS_PCT), "--seed", str(LOSS_SEED))) as f:
+                      speedup=LOSS_SPEEDUP, agent_config=LOSS_AGENT_CONFIG,
+                      sim_args=("--loss", str(LOSS_PCT), "--seed", str(LOSS_SEED))) as f:
         await f.wait_airborne(timeout=90)
         results = {}
         for safety in ("pause", "return_home"):
