@@ -13,6 +13,8 @@ counted), answer an event sent after the restart, and the flight goes on to comp
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import json
 import signal
 
 import pytest
@@ -40,10 +42,25 @@ MISSION = {
 }
 
 
+async def _saved_done(path, stop: str, timeout: float = 10.0) -> None:  # type: ignore[no-untyped-def]
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while loop.time() < deadline:
+        with contextlib.suppress(OSError, ValueError):
+            if stop in json.loads(path.read_text()).get("done", []):
+                return
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"{stop} not in the saved state after {timeout:g} s")
+
+
 @pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
 async def test_agent_killed_and_restarted_mid_mission(flavour, tmp_path, flights) -> None:
     async with flight(tmp_path, flavour, MISSION, registry=flights) as f:
         await f.wait_done("T2")
+        # The status can say T2 done a moment before the state file does (it is written off the event
+        # loop): killed in between, the restarted agent would not know T2 (see the stop-27 note). The
+        # kill comes once the disk has it, the case this test is about.
+        await _saved_done(f.state_dir / "agent-state.json", "T2")
         code = await f.stop_agent(signal.SIGKILL)
         assert code == -signal.SIGKILL
         await f._wait(lambda: f.statuses and f.statuses[-1].get("state") == "offline", 10, "the last will")
