@@ -12,6 +12,7 @@ import json
 import logging
 import os
 import tempfile
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,10 @@ log = logging.getLogger("umca.state")
 class StateStore:
     def __init__(self, directory: Path) -> None:
         self.path = Path(directory) / "agent-state.json"
+        # Writes are serialized: the persist task saves in a worker thread, and the last save at
+        # shutdown runs on the loop; without the lock an older state still being written in the
+        # thread could be renamed over the newer one.
+        self._writing = threading.Lock()
 
     def load(self) -> dict[str, Any] | None:
         try:
@@ -39,6 +44,10 @@ class StateStore:
         return data
 
     def save(self, state: dict[str, Any]) -> None:
+        with self._writing:
+            self._write(state)
+
+    def _write(self, state: dict[str, Any]) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         body = json.dumps({"v": STATE_VERSION, **state}, indent=1).encode()
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".agent-state.")

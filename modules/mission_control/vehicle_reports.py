@@ -58,7 +58,23 @@ def on_status(state: MissionState, s: Status, now: float) -> tuple[MissionState,
         # in-air and armed separately: the landing is the in-air flag going down, the disarm follows.)
         new = replace(new, flight=Flight.FINISHED)
         out += [Log("info", "returned home and landed"), Persist()]
+    elif s.was_in_air and not s.in_air and new.flight is Flight.AIRBORNE and _nothing_left(new):
+        # Every stop flown and the vehicle down: the mission is over even if no MISSION_CURRENT
+        # with MISSION_STATE_COMPLETE came. PX4 shows "complete" only from the landing to the
+        # disarm (COM_DISARM_LAND, 2 s), then starts its mission over (navigator: a disarmed
+        # vehicle's mission resets); on a lossy link those few reports can all be lost (a CI run
+        # waited 150 s for a finish the vehicle had flown).
+        new = replace(new, flight=Flight.FINISHED)
+        out += [Log("info", f"mission {new.world.spec.name!r} finished: every stop flown and the vehicle "
+                            f"landed (no completion report came)"), Persist()]
     return new, out
+
+
+def _nothing_left(state: MissionState) -> bool:
+    world = state.world
+    if world is None:
+        return False
+    return not set(stop_positions(world.spec)) - world.done - set(world.dropped)
 
 
 def _observe_control(state: MissionState, s: Status, now: float) -> tuple[MissionState, Out]:

@@ -44,7 +44,10 @@ async def test_state_is_written_by_the_persist_task_latest_wins(tmp_path: Path) 
     a.control = replace(a.control, flight=Flight.AIRBORNE)
     a._persist()  # coalesced with the one before
     assert a.store.load() is None  # nothing written inside the caller: the disk is the task's job
-    for _ in range(100):
+    # A wide deadline: the write is a worker thread's fsync, which a loaded CI machine has taken
+    # more than a second to get to (the order is what is asserted, not the speed).
+    deadline = asyncio.get_running_loop().time() + 30.0
+    while asyncio.get_running_loop().time() < deadline:
         await asyncio.sleep(0.01)
         if (saved := a.store.load()) is not None and saved["phase"] == "airborne":
             break

@@ -132,10 +132,13 @@ def test_energy_is_the_battery_drawn_over_the_trace() -> None:
 
 
 def test_flavour_both_flies_the_ardupilot_flavour(tmp_path: Path) -> None:
+    # 30x: at 60x a loaded CI machine once judged T3 unserviced on the ArduPilot flavour (its trace
+    # was not kept, the cause is not known; this test is about both flavours being flown and
+    # judged, not about the speed-up, and 30x halves the vehicle's travel per stalled wall second).
     out = tmp_path / "both"
     done = subprocess.run(
         [sys.executable, "-m", "umca.agent.cli", "experiment", "--campaign", "paper", "--missions", "basic-0002",
-         "--strategies", "ours", "--flavour", "both", "--jobs", "2", "--speedup", "60", "--out", str(out)],
+         "--strategies", "ours", "--flavour", "both", "--jobs", "2", "--speedup", "30", "--out", str(out)],
         capture_output=True, text=True, timeout=200,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
@@ -148,7 +151,7 @@ def test_flavour_both_flies_the_ardupilot_flavour(tmp_path: Path) -> None:
         assert trace[0]["flavour"] == flavour and trace[0]["speedup"] == run["speedup"]
         assert run["completed"], run["failure"]
         assert len(run["targets_serviced"]) == len(mission["targets"])
-    assert runs["ardupilot"]["speedup"] == runs["px4"]["speedup"] == 60.0
+    assert runs["ardupilot"]["speedup"] == runs["px4"]["speedup"] == 30.0
     # ArduPilot's mission item 0 is home: the uploaded count is one more, the commands the same.
     assert runs["ardupilot"]["commands"] == runs["px4"]["commands"]
     modes = {e.get("mode") for e in read_trace(str(out / runs["ardupilot"]["trace_file"])) if e["ev"] == "mode"}

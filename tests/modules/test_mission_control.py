@@ -140,6 +140,20 @@ def test_landing_mid_mission_is_not_finishing_it() -> None:
     assert new.flight is mc.Flight.AIRBORNE and new.phase is mc.Phase.LANDED
 
 
+def test_landing_with_every_stop_flown_finishes_without_a_completion_report() -> None:
+    """PX4 shows MISSION_STATE_COMPLETE only between the landing and the disarm, then resets its
+    mission (navigator); on a lossy link those reports can all be lost: the landing with nothing
+    left to fly is the end of the mission."""
+    state = flying(world=World(SPEC, done=frozenset({"W1", "W2"}), dropped={"T1": "unreachable"}))
+    new, out = mc.step(state, mc.Status(armed=True, in_air=False, mode="land", was_in_air=True), NOW)
+    assert new.flight is mc.Flight.FINISHED and mc.Persist() in out
+    assert any("no completion report" in c.message for c in out if isinstance(c, mc.Log))
+    # one stop still to fly: a landing is not the end (test_landing_mid_mission_is_not_finishing_it)
+    state = flying(world=World(SPEC, done=frozenset({"W1", "W2"})))
+    new, _ = mc.step(state, mc.Status(armed=True, in_air=False, mode="land", was_in_air=True), NOW)
+    assert new.flight is mc.Flight.AIRBORNE
+
+
 @pytest.mark.parametrize("mode", [HOLD, "posctl", "altctl", "manual", RETURN, "land", "offboard"])
 def test_a_mode_the_agent_did_not_select_hands_control_to_the_pilot_and_cancels_the_replan(mode: str) -> None:
     new, out = mc.step(flying(), mc.Status(armed=True, in_air=True, mode=mode, mode_name="X"), NOW)
