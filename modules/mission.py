@@ -219,6 +219,7 @@ class MissionSpec:
     no_fly_zones: tuple[NoFlyZone, ...] = ()
     finish: Finish = Finish.RETURN_HOME
     vehicle: VehicleLimits = field(default_factory=VehicleLimits)
+    areas: tuple[Area, ...] = ()  # surveys, searches, corridors (issue 23: not in the flight chain yet)
 
     def stop_ids(self) -> tuple[str, ...]:
         """Waypoint then target ids: every place the route must visit."""

@@ -25,6 +25,10 @@ from umca.modules.limits import (
     shown,
 )
 from umca.modules.mission import (
+    SEARCH_PATTERNS,
+    Area,
+    Camera,
+    CorridorArea,
     Finish,
     GeoPoint,
     MissionSpec,
@@ -32,6 +36,8 @@ from umca.modules.mission import (
     Obstacle,
     Point,
     Polygon,
+    SearchArea,
+    SurveyArea,
     Target,
     TaskKind,
     VehicleLimits,
@@ -58,7 +64,7 @@ class MissionError(ValueError):
 _TOP_KEYS = {
     "version", "name", "description", "origin", "home", "cruise_altitude", "cruise_speed",
     "safety_margin", "acceptance_radius", "waypoints", "targets", "obstacles", "no_fly_zones",
-    "finish", "vehicle", "zones_file",
+    "finish", "vehicle", "zones_file", "areas",
 }
 _VEHICLE_KEYS = {
     "max_speed", "min_altitude", "max_altitude", "max_items", "camera", "gripper",
@@ -293,6 +299,183 @@ def zones_from_geojson(geojson: Any, frame: LocalFrame, field: str = "zones_file
     return zones
 
 
+AREA_TYPES = ("survey", "search", "corridor")
+_AREA_KEYS = {"id", "type", "priority", "altitude"}
+_IMAGING_KEYS = {"camera", "footprint", "side_overlap", "front_overlap", "gsd", "spacing"}
+_AREA_TYPE_KEYS = {
+    "survey": _AREA_KEYS | _IMAGING_KEYS | {"polygon", "holes", "angle"},
+    "search": _AREA_KEYS | {"datum", "pattern", "spacing", "extent", "bearing"},
+    "corridor": _AREA_KEYS | _IMAGING_KEYS | {"line", "width"},
+}
+_CAMERA_KEYS = {"sensor_width", "sensor_height", "focal_length", "image_width", "image_height"}
+MAX_OVERLAP = 0.95  # more overlap than this: lines or photos closer than 5 % of the footprint
+MAX_AREA_LINES = 5000  # a search's legs (extent / spacing): beyond this no vehicle holds the mission
+MAX_LINE_VERTICES = MAX_POLYGON_VERTICES
+
+
+def parse_camera(value: Any, field: str) -> Camera:
+    data = _mapping(value, field)
+    _check_keys(data, _CAMERA_KEYS, field)
+    for key in sorted(_CAMERA_KEYS):
+        if key not in data:
+            raise MissionError(f"{field}.{key}", "missing")
+    return Camera(
+        sensor_width_mm=_number(data["sensor_width"], f"{field}.sensor_width", low=0, low_open=True, high=200),
+        sensor_height_mm=_number(data["sensor_height"], f"{field}.sensor_height", low=0, low_open=True, high=200),
+        focal_length_mm=_number(data["focal_length"], f"{field}.focal_length", low=0, low_open=True, high=2000),
+        image_width_px=_integer(data["image_width"], f"{field}.image_width", low=1, high=200_000),
+        image_height_px=_integer(data["image_height"], f"{field}.image_height", low=1, high=200_000),
+    )
+
+
+def _imaging(data: Mapping[str, Any], field: str, vehicle: VehicleLimits) -> dict[str, Any]:
+    """The camera, footprint, overlaps, altitude or GSD shared by surveys and corridors, checked
+    together: the flight altitude they give must be within the vehicle's limits."""
+    camera = parse_camera(data["camera"], f"{field}.camera") if "camera" in data else None
+    footprint = None
+    if "footprint" in data:
+        if camera is not None:
+            raise MissionError(f"{field}.footprint", "give a camera or a footprint, not both")
+        raw = _list(data["footprint"], f"{field}.footprint")
+        if len(raw) != 2:
+            raise MissionError(f"{field}.footprint", f"expected [across, along] metres, got {len(raw)} values")
+        footprint = (_number(raw[0], f"{field}.footprint[0]", low=0, low_open=True, high=10_000),
+                     _number(raw[1], f"{field}.footprint[1]", low=0, low_open=True, high=10_000))
+    spacing = None if "spacing" not in data else _number(data["spacing"], f"{field}.spacing", low=0, low_open=True,
+                                                         high=10_000)
+    if camera is None and footprint is None and spacing is None:
+        raise MissionError(field, "needs a camera, a footprint or a line spacing")
+    if (camera is not None or footprint is not None) and not vehicle.has_camera:
+        raise MissionError(f"{field}.{'camera' if camera else 'footprint'}", "the vehicle has no camera "
+                                                                             "(vehicle.camera: false)")
+    side = _number(data.get("side_overlap", 0.7), f"{field}.side_overlap", low=0, high=MAX_OVERLAP)
+    front = _number(data.get("front_overlap", 0.8), f"{field}.front_overlap", low=0, high=MAX_OVERLAP)
+    if "gsd" in data and "altitude" in data:
+        raise MissionError(f"{field}.gsd", "give an altitude or a ground sample distance, not both")
+    gsd = None
+    if "gsd" in data:
+        if camera is None:
+            raise MissionError(f"{field}.gsd", "a ground sample distance needs a camera (a footprint has no pixels)")
+        gsd = _number(data["gsd"], f"{field}.gsd", low=0, low_open=True, high=1000)
+    altitude = _area_altitude(data, field, vehicle)
+    fields = {"camera": camera, "footprint_m": footprint, "side_overlap": side, "front_overlap": front,
+              "altitude_m": altitude, "gsd_cm": gsd, "spacing_m": spacing}
+    if gsd is not None:
+        assert camera is not None
+        flown = camera.altitude_for_gsd(gsd)
+        if not vehicle.min_altitude_m <= flown <= vehicle.max_altitude_m:
+            raise MissionError(f"{field}.gsd", f"{gsd:g} cm/px is {flown:.1f} m above ground with this camera, "
+                                               f"outside the vehicle's {vehicle.min_altitude_m:g}-"
+                                               f"{vehicle.max_altitude_m:g} m")
+    return fields
+
+
+def _area_altitude(data: Mapping[str, Any], field: str, vehicle: VehicleLimits) -> float | None:
+    if "altitude" not in data:
+        return None
+    return _number(data["altitude"], f"{field}.altitude", low=vehicle.min_altitude_m, high=vehicle.max_altitude_m)
+
+
+def parse_area(value: Any, field: str, frame: LocalFrame, vehicle: VehicleLimits | None = None) -> Area:
+    """A survey, search or corridor entry of ``areas:`` (``vehicle``: the limits its altitude is held to)."""
+    vehicle = vehicle or VehicleLimits()
+    data = _mapping(value, field)
+    kind = _choice(data.get("type"), f"{field}.type", AREA_TYPES, "area type")
+    _check_keys(data, _AREA_TYPE_KEYS[kind], field)
+    area_id = _stop_identifier(data.get("id"), f"{field}.id")
+    priority = _integer(data.get("priority", 0), f"{field}.priority", low=-1000, high=1000)
+    if kind == "survey":
+        return _parse_survey(data, field, frame, vehicle, area_id, priority)
+    if kind == "search":
+        return _parse_search(data, field, frame, vehicle, area_id, priority)
+    return _parse_corridor(data, field, frame, vehicle, area_id, priority)
+
+
+def _parse_survey(data: Mapping[str, Any], field: str, frame: LocalFrame, vehicle: VehicleLimits,
+                  area_id: str, priority: int) -> SurveyArea:
+    polygon = parse_polygon(data.get("polygon"), f"{field}.polygon", frame)
+    holes = tuple(parse_polygon(h, f"{field}.holes[{i}]", frame)
+                  for i, h in enumerate(_list(data.get("holes", []), f"{field}.holes")))
+    shell = shapely.Polygon(polygon)
+    for i, hole in enumerate(holes):
+        if not shell.contains(shapely.Polygon(hole)):
+            raise MissionError(f"{field}.holes[{i}]", "not inside the survey's polygon")
+    if holes and not shapely.Polygon(polygon, holes).is_valid:
+        raise MissionError(f"{field}.holes", "holes overlap or touch each other")
+    angle_raw = data.get("angle", "auto")
+    angle = None
+    if isinstance(angle_raw, str):
+        _choice(angle_raw, f"{field}.angle", ("auto",), "sweep angle")
+    else:
+        angle = _number(angle_raw, f"{field}.angle", low=-360, high=360)
+    return SurveyArea(id=area_id, polygon=polygon, holes=holes, angle_deg=angle, priority=priority,
+                      **_imaging(data, field, vehicle))
+
+
+def _parse_search(data: Mapping[str, Any], field: str, frame: LocalFrame, vehicle: VehicleLimits,
+                  area_id: str, priority: int) -> SearchArea:
+    for key in ("datum", "pattern", "spacing", "extent"):
+        if key not in data:
+            raise MissionError(f"{field}.{key}", "missing")
+    pattern = _choice(data["pattern"], f"{field}.pattern", SEARCH_PATTERNS, "search pattern")
+    spacing = _number(data["spacing"], f"{field}.spacing", low=0, low_open=True, high=10_000)
+    extent = _number(data["extent"], f"{field}.extent", low=0, low_open=True, high=50_000)
+    if extent < spacing / 2:
+        raise MissionError(f"{field}.extent", f"{extent:g} m is less than half the track spacing ({spacing:g} m)")
+    if extent / spacing > MAX_AREA_LINES:
+        raise MissionError(f"{field}.spacing", f"{extent / spacing:.0f} tracks across the extent "
+                                               f"(more than {MAX_AREA_LINES})")
+    return SearchArea(id=area_id, datum=parse_position(data["datum"], f"{field}.datum", frame), pattern=pattern,
+                      spacing_m=spacing, extent_m=extent,
+                      bearing_deg=_number(data.get("bearing", 0.0), f"{field}.bearing", low=-360, high=360),
+                      altitude_m=_area_altitude(data, field, vehicle), priority=priority)
+
+
+def _parse_corridor(data: Mapping[str, Any], field: str, frame: LocalFrame, vehicle: VehicleLimits,
+                    area_id: str, priority: int) -> CorridorArea:
+    raw = _list(data.get("line"), f"{field}.line")
+    if len(raw) > MAX_LINE_VERTICES:
+        raise MissionError(f"{field}.line", f"too many vertices ({len(raw)} > {MAX_LINE_VERTICES})")
+    line = [parse_position(v, f"{field}.line[{i}]", frame) for i, v in enumerate(raw)]
+    line = [p for k, p in enumerate(line) if k == 0 or math.dist(p, line[k - 1]) > 1e-6]  # repeated vertices
+    if len(line) < 2:
+        raise MissionError(f"{field}.line", "a corridor needs a line of at least 2 distinct points")
+    if "width" not in data:
+        raise MissionError(f"{field}.width", "missing")
+    width = _number(data["width"], f"{field}.width", low=0, low_open=True, high=10_000)
+    return CorridorArea(id=area_id, line=tuple(line), width_m=width, priority=priority,
+                        **_imaging(data, field, vehicle))
+
+
+def area_to_dict(area: Area) -> dict[str, Any]:
+    """The inverse of :func:`parse_area` (local metres)."""
+    out: dict[str, Any] = {"id": area.id}
+    if isinstance(area, SearchArea):
+        out |= {"type": "search", "datum": _position_out(area.datum), "pattern": area.pattern,
+                "spacing": area.spacing_m, "extent": area.extent_m, "bearing": area.bearing_deg}
+        if area.altitude_m is not None:
+            out["altitude"] = area.altitude_m
+        return {**out, "priority": area.priority}
+    if isinstance(area, SurveyArea):
+        out |= {"type": "survey", "polygon": [_position_out(p) for p in area.polygon],
+                "holes": [[_position_out(p) for p in h] for h in area.holes],
+                "angle": "auto" if area.angle_deg is None else area.angle_deg}
+    else:
+        out |= {"type": "corridor", "line": [_position_out(p) for p in area.line], "width": area.width_m}
+    if area.camera is not None:
+        c = area.camera
+        out["camera"] = {"sensor_width": c.sensor_width_mm, "sensor_height": c.sensor_height_mm,
+                         "focal_length": c.focal_length_mm, "image_width": c.image_width_px,
+                         "image_height": c.image_height_px}
+    if area.footprint_m is not None:
+        out["footprint"] = list(area.footprint_m)
+    out |= {"side_overlap": area.side_overlap, "front_overlap": area.front_overlap}
+    for key, value in (("altitude", area.altitude_m), ("gsd", area.gsd_cm), ("spacing", area.spacing_m)):
+        if value is not None:
+            out[key] = value
+    return {**out, "priority": area.priority}
+
+
 def parse_vehicle(value: Any, field: str = "vehicle") -> VehicleLimits:
     data = _mapping(value, field)
     _check_keys(data, _VEHICLE_KEYS, field)
@@ -365,16 +548,18 @@ def parse_mission(data: Any, *, extra_zones: Iterable[NoFlyZone] = ()) -> Missio
     zones = tuple(parse_zone(v, f"no_fly_zones[{i}]", frame)
                   for i, v in enumerate(_list(data.get("no_fly_zones", []), "no_fly_zones")))
     zones += tuple(extra_zones)
+    areas = tuple(parse_area(v, f"areas[{i}]", frame, vehicle)
+                  for i, v in enumerate(_list(data.get("areas", []), "areas")))
     finish = _choice(data.get("finish", Finish.RETURN_HOME.value), "finish", (f.value for f in Finish),
                      "finish")
-    if not waypoints and not targets:
-        raise MissionError("mission", "no waypoints and no targets: nothing to fly")
+    if not waypoints and not targets and not areas:
+        raise MissionError("mission", "no waypoints, targets or areas: nothing to fly")
 
     spec = MissionSpec(
         origin=origin, name=name, home=home, cruise_altitude_m=cruise_alt,
         cruise_speed_m_s=cruise_speed, safety_margin_m=margin, acceptance_radius_m=acceptance,
         waypoints=waypoints, targets=targets, obstacles=obstacles, no_fly_zones=zones,
-        finish=Finish(finish), vehicle=vehicle,
+        finish=Finish(finish), vehicle=vehicle, areas=areas,
     )
     check_consistency(spec)
     return spec
@@ -383,7 +568,7 @@ def parse_mission(data: Any, *, extra_zones: Iterable[NoFlyZone] = ()) -> Missio
 def check_consistency(spec: MissionSpec) -> None:
     """Cross-entry rules: unique ids, known `after` ids, no ordering cycle, nothing inside an obstacle."""
     seen: dict[str, str] = {}
-    groups = (("waypoints", spec.waypoints), ("targets", spec.targets),
+    groups = (("waypoints", spec.waypoints), ("targets", spec.targets), ("areas", spec.areas),
               ("obstacles", spec.obstacles), ("no_fly_zones", spec.no_fly_zones))
     for group, entries in groups:
         for i, entry in enumerate(entries):
@@ -476,6 +661,7 @@ def mission_to_dict(spec: MissionSpec) -> dict[str, Any]:
         "no_fly_zones": [zone_to_dict(z) for z in spec.no_fly_zones],
         "finish": spec.finish.value,
         "vehicle": vehicle,
+        **({"areas": [area_to_dict(a) for a in spec.areas]} if spec.areas else {}),
     }
 
 

@@ -229,6 +229,12 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
     stop graph (``plan.reach.graph``); where ``space`` is its world, its rows are kept (a replan).
     """
     start = situation.position if situation.position is not None else spec.home
+    if spec.areas:
+        # The mission file reads them and the coverage planner plans them (modules/coverage.py),
+        # but the chain does not yet fly them (issue 23): refused by name, never silently dropped.
+        raise PlanningFailure(f"areas {', '.join(a.id for a in spec.areas)}: surveys, searches and corridors "
+                              f"are not flown by this version (coverage planning only: umca.modules.coverage)",
+                              stage="decision")
     with stage("world"):
         space, reach = _world_and_reach(spec, space, start, situation, previous)
     with stage("decision"):

@@ -119,7 +119,7 @@ REJECTED: list[tuple[Any, str | None, str]] = [
                                      "targets": [TARGET | {"task": "x"}]}),
      "ev-1", "mission.targets[0].task: unknown task"),
     (event("start_mission", mission={"origin": {"lat": 47, "lon": 8}}), "ev-1",
-     "mission: no waypoints and no targets"),
+     "mission: no waypoints, targets or areas"),
 ]
 
 
