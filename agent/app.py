@@ -60,10 +60,19 @@ from umca.modules.geodesy import LocalFrame
 from umca.modules.mission import MissionSpec
 from umca.modules.mission_schema import mission_to_dict
 from umca.modules.path_planning import FreeSpace, StopGraph
-from umca.modules.perception import AddTarget, AddZone, Change, RemoveTarget, RemoveZone, SetPriorities, World
+from umca.modules.perception import (
+    AddArea,
+    AddTarget,
+    AddZone,
+    Change,
+    RemoveTarget,
+    RemoveZone,
+    SetPriorities,
+    World,
+)
 from umca.modules.pilot_authority import HOLD, MISSION, RETURN, Authority
 from umca.modules.plan_export import plan_report
-from umca.modules.planning import Plan, PlanningFailure
+from umca.modules.planning import Plan, PlanningFailure, area_progress
 from umca.modules.routing import WorldKey, padded_world, world_of
 from umca.modules.state_estimation import Freshness, StateEstimator, VehicleState
 
@@ -1082,6 +1091,9 @@ class Agent:
                         "last_replan": _replan_summary(self.replans[-1]) if self.replans else None,
                         "supervision": self.control.last_decision,
                         "state": str(self.control.phase)}
+            if self.world.spec.areas:
+                progress["areas"] = area_progress(self.world.spec, self.world.done, self.world.dropped,
+                                                  self.plan.areas if self.plan is not None else {})
         link = {"vehicle": {"connected": self.vehicle_connected, **self._vehicle_status()},
                 "mqtt": self.mqtt.state.as_dict() if self.mqtt else None}
         plan = self._plan_summary() or None
@@ -1155,4 +1167,6 @@ def _change_of(event: ev.Event) -> Change:
         return RemoveZone(event.zone_id)
     if isinstance(event, ev.SetPriority):
         return SetPriorities(event.priorities)
+    if isinstance(event, ev.AddArea):
+        return AddArea(event.area)
     raise TypeError(f"no world change for {event.type}")

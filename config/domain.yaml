@@ -11,13 +11,16 @@
 #
 # Requirements are checks the planner knows: reachable, home_reachable, has_camera,
 # has_gripper, has_drop_servo, airborne, on_ground, done, pending (done/pending: the stop was
-# already passed or serviced in this flight, when replanning).
+# already passed or serviced in this flight, when replanning), coverable (an area some of which
+# lies outside every keep-out's margin). `for_each: area` is one sub-goal per survey, search or
+# corridor; `for_each: pass` one per pass of the area the task is about (its coverage, planned
+# before the tree). A pass's camera triggering is geometry, put in by trajectory generation.
 version: 1
 root: mission_accomplished
 
 goals:
   mission_accomplished:
-    description: every waypoint passed, every target serviced, the vehicle home or landed
+    description: every waypoint passed, every target serviced, every area covered, the vehicle home or landed
     tasks: [fly_mission]
   airborne:
     description: the vehicle at cruise altitude above its start
@@ -31,6 +34,12 @@ goals:
   at_location:
     description: the vehicle over the stop, at cruise altitude
     tasks: [fly_to]
+  area_covered:
+    description: every pass of the area flown (survey and corridor with the camera triggering)
+    tasks: [already_covered, cover_area]
+  pass_flown:
+    description: one straight pass of an area flown end to end
+    tasks: [already_flown, fly_pass]
   mission_finished:
     description: the vehicle back home, or landed at the last stop
     tasks: [return_home, land_at_last_stop]
@@ -43,6 +52,8 @@ tasks:
         for_each: waypoint
       - goal: target_serviced
         for_each: target
+      - goal: area_covered
+        for_each: area
       - goal: mission_finished
 
   already_airborne:
@@ -122,6 +133,19 @@ tasks:
 
   fly_to:
     requires: [reachable]
+
+  already_covered:
+    requires: [done]
+  cover_area:
+    requires: [pending, coverable, reachable]
+    preconditions:
+      - goal: pass_flown
+        for_each: pass
+
+  already_flown:
+    requires: [done]
+  fly_pass:
+    requires: [pending]
 
   return_home:
     applies_to: {finish: return_home}

@@ -42,8 +42,8 @@ from umca.modules.limits import (
     scan_top_level_id,
     shown,
 )
-from umca.modules.mission import GeoPoint, MissionSpec, NoFlyZone, Point, Target
-from umca.modules.mission_schema import MissionError, parse_mission, parse_target, parse_zone
+from umca.modules.mission import Area, GeoPoint, MissionSpec, NoFlyZone, Point, Target
+from umca.modules.mission_schema import MissionError, parse_area, parse_mission, parse_target, parse_zone
 
 __all__ = [
     "ERRORS",
@@ -56,6 +56,7 @@ __all__ = [
     "SAFETY_EVENT_TYPES",
     "STATUS",
     "SUFFIXES",
+    "AddArea",
     "AddNoFlyZone",
     "AddTarget",
     "Event",
@@ -178,6 +179,17 @@ class AddTarget:
 
 
 @dataclass(frozen=True, slots=True)
+class AddArea:
+    """Add one area (an entry of the mission file's ``areas``: survey, search or corridor)."""
+
+    type: ClassVar[str] = "add_area"
+    id: str
+    area: Area
+    entry: Mapping[str, Any] = field(repr=False, compare=False)
+    sent_t: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
 class RemoveTarget:
     type: ClassVar[str] = "remove_target"
     id: str
@@ -238,11 +250,11 @@ class ReturnHome:
 
 
 Event: TypeAlias = (StartMission | AddTarget | RemoveTarget | AddNoFlyZone | RemoveNoFlyZone
-                    | SetPriority | Pause | Resume | ReturnHome)
+                    | SetPriority | Pause | Resume | ReturnHome | AddArea)
 
 _EVENT_CLASSES: dict[str, type] = {cls.type: cls for cls in (
     StartMission, AddTarget, RemoveTarget, AddNoFlyZone, RemoveNoFlyZone, SetPriority,
-    Pause, Resume, ReturnHome)}
+    Pause, Resume, ReturnHome, AddArea)}
 EVENT_TYPES = tuple(_EVENT_CLASSES)
 SAFETY_EVENT_TYPES = frozenset({Pause.type, Resume.type, ReturnHome.type})  # their own lane, never refused
 
@@ -254,6 +266,7 @@ _BODY_FIELDS: dict[str, frozenset[str]] = {
     "add_no_fly_zone": frozenset({"zone"}),
     "remove_no_fly_zone": frozenset({"zone_id"}),
     "set_priority": frozenset({"priorities"}),
+    "add_area": frozenset({"area"}),
     "pause": frozenset(),
     "resume": frozenset(),
     "return_home": frozenset(),
@@ -329,16 +342,29 @@ def _string_id(value: Any, field_name: str, event_id: str | None, limit: int = 6
 
 
 def _first_geodetic(entry: Any, kind: str) -> str | None:
-    """The field of the first {lat, lon} position in a target or zone entry, if any."""
+    """The field of the first {lat, lon} position in a target, zone or area entry, if any."""
     if not isinstance(entry, Mapping):
         return None
     if kind == "target":
         return "target.at" if isinstance(entry.get("at"), Mapping) else None
+    if kind == "area":
+        return _first_geodetic_in(entry, "area")
     polygon = entry.get("polygon")
     if isinstance(polygon, list):
         for i, vertex in enumerate(polygon):
             if isinstance(vertex, Mapping):
                 return f"zone.polygon[{i}]"
+    return None
+
+
+def _first_geodetic_in(value: Any, where: str) -> str | None:
+    """The first {lat, lon} mapping anywhere in ``value`` (an area's datum, polygon, holes, line)."""
+    if isinstance(value, Mapping):
+        if "lat" in value or "lon" in value:
+            return where
+        return next((f for k, v in value.items() if (f := _first_geodetic_in(v, f"{where}.{k}"))), None)
+    if isinstance(value, list):
+        return next((f for i, v in enumerate(value) if (f := _first_geodetic_in(v, f"{where}[{i}]"))), None)
     return None
 
 
@@ -368,8 +394,8 @@ def _build(kind: str, event_id: str, data: Mapping[str, Any], frame: LocalFrame 
             mission = _entry(data, "mission", event_id)
             return StartMission(event_id, _prefixed(parse_mission, mission, "mission"),
                                 mission, sent_t)
-        if kind in ("add_target", "add_no_fly_zone"):
-            key = "target" if kind == "add_target" else "zone"
+        if kind in ("add_target", "add_no_fly_zone", "add_area"):
+            key = {"add_target": "target", "add_no_fly_zone": "zone", "add_area": "area"}[kind]
             entry = _entry(data, key, event_id)
             geodetic = _first_geodetic(entry, key)
             if frame is None and geodetic is not None:
@@ -378,6 +404,8 @@ def _build(kind: str, event_id: str, data: Mapping[str, Any], frame: LocalFrame 
             use_frame: Any = frame if frame is not None else _NoFrame()
             if kind == "add_target":
                 return AddTarget(event_id, parse_target(entry, "target", use_frame), entry, sent_t)
+            if kind == "add_area":
+                return AddArea(event_id, parse_area(entry, "area", use_frame), entry, sent_t)
             return AddNoFlyZone(event_id, parse_zone(entry, "zone", use_frame), entry, sent_t)
     except MissionError as exc:
         raise EventError(event_id, str(exc)) from None
@@ -472,6 +500,8 @@ def resolve_in_frame(event: Event, frame: LocalFrame) -> Event:
         if isinstance(event, AddNoFlyZone):
             return AddNoFlyZone(event.id, parse_zone(dict(event.entry), "zone", frame),
                                 event.entry, event.sent_t)
+        if isinstance(event, AddArea):
+            return AddArea(event.id, parse_area(dict(event.entry), "area", frame), event.entry, event.sent_t)
     except MissionError as exc:
         raise EventError(event.id, str(exc)) from None
     return event
@@ -515,6 +545,8 @@ def event_to_dict(event: Event) -> dict[str, Any]:
         data["target"] = dict(event.entry)
     elif isinstance(event, AddNoFlyZone):
         data["zone"] = dict(event.entry)
+    elif isinstance(event, AddArea):
+        data["area"] = dict(event.entry)
     elif isinstance(event, RemoveTarget):
         data["target_id"] = event.target_id
     elif isinstance(event, RemoveNoFlyZone):

@@ -116,6 +116,21 @@ class Coverage:
         return _footprints(self.passes, self.footprint_m)
 
 
+def surveyable(coverage: Coverage, space: FreeSpace) -> shapely.Geometry:
+    """What of the area can be covered in ``space``: the area (holes left out) less every
+    keep-out's margin. The denominator of the coverage figure."""
+    return shapely.difference(coverage.outline, _margins(space)) if len(space.originals) else coverage.outline
+
+
+def covered_fraction(footprints: Sequence[Sequence[Point]], region: shapely.Geometry) -> float:
+    """The share of ``region`` the photos' ground footprints (each a polygon) cover, together."""
+    if region.area <= 0:
+        return 1.0
+    shapes = [shapely.Polygon(f) for f in footprints if len(f) >= 3]
+    seen = shapely.union_all(shapes) if shapes else shapely.Polygon()
+    return float(shapely.intersection(seen, region).area / region.area)
+
+
 class CoverageFailure(ValueError):
     """An area that yields no pass: what the goal tree names as the area's failure."""
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from umca.modules.domain import Domain, TaskDef
-from umca.modules.mission import MissionSpec, Target
+from umca.modules.mission import MissionSpec, Target, area_kind
 
 MAX_DEPTH = 12
 
@@ -36,7 +36,9 @@ class DecisionContext:
     unreachable: Mapping[str, str] = field(default_factory=dict)  # stop id -> why
     home_unreachable: str | None = None
     airborne: bool = False
-    done_stops: frozenset[str] = frozenset()  # waypoints passed, targets serviced
+    done_stops: frozenset[str] = frozenset()  # waypoints passed, targets serviced, areas and passes flown
+    area_passes: Mapping[str, tuple[str, ...]] = field(default_factory=dict)  # area -> its passes still to fly
+    area_failures: Mapping[str, str] = field(default_factory=dict)  # area -> why it cannot be covered
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,6 +131,11 @@ def _subject_kind(ctx: DecisionContext, subject: str | None) -> str:
         return "mission"
     if any(w.id == subject for w in ctx.spec.waypoints):
         return "waypoint"
+    area = next((a for a in ctx.spec.areas if a.id == subject), None)
+    if area is not None:
+        return area_kind(area)
+    if "#" in subject and subject.split("#")[0] in ctx.area_passes:
+        return "pass"
     return "target"
 
 
@@ -162,6 +169,10 @@ def _on_ground(ctx: DecisionContext, _: str | None) -> str | None:
     return None if not ctx.airborne else "the vehicle is already airborne"
 
 
+def _coverable(ctx: DecisionContext, subject: str | None) -> str | None:
+    return ctx.area_failures.get(subject) if subject is not None else None
+
+
 def _done(ctx: DecisionContext, subject: str | None) -> str | None:
     return None if subject in ctx.done_stops else "not done yet"
 
@@ -179,6 +190,7 @@ REQUIREMENTS: dict[str, Requirement] = {
     "has_camera": _has_camera,
     "has_gripper": _has_gripper,
     "has_drop_servo": _has_drop_servo,
+    "coverable": _coverable,
     "airborne": _airborne,
     "on_ground": _on_ground,
     "done": _done,
@@ -186,9 +198,11 @@ REQUIREMENTS: dict[str, Requirement] = {
 }
 
 
-def _applies(task: TaskDef, ctx: DecisionContext, target: Target | None) -> bool:
+def _applies(task: TaskDef, ctx: DecisionContext, target: Target | None, subject: str | None = None) -> bool:
     for key, value in task.applies_to:
         if key == "task" and (target is None or target.task != value):
+            return False
+        if key == "area" and not any(a.id == subject and area_kind(a) == value for a in ctx.spec.areas):
             return False
         if key == "finish" and ctx.spec.finish.value != value:
             return False
@@ -212,7 +226,7 @@ def _extend(domain: Domain, ctx: DecisionContext, targets: Mapping[str, Target],
     rejected: list[str] = []
     failed_attempt: GoalNode | None = None
     for task in domain.tasks_for(goal):
-        if not _applies(task, ctx, target):
+        if not _applies(task, ctx, target, subject):
             continue
         unmet = next(((name, r) for name, r in ((n, REQUIREMENTS[n](ctx, subject)) for n in task.requires) if r), None)
         if unmet:
@@ -247,4 +261,8 @@ def _subjects(ctx: DecisionContext, for_each: str | None, subject: str | None) -
         return [w.id for w in ctx.spec.waypoints]
     if for_each == "target":
         return [t.id for t in ctx.spec.targets]
+    if for_each == "area":
+        return [a.id for a in ctx.spec.areas]
+    if for_each == "pass":
+        return list(ctx.area_passes.get(subject or "", ()))
     return [subject]

@@ -16,11 +16,11 @@ from umca.modules.mavlink_commands import MAV_CMD
 
 KNOWN_REQUIREMENTS = frozenset({
     "reachable", "home_reachable", "has_camera", "has_gripper", "has_drop_servo",
-    "airborne", "on_ground", "done", "pending",
+    "airborne", "on_ground", "done", "pending", "coverable",
 })
-FOR_EACH = frozenset({"waypoint", "target"})
+FOR_EACH = frozenset({"waypoint", "target", "area", "pass"})
 TEMPLATE_VARIABLES = frozenset({"duration", "servo", "servo_pwm"})
-APPLIES_TO_KEYS = frozenset({"task", "finish"})
+APPLIES_TO_KEYS = frozenset({"task", "finish", "area"})
 
 
 class DomainError(ValueError):
@@ -134,7 +134,8 @@ def parse_domain(data: Any) -> Domain:
                 raise DomainError(f"{where}.preconditions[{i}].goal: unknown goal {pre['goal']!r}")
             each = pre.get("for_each")
             if each is not None and each not in FOR_EACH:
-                raise DomainError(f"{where}.preconditions[{i}].for_each: expected waypoint or target")
+                raise DomainError(f"{where}.preconditions[{i}].for_each: expected one of "
+                                  f"{', '.join(sorted(FOR_EACH))}")
             pres.append(Precondition(pre["goal"], each))
         commands = tuple(_command(c, f"{where}.commands[{i}]") for i, c in enumerate(body.get("commands", []) or []))
         tasks[name] = TaskDef(name, tuple(sorted((str(k), str(v)) for k, v in applies.items())),

@@ -179,6 +179,13 @@ class CorridorArea(_Imaging):
 Area = SurveyArea | SearchArea | CorridorArea
 
 
+def area_kind(area: Area) -> str:
+    """``survey``, ``search`` or ``corridor``: the mission file's word, and the operator's."""
+    if isinstance(area, SurveyArea):
+        return "survey"
+    return "search" if isinstance(area, SearchArea) else "corridor"
+
+
 @dataclass(frozen=True, slots=True)
 class VehicleLimits:
     """What the vehicle can do; the task planner validates commands against it."""
@@ -219,11 +226,20 @@ class MissionSpec:
     no_fly_zones: tuple[NoFlyZone, ...] = ()
     finish: Finish = Finish.RETURN_HOME
     vehicle: VehicleLimits = field(default_factory=VehicleLimits)
-    areas: tuple[Area, ...] = ()  # surveys, searches, corridors (issue 23: not in the flight chain yet)
+    areas: tuple[Area, ...] = ()  # surveys, searches, corridors: flown as their coverage's passes
 
     def stop_ids(self) -> tuple[str, ...]:
         """Waypoint then target ids: every place the route must visit."""
         return tuple(w.id for w in self.waypoints) + tuple(t.id for t in self.targets)
+
+    def area_ids(self) -> tuple[str, ...]:
+        return tuple(a.id for a in self.areas)
+
+    def area(self, area_id: str) -> Area:
+        for a in self.areas:
+            if a.id == area_id:
+                return a
+        raise KeyError(area_id)
 
     def target(self, target_id: str) -> Target:
         for t in self.targets:

@@ -587,13 +587,16 @@ def check_consistency(spec: MissionSpec) -> None:
 
 
 def precedence(spec: MissionSpec) -> dict[str, set[str]]:
-    """For every stop, the stops that must be visited before it (waypoint order, after, priority)."""
-    before: dict[str, set[str]] = {sid: set() for sid in spec.stop_ids()}
+    """For every stop and area, the ones that must be visited before it (waypoint order, after,
+    priority: targets and areas share the priority tiers)."""
+    before: dict[str, set[str]] = {sid: set() for sid in (*spec.stop_ids(), *spec.area_ids())}
     for prev, nxt in zip(spec.waypoints, spec.waypoints[1:], strict=False):
         before[nxt.id].add(prev.id)
+    ranked = [(t.id, t.priority) for t in spec.targets] + [(a.id, a.priority) for a in spec.areas]
     for target in spec.targets:
         before[target.id].update(target.after)
-        before[target.id].update(t.id for t in spec.targets if t.priority > target.priority)
+    for sid, priority in ranked:
+        before[sid].update(other for other, p in ranked if p > priority)
     return before
 
 

@@ -178,11 +178,14 @@ def _tour_cost(local: np.ndarray, order: np.ndarray) -> float:
 def _improve(local: np.ndarray, order: np.ndarray, pf: np.ndarray, pt: np.ndarray) -> np.ndarray:
     """Best-improvement 2-opt and Or-opt until neither finds a feasible improving move."""
     n = len(order)
+    # An area is left from another point than it is entered at (its last pass's end): its costs
+    # are not symmetric, and a reversed part's cost must be counted, not assumed.
+    symmetric = bool(np.array_equal(local, local.T))
     while True:
         full = np.concatenate([[n], order, [n + 1]])
-        moved = _two_opt_step(local, full, pf, pt)
+        moved = _two_opt_step(local, full, pf, pt, symmetric)
         if moved is None:
-            moved = _or_opt_step(local, full, pf, pt)
+            moved = _or_opt_step(local, full, pf, pt, symmetric)
         if moved is None:
             return order
         order = moved
@@ -217,24 +220,29 @@ def _or_opt_grid(m: int, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return starts, s_idx, k_idx, outside
 
 
-def _two_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.ndarray) -> np.ndarray | None:
+def _two_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.ndarray,
+                  symmetric: bool = True) -> np.ndarray | None:
     m = len(full)  # positions 1..m-2 are visits
     i, j = _two_opt_pairs(m)
     a, b, c, d = full[i - 1], full[i], full[j], full[j + 1]
     delta = local[a, c] + local[b, d] - local[a, b] - local[c, d]
-    # The reversed part is traversed backwards: only valid for symmetric costs, which ours are.
+    # The reversed part is traversed backwards: the delta holds for symmetric costs; otherwise
+    # each candidate's tour is costed in full.
     improving = np.flatnonzero(delta < -1e-7)
     if len(improving) == 0:
         return None
     candidates = []
+    now = 0.0 if symmetric else _tour_cost(local, full[1:-1])
     for k in improving[np.argsort(delta[improving])][:24]:
         new = full.copy()
         new[i[k]:j[k] + 1] = new[i[k]:j[k] + 1][::-1]
-        candidates.append((float(delta[k]), new[1:-1]))
+        if symmetric or _tour_cost(local, new[1:-1]) < now - 1e-7:
+            candidates.append((float(delta[k]), new[1:-1]))
     return _apply_first_feasible(candidates, pf, pt)
 
 
-def _or_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.ndarray) -> np.ndarray | None:
+def _or_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.ndarray,
+                 symmetric: bool = True) -> np.ndarray | None:
     m = len(full)
     candidates: list[tuple[float, np.ndarray]] = []
     for length in (1, 2, 3):
@@ -261,6 +269,9 @@ def _or_opt_step(local: np.ndarray, full: np.ndarray, pf: np.ndarray, pt: np.nda
                 insert_at = kk + 1 if kk < p else kk + 1 - length
                 new = np.concatenate([rest[:insert_at], segment, rest[insert_at:]])
                 candidates.append((float(delta[si, kk]), new[1:-1]))
+    if not symmetric:  # a reversed segment's inside is costed, not assumed (see _improve)
+        now = _tour_cost(local, full[1:-1])
+        candidates = [c for c in candidates if _tour_cost(local, c[1]) < now - 1e-7]
     if not candidates:
         return None
     candidates.sort(key=lambda c: c[0])

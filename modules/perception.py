@@ -12,7 +12,7 @@ import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
-from umca.modules.mission import MissionSpec, NoFlyZone, Target
+from umca.modules.mission import Area, MissionSpec, NoFlyZone, Target
 from umca.modules.mission_schema import MissionError, check_consistency
 
 
@@ -33,6 +33,11 @@ class RemoveTarget:
 
 
 @dataclass(frozen=True, slots=True)
+class AddArea:
+    area: Area
+
+
+@dataclass(frozen=True, slots=True)
 class AddZone:
     zone: NoFlyZone
 
@@ -47,7 +52,7 @@ class SetPriorities:
     priorities: Mapping[str, int]
 
 
-Change = AddTarget | RemoveTarget | AddZone | RemoveZone | SetPriorities
+Change = AddTarget | RemoveTarget | AddZone | RemoveZone | SetPriorities | AddArea
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,12 +103,15 @@ def apply_change(world: World, change: Change) -> tuple[World, bool]:
         spec = replace(spec, no_fly_zones=tuple(z for z in spec.no_fly_zones if z.id != change.zone_id))
         geometry = True
     elif isinstance(change, SetPriorities):
-        known = {t.id for t in spec.targets}
+        known = {t.id for t in spec.targets} | set(spec.area_ids())
         for target_id in change.priorities:
             if target_id not in known:
-                raise MissionError(f"priorities.{target_id}", "no such target in the mission")
+                raise MissionError(f"priorities.{target_id}", "no such target or area in the mission")
         spec = replace(spec, targets=tuple(
-            replace(t, priority=change.priorities.get(t.id, t.priority)) for t in spec.targets))
+            replace(t, priority=change.priorities.get(t.id, t.priority)) for t in spec.targets),
+            areas=tuple(replace(a, priority=change.priorities.get(a.id, a.priority)) for a in spec.areas))
+    elif isinstance(change, AddArea):
+        spec = replace(spec, areas=(*spec.areas, change.area))
     check_consistency(spec)
-    dropped = {k: v for k, v in world.dropped.items() if k in {t.id for t in spec.targets}}
+    dropped = {k: v for k, v in world.dropped.items() if k in {t.id for t in spec.targets} | set(spec.area_ids())}
     return World(spec, world.done, dropped, world.version + 1), geometry

@@ -12,15 +12,16 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from umca.modules.coverage import SHUT_IN, Coverage, CoverageFailure, plan_area, remaining
 from umca.modules.decision import DecisionContext, GoalTree, build_goal_tree
 from umca.modules.domain import Domain
-from umca.modules.mission import Finish, MissionSpec, Point
+from umca.modules.mission import Area, Finish, MissionSpec, Point, area_kind
 from umca.modules.path_planning import FreeSpace, StopGraph
 from umca.modules.routing import (
     Leg,
@@ -56,6 +57,49 @@ class VehicleSituation:
     # Where the plan being flown takes the vehicle next if nothing changes (the autopilot keeps
     # flying it until a new upload is in): the points after the vehicle's position, in order.
     path_ahead: tuple[Point, ...] = ()
+    # The areas of the plan in force, as it flies them: a replan goes on with the passes it has not
+    # flown (their ids in ``done_stops``: ``S1#0``, ``S1#1`` ...), never flies one again.
+    areas_in_force: Mapping[str, AreaPlan] = field(default_factory=dict)
+
+
+PASS_SEPARATOR = "#"
+
+
+def pass_id(area_id: str, k: int) -> str:
+    """The id of an area's ``k``-th pass in flying order, counted over the whole flight."""
+    return f"{area_id}{PASS_SEPARATOR}{k}"
+
+
+def passes_flown(area_id: str, done: frozenset[str]) -> int:
+    prefix = area_id + PASS_SEPARATOR
+    return sum(1 for s in done if s.startswith(prefix) and s[len(prefix):].isdigit())
+
+
+@dataclass(frozen=True, slots=True)
+class AreaPlan:
+    """An area's coverage as this plan flies it: its passes are ``pass_id(area, first + k)``."""
+
+    area: Area
+    coverage: Coverage
+    first: int = 0  # passes flown before this plan
+    newly_lost_m2: float = 0.0  # of the area, not yet photographed, lost to a keep-out new since the last plan
+    newly_lost_by: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def pass_ids(self) -> tuple[str, ...]:
+        return tuple(pass_id(self.area.id, self.first + k) for k in range(len(self.coverage.passes)))
+
+    def losses(self) -> list[str]:
+        """What of the area cannot be covered, by keep-out, in the operator's words."""
+        total = self.coverage.area_m2
+        who = f"{area_kind(self.area)} {self.area.id}"
+        out = []
+        for keepout, m2 in sorted(self.coverage.lost.items()):
+            share = 100.0 * m2 / total if total > 0 else 0.0
+            if share >= 0.05:
+                where = "is shut in by keep-outs" if keepout == SHUT_IN else f"lies inside {keepout}"
+                out.append(f"{who}: {share:.1f} % of the area {where} and cannot be covered")
+        return out
 
 
 LEAD_IN_MIN_SPEED_M_S = 2.0  # slower, a turn on the spot overshoots less than the tracking error
@@ -216,7 +260,8 @@ class Plan:
     tasks: TaskPlan
     route: Route
     flight: FlightPlan
-    dropped: dict[str, str] = field(default_factory=dict)  # targets left out as unreachable
+    dropped: dict[str, str] = field(default_factory=dict)  # targets and areas left out as unreachable
+    areas: Mapping[str, AreaPlan] = field(default_factory=dict)  # the areas this plan covers
 
 
 def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation = VehicleSituation(), *,
@@ -229,22 +274,19 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
     stop graph (``plan.reach.graph``); where ``space`` is its world, its rows are kept (a replan).
     """
     start = situation.position if situation.position is not None else spec.home
-    if spec.areas:
-        # The mission file reads them and the coverage planner plans them (modules/coverage.py),
-        # but the chain does not yet fly them (issue 23): refused by name, never silently dropped.
-        raise PlanningFailure(f"areas {', '.join(a.id for a in spec.areas)}: surveys, searches and corridors "
-                              f"are not flown by this version (coverage planning only: umca.modules.coverage)",
-                              stage="decision")
+    with stage("coverage"):
+        areas, area_failures = cover_areas(spec, situation)
     with stage("world"):
-        space, reach = _world_and_reach(spec, space, start, situation, previous)
+        space, reach = _world_and_reach(spec, space, start, situation, previous, areas)
     with stage("decision"):
         ctx = DecisionContext(spec, reach.unreachable,
                               reach.home_unreachable if spec.finish is Finish.RETURN_HOME else None,
-                              situation.airborne, situation.done_stops)
+                              situation.airborne, situation.done_stops,
+                              {a: p.pass_ids for a, p in areas.items()}, area_failures)
         tree = build_goal_tree(domain, ctx)
         if not tree.ok:
             raise PlanningFailure("; ".join(tree.failures()), stage="decision", tree=tree,
-                                  unreachable=dict(reach.unreachable))
+                                  unreachable={**reach.unreachable, **area_failures})
     with stage("task_planning"):
         tasks = plan_tasks(tree, domain, spec, situation.done_stops)
     with stage("path_planning"):
@@ -255,20 +297,70 @@ def plan_mission(spec: MissionSpec, domain: Domain, situation: VehicleSituation 
             raise PlanningFailure(str(exc), stage="path_planning", tree=tree) from exc
         route = _without_needless_lead_in(route, space)
     with stage("trajectory"):
-        flight = generate_items(spec, tasks, route)
+        flight = generate_items(spec, tasks, route, {a: (p.coverage, p.pass_ids) for a, p in areas.items()})
     with stage("validation"):
         pending = [t.id for t in spec.targets if t.id not in situation.done_stops]
         escaping = reach.escape.inside if reach.escape else ()
         try:
             validate_items(spec, flight.items, start=start, on_ground=not situation.airborne,
-                           pending_targets=pending, escaping=escaping)
+                           pending_targets=pending, escaping=escaping,
+                           pending_passes={a: p.pass_ids for a, p in areas.items()})
         except ValueError as exc:
             raise PlanningFailure(f"plan failed validation: {exc}", stage="validation", tree=tree) from exc
-    return Plan(spec, situation, space, reach, tree, tasks, route, flight)
+    return Plan(spec, situation, space, reach, tree, tasks, route, flight, areas=areas)
+
+
+def area_progress(spec: MissionSpec, done: frozenset[str], dropped: Mapping[str, str],
+                  areas: Mapping[str, AreaPlan]) -> dict[str, dict[str, object]]:
+    """Each area's progress for the status: passes flown of how many, and what cannot be covered."""
+    out: dict[str, dict[str, object]] = {}
+    for area in spec.areas:
+        flown = passes_flown(area.id, done)
+        plan = areas.get(area.id)
+        left = len(plan.coverage.passes) if plan is not None and area.id not in done else 0
+        state = "done" if area.id in done else "dropped" if area.id in dropped else "pending"
+        out[area.id] = {"kind": area_kind(area), "state": state, "passes_done": flown, "passes": flown + left,
+                        "lost": plan.losses() if plan is not None else []}
+    return out
+
+
+def cover_areas(spec: MissionSpec, situation: VehicleSituation) -> tuple[dict[str, AreaPlan], dict[str, str]]:
+    """Each area still to cover, as passes in the world with the safety margin (the tracking
+    error's extra band is the routing's comfort; passes keep the margin the operator set): the
+    rest of the plan in force's coverage when it has one (passes flown never flown again, passes
+    cut where a new zone's margin crosses them), else planned afresh (after a restart: the
+    passes counted done are the first of it). And why an area yields nothing to fly."""
+    pending = [a for a in spec.areas if a.id not in situation.done_stops]
+    if not pending:
+        return {}, {}
+    space = world_of(spec)
+    plans: dict[str, AreaPlan] = {}
+    failures: dict[str, str] = {}
+    for area in pending:
+        flown = passes_flown(area.id, situation.done_stops)
+        in_force = situation.areas_in_force.get(area.id)
+        try:
+            if in_force is not None and in_force.first <= flown:
+                coverage, first = in_force.coverage, in_force.first
+            else:
+                coverage, first = plan_area(area, space, altitude_m=spec.cruise_altitude_m), 0
+            rest = remaining(coverage, flown - first, space) if flown > first or in_force is not None else None
+        except CoverageFailure as exc:
+            failures[area.id] = str(exc).replace(f"area {area.id}:", f"{area_kind(area)} {area.id}:", 1)
+            continue
+        if rest is None:
+            plans[area.id] = AreaPlan(area, coverage, first)
+        elif rest.coverage is None:
+            failures[area.id] = f"{area_kind(area)} {area.id}: nothing left to fly (the rest lies inside " \
+                                f"{', '.join(sorted(rest.lost_by)) or 'flown passes'})"
+        else:
+            plans[area.id] = AreaPlan(area, rest.coverage, flown, rest.newly_lost_m2, rest.lost_by)
+    return plans, failures
 
 
 def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point, situation: VehicleSituation,
-                     previous: StopGraph | None = None) -> tuple[FreeSpace, Reachability]:
+                     previous: StopGraph | None = None,
+                     areas: Mapping[str, AreaPlan] | None = None) -> tuple[FreeSpace, Reachability]:
     """The keep-outs grown by the margin and the vehicle's tracking error (``space``, if given, is
     that world), unless that costs something: a stop or home out of reach, or the vehicle inside
     the extra band. Then the margin alone around the keep-outs with a stop, home or the vehicle in
@@ -276,12 +368,13 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point, s
     passage), the margin alone everywhere. The tracking error is clearance to spare, not a rule.
     In each world, routes begin at the lead-in when its way is clear there."""
     done = situation.done_stops
+    ends = {a: (p.coverage.entry, p.coverage.exit, p.coverage.length_m) for a, p in (areas or {}).items()}
     padded = space if space is not None else world_of(spec, tracking=True)
-    reach = reachability(spec, padded, start, done, lead_in_path(spec, padded, situation), previous)
+    reach = reachability(spec, padded, start, done, lead_in_path(spec, padded, situation), previous, ends)
     if spec.vehicle.tracking_error_m <= 0 or not (reach.unreachable or reach.home_unreachable or reach.escape):
         return padded, reach
     plain = world_of(spec)
-    plain_reach = reachability(spec, plain, start, done, lead_in_path(spec, plain, situation))
+    plain_reach = reachability(spec, plain, start, done, lead_in_path(spec, plain, situation), areas=ends)
     if _same_misses(reach, plain_reach) and reach.escape is None:
         # The same stops out of reach either way: route with the clearance, but say why each is
         # missed in terms of the margin the operator set.
@@ -289,7 +382,7 @@ def _world_and_reach(spec: MissionSpec, space: FreeSpace | None, start: Point, s
     crowded = crowded_keepouts(spec, [start, spec.home, *_pending_stops(spec, done)])
     if crowded:
         mixed = world_of(spec, tracking=True, unpadded=crowded)
-        mixed_reach = reachability(spec, mixed, start, done, lead_in_path(spec, mixed, situation))
+        mixed_reach = reachability(spec, mixed, start, done, lead_in_path(spec, mixed, situation), areas=ends)
         # An escape here is out of a keep-out with the margin alone (the vehicle crowds it): the
         # same way out as in the plain world.
         if _same_misses(mixed_reach, plain_reach):
@@ -356,13 +449,16 @@ def plan_dropping_unreachable(spec: MissionSpec, domain: Domain, situation: Vehi
         return plan_mission(spec, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering,
                             previous=previous)
     except PlanningFailure as failure:
-        droppable = {t.id: failure.unreachable[t.id] for t in spec.targets if t.id in failure.unreachable}
+        droppable = {s: failure.unreachable[s] for s in (*(t.id for t in spec.targets), *spec.area_ids())
+                     if s in failure.unreachable}
         if failure.stage != "decision" or not droppable or set(failure.unreachable) - set(droppable):
             raise
         kept = tuple(t for t in spec.targets if t.id not in droppable)
         kept = tuple(replace(t, after=tuple(a for a in t.after if a not in droppable)) for t in kept)
-        reduced = replace(spec, targets=kept)
-        if not reduced.waypoints and not [t for t in kept if t.id not in situation.done_stops]:
+        areas = tuple(a for a in spec.areas if a.id not in droppable)
+        reduced = replace(spec, targets=kept, areas=areas)
+        if not reduced.waypoints and not [s for s in (*(t.id for t in kept), *(a.id for a in areas))
+                                          if s not in situation.done_stops]:
             raise
         plan = plan_mission(reduced, domain, situation, space=space, stage=stage, seed=seed, ordering=ordering,
                             previous=previous)

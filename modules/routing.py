@@ -123,11 +123,23 @@ class Reachability:
     escape: Escape | None = None
     lead_in: Point | None = None  # where routes begin, ahead of a moving vehicle
     lead_in_via: tuple[Point, ...] = ()  # the flown path's corners on the way there
+    # Areas: entered at their coverage's first pass, left at its last one's end. Graph indices
+    # after the stops: an area's entry, then its exit; home last.
+    area_ids: tuple[str, ...] = ()
+    area_length_m: Mapping[str, float] = field(default_factory=dict)  # entry to exit, along its passes
 
     def index(self, stop_id: str) -> int:
+        """The graph index the route arrives at (an area: its entry)."""
         if stop_id == HOME:
-            return len(self.stop_ids) + 1
+            return len(self.stop_ids) + 2 * len(self.area_ids) + 1
+        if stop_id in self.area_ids:
+            return len(self.stop_ids) + 2 * self.area_ids.index(stop_id) + 1
         return self.stop_ids.index(stop_id) + 1
+
+    def leaving(self, stop_id: str) -> int:
+        """The graph index the route leaves from (an area: its exit)."""
+        k = self.index(stop_id)
+        return k + 1 if stop_id in self.area_ids else k
 
 
 def escape_point(space: FreeSpace, point: Point) -> Escape | None:
@@ -145,13 +157,15 @@ def escape_point(space: FreeSpace, point: Point) -> Escape | None:
 
 def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
                  done_stops: frozenset[str] = frozenset(), lead_in: tuple[Point, ...] | None = None,
-                 previous: StopGraph | None = None) -> Reachability:
+                 previous: StopGraph | None = None,
+                 areas: Mapping[str, tuple[Point, Point, float]] | None = None) -> Reachability:
     """Connect start, pending stops and home; say which cannot be reached, and why.
 
     ``lead_in``: routes begin at its last point instead, by way of the others (the caller has
     checked those legs); a vehicle inside a keep-out's margin leaves by the shortest way instead.
     ``previous``: the last plan's graph; in the same ``space`` only the stops new to it are
-    connected (:func:`~umca.modules.path_planning.connect_stops`)."""
+    connected (:func:`~umca.modules.path_planning.connect_stops`). ``areas``: id -> (entry,
+    exit, length between them) of the areas still to cover."""
     escape = escape_point(space, start)
     if escape is not None or not lead_in:
         lead_in = None
@@ -159,14 +173,21 @@ def reachability(spec: MissionSpec, space: FreeSpace, start: Point,
     origin = escape.to if escape else end or start
     stops = [(w.id, w.at) for w in spec.waypoints if w.id not in done_stops]
     stops += [(t.id, t.at) for t in spec.targets if t.id not in done_stops]
-    points = [origin] + [p for _, p in stops] + [spec.home]
+    areas = areas or {}
+    ends = [p for entry, exit_, _ in areas.values() for p in (entry, exit_)]
+    points = [origin] + [p for _, p in stops] + ends + [spec.home]
     graph = connect_stops(space, points, previous)
     ids = tuple(s for s, _ in stops)
     unreachable = {sid: why_unreachable(space, graph, k + 1)
                    for k, sid in enumerate(ids) if not math.isfinite(graph.distance[0, k + 1])}
+    for j, area_id in enumerate(areas):
+        for k in (len(ids) + 2 * j + 1, len(ids) + 2 * j + 2):  # its entry, its exit
+            if area_id not in unreachable and not math.isfinite(graph.distance[0, k]):
+                unreachable[area_id] = why_unreachable(space, graph, k)
     home_k = len(points) - 1
     home = None if math.isfinite(graph.distance[0, home_k]) else why_unreachable(space, graph, home_k)
-    return Reachability(ids, graph, unreachable, home, start, escape, end, via)
+    return Reachability(ids, graph, unreachable, home, start, escape, end, via, tuple(areas),
+                        {a: length for a, (_, _, length) in areas.items()})
 
 
 @dataclass(frozen=True, slots=True)
@@ -208,7 +229,14 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
     visits = [reach.index(s) for s in stops]
     before = {reach.index(s): {reach.index(p) for p in precedence.get(s, ())} for s in stops}
     end = reach.index(HOME) if return_home else None
-    chosen = order_stops(g.distance, 0, visits, end, before, seed=seed, method=ordering)
+    cost = g.distance
+    if reach.area_ids:
+        # From an area the route goes on from its exit: row entry <- row exit (not symmetric).
+        leave = np.arange(len(cost))
+        for a in reach.area_ids:
+            leave[reach.index(a)] = reach.leaving(a)
+        cost = cost[leave, :]
+    chosen = order_stops(cost, 0, visits, end, before, seed=seed, method=ordering)
     names = {reach.index(s): s for s in stops}
     order = tuple(names[k] for k in chosen.order)
     legs: list[Leg] = []
@@ -222,10 +250,10 @@ def plan_route(reach: Reachability, stops: tuple[str, ...], precedence: Mapping[
         elif previous == 0 and reach.lead_in is not None:
             path = (reach.start, *reach.lead_in_via, *path)
         length = float(sum(math.dist(a, b) for a, b in itertools.pairwise(path)))
-        along += length
         name = names.get(k, HOME)
+        along += length + reach.area_length_m.get(name, 0.0)
         distances[name] = along
         legs.append(Leg(name, path, length))
-        previous = k
+        previous = reach.leaving(name) if name != HOME else k
     return Route(reach.start, order, tuple(legs), along, chosen.exact, reach.escape, distances, reach.lead_in,
                  reach.lead_in_via)

@@ -47,7 +47,7 @@ class PlannedTask:
 @dataclass(frozen=True, slots=True)
 class TaskPlan:
     sequence: tuple[PlannedTask, ...]  # P = (a0 .. an), dependency-respecting
-    stops: tuple[str, ...]  # the stops still to visit, in a valid order
+    stops: tuple[str, ...]  # the stops and areas still to visit, in a valid order
     precedence: Mapping[str, frozenset[str]]  # stop -> stops that must come first
     start: PlannedTask | None  # take-off, when on the ground
     finish: PlannedTask | None
@@ -73,7 +73,7 @@ def plan_tasks(tree: GoalTree, domain: Domain, spec: MissionSpec,
                done_stops: frozenset[str] = frozenset()) -> TaskPlan:
     if not tree.ok:
         raise TaskPlanningError("; ".join(tree.failures()) or "the goal tree failed")
-    stops = tuple(s for s in spec.stop_ids() if s not in done_stops)
+    stops = tuple(s for s in (*spec.stop_ids(), *spec.area_ids()) if s not in done_stops)
     full = precedence(spec)
     prec = {s: frozenset(p for p in full[s] if p not in done_stops) for s in stops}
     stop_order = tuple(graphlib.TopologicalSorter({s: set(prec[s]) for s in stops}).static_order())

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, replace
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
 
+from umca.modules.coverage import Coverage
 from umca.modules.geodesy import LocalFrame
 from umca.modules.mavlink_commands import (
     FRAME_GLOBAL_INT,
@@ -44,7 +46,8 @@ class ItemRole(enum.StrEnum):
     ESCAPE = "escape"  # the way out of a zone the vehicle is in
     LEAD_IN = "lead-in"  # straight ahead of a vehicle planned for in flight: the turn comes at an item
     CORNER = "corner"  # a corner on the way to ``subject``
-    STOP = "stop"  # the arrival at stop ``subject``
+    STOP = "stop"  # the arrival at stop ``subject`` (a pass ``S1#3``: its end)
+    PASS = "pass"  # the start of pass ``subject`` of an area
     TASK = "task"  # a task command of stop ``subject`` (``finish``: the mission's own end)
     HOME = "home"
     ZONE = "zone"  # a fence vertex of zone ``subject``
@@ -117,7 +120,9 @@ class FlightPlan:
     fence: tuple[MissionItem, ...]
     distance_m: float
     flight_time_s: float
-    stop_items: dict[str, int]  # stop id -> seq of its arrival waypoint (for progress tracking)
+    stop_items: dict[str, int]  # stop id -> seq of its arrival waypoint (an area: its last pass's end)
+    # pass id -> (start, end) in local metres: where the track must have been for it to count
+    pass_positions: Mapping[str, tuple[Point, Point]] = field(default_factory=dict)
 
 
 class _Builder:
@@ -145,6 +150,12 @@ class _Builder:
         return self.add(MAV_CMD["MAV_CMD_NAV_WAYPOINT"], (hold_s, acceptance_m, 0.0, math.nan), at=at, role=role,
                         subject=subject)
 
+    def waypoint_at(self, at: Point, altitude_m: float, *, acceptance_m: float, role: ItemRole,
+                    subject: str = "") -> int:
+        """A pass-through waypoint at an altitude of its own (an area's)."""
+        return self.add(MAV_CMD["MAV_CMD_NAV_WAYPOINT"], (0.0, acceptance_m, 0.0, math.nan), at=at,
+                        altitude_m=altitude_m, role=role, subject=subject)
+
     def build(self) -> tuple[MissionItem, ...]:
         geo = self.frame.to_geodetic_many([p for _, p in self.local])
         for (seq, _), (lat, lon) in zip(self.local, geo, strict=True):
@@ -152,10 +163,16 @@ class _Builder:
         return tuple(self.items)
 
 
-def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPlan:
-    """The mission items for ``route``, with each stop's task commands after its arrival."""
+AreaPasses = Mapping[str, tuple[Coverage, tuple[str, ...]]]  # area id -> its coverage and its passes' ids
+
+
+def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route, areas: AreaPasses | None = None) -> FlightPlan:
+    """The mission items for ``route``, with each stop's task commands after its arrival and each
+    area's passes (the camera triggering by distance along each, off between them)."""
+    areas = areas or {}
     b = _Builder(LocalFrame(spec.origin), spec.cruise_altitude_m)
     positions = {w.id: w.at for w in spec.waypoints} | {t.id: t.at for t in spec.targets}
+    positions |= {a: coverage.exit for a, (coverage, _) in areas.items()}  # landing after an area: at its end
     targets = {t.id: t for t in spec.targets}
     time_s = 0.0
     if plan.start is not None:
@@ -164,11 +181,17 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
         time_s += spec.cruise_altitude_m / CLIMB_RATE_M_S
     b.add(MAV_CMD["MAV_CMD_DO_CHANGE_SPEED"], (1.0, spec.cruise_speed_m_s, -1.0, 0.0), role=ItemRole.SPEED)
     stop_items: dict[str, int] = {}
+    pass_positions: dict[str, tuple[Point, Point]] = {}
     legs = list(route.legs)
     for leg in legs:
         if leg.to == HOME:
             break
         _corners(b, route, leg, leg.to)
+        if leg.to in areas:
+            coverage, ids = areas[leg.to]
+            stop_items[leg.to] = _passes(b, spec, coverage, ids, leg.to)
+            pass_positions.update({pid: (p.a, p.b) for pid, p in zip(ids, coverage.passes, strict=True)})
+            continue
         target = targets.get(leg.to)
         hold = target.duration_s if target is not None and target.task in ("photo", "drop") else 0.0
         if target is not None and target.task == "photo":
@@ -192,7 +215,38 @@ def generate_items(spec: MissionSpec, plan: TaskPlan, route: Route) -> FlightPla
             _add_command(b, cmd, where, where, FINISH_SUBJECT)
         time_s += spec.cruise_altitude_m / DESCENT_RATE_M_S
     fence = geofence_items(spec)
-    return FlightPlan(b.build(), fence, route.length_m, time_s, stop_items)
+    return FlightPlan(b.build(), fence, route.length_m, time_s, stop_items, pass_positions)
+
+
+TRIGGER_ONCE = 1.0  # DO_SET_CAM_TRIGG_DIST param3: one photo at once, then every distance
+
+
+def _passes(b: _Builder, spec: MissionSpec, coverage: Coverage, ids: tuple[str, ...], area_id: str) -> int:
+    """An area's passes: each a waypoint at its start (PASS), the camera on, a waypoint at its end
+    (STOP: the pass is done there), the camera off; the ways between them as corners. A pass
+    shorter than the trigger distance takes one photo (IMAGE_START_CAPTURE, one image) instead.
+    MAV_CMD_DO_SET_CAM_TRIGG_DIST (MAVLink common.xml): param1 the distance (0 stops it), param3 1
+    a photo at once; ArduPilot's AP_Camera and PX4's camera_trigger both run it from a mission.
+    Returns the seq of the last pass's end."""
+    altitude = coverage.altitude_m if coverage.altitude_m is not None else spec.cruise_altitude_m
+    trigger = coverage.trigger_m
+    last = -1
+    for k, (pid, p) in enumerate(zip(ids, coverage.passes, strict=True)):
+        if k > 0:
+            for corner in coverage.ways[k - 1][1:-1]:
+                b.waypoint_at(corner, altitude, acceptance_m=CORNER_ACCEPTANCE_M, role=ItemRole.CORNER,
+                              subject=area_id)
+        b.waypoint_at(p.a, altitude, acceptance_m=CORNER_ACCEPTANCE_M, role=ItemRole.PASS, subject=pid)
+        short = trigger > 0 and p.length_m < trigger
+        if trigger > 0 and not short:
+            b.add(MAV_CMD["MAV_CMD_DO_SET_CAM_TRIGG_DIST"], (trigger, 0.0, TRIGGER_ONCE, 0.0),
+                  role=ItemRole.COMMAND, subject=pid)
+        elif short:
+            b.add(MAV_CMD["MAV_CMD_IMAGE_START_CAPTURE"], (0.0, 0.0, 1.0, 0.0), role=ItemRole.COMMAND, subject=pid)
+        last = b.waypoint_at(p.b, altitude, acceptance_m=CORNER_ACCEPTANCE_M, role=ItemRole.STOP, subject=pid)
+        if trigger > 0 and not short:
+            b.add(MAV_CMD["MAV_CMD_DO_SET_CAM_TRIGG_DIST"], (0.0, 0.0, 0.0, 0.0), role=ItemRole.TASK, subject=pid)
+    return last
 
 
 def _corners(b: _Builder, route: Route, leg: Leg, subject: str) -> None:

@@ -9,7 +9,7 @@ bug therefore cannot hide behind its own assumptions.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,11 +98,14 @@ def leg_clearances(spec: MissionSpec, items: Sequence[MissionItem], start: Point
 
 def validate_items(spec: MissionSpec, items: Sequence[MissionItem], *, start: Point, on_ground: bool,
                    pending_targets: Iterable[str] | None = None,
-                   escaping: Iterable[str] = ()) -> None:
+                   escaping: Iterable[str] = (),
+                   pending_passes: Mapping[str, Sequence[str]] | None = None) -> None:
     """Raise :class:`ValidationError` unless ``items`` are safe and complete for ``spec``.
 
     ``escaping``: keep-outs the vehicle is already inside; only the first leg (the way out) may
-    be closer to them than the margin.
+    be closer to them than the margin. ``pending_passes``: area -> the ids of the passes still
+    to fly, each flown once from its start to its end with the camera on between (areas with a
+    camera), off after.
     """
     problems: list[str] = []
     v = spec.vehicle
@@ -135,8 +138,36 @@ def validate_items(spec: MissionSpec, items: Sequence[MissionItem], *, start: Po
             problems.append(f"target {target.id}: visited {arrivals} times, expected once")
         elif actions == 0:
             problems.append(f"target {target.id}: no {target.task} command")
+    problems.extend(_check_passes(items, pending_passes or {}))
     if problems:
         raise ValidationError(problems)
+
+
+TRIGGER_DIST = MAV_CMD["MAV_CMD_DO_SET_CAM_TRIGG_DIST"]
+
+
+def _check_passes(items: Sequence[MissionItem], passes: Mapping[str, Sequence[str]]) -> list[str]:
+    """Every pass flown once, start before end; the distance trigger on only along a pass (on
+    after its start, off at its end) and off when the mission ends."""
+    out: list[str] = []
+    starts = {i.subject: k for k, i in enumerate(items) if i.role is ItemRole.PASS}
+    for area, ids in passes.items():
+        for pid in ids:
+            ends = [k for k, i in enumerate(items) if i.role is ItemRole.STOP and i.subject == pid]
+            if pid not in starts or len(ends) != 1:
+                out.append(f"area {area}: pass {pid} flown {len(ends)} times, expected once from its start")
+            elif ends[0] < starts[pid]:
+                out.append(f"area {area}: pass {pid} ends before it starts")
+    on_since: int | None = None
+    for k, item in enumerate(items):
+        if item.command == TRIGGER_DIST:
+            on_since = k if item.param1 > 0 else None
+        elif on_since is not None and item.command in NAVIGATION and item.role not in (ItemRole.STOP, ItemRole.PASS):
+            out.append(f"item {k}: the camera triggers (since item {on_since}) on a way off the passes")
+            on_since = None
+    if on_since is not None:
+        out.append(f"item {on_since}: the camera is left triggering when the mission ends")
+    return out
 
 
 def _check_item(spec: MissionSpec, item: MissionItem, k: int) -> list[str]:
@@ -174,6 +205,8 @@ def _check_item(spec: MissionSpec, item: MissionItem, k: int) -> list[str]:
     elif cmd == MAV_CMD["MAV_CMD_DO_SET_SERVO"]:
         if not 1 <= item.param1 <= 16 or not 800 <= item.param2 <= 2200:
             out.append(f"{where}: servo {item.param1:g} / PWM {item.param2:g} out of range")
+    elif cmd == TRIGGER_DIST and not 0 <= item.param1 <= 1000:
+        out.append(f"{where}: trigger distance {item.param1:g} m outside 0..1000")
     elif cmd == MAV_CMD["MAV_CMD_DO_GRIPPER"] and item.param2 not in (0.0, 1.0):
         out.append(f"{where}: gripper action {item.param2:g} is neither release (0) nor grab (1)")
     return out

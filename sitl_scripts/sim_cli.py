@@ -92,6 +92,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
                              "trace and starts a fresh vehicle (new seed, new trace, same ports), then "
                              "prints READY again; end of input stops the simulator (for experiments "
                              "that fly many flights through one simulator)")
+    parser.add_argument("--camera-fov", default=None, metavar="ACROSS_DEG,ALONG_DEG",
+                        help="the nadir camera's field of view; each photo's ground footprint goes to the "
+                             "trace (default 73.7,53.1: a 1\" 13.2 x 8.8 mm sensor, 8.8 mm lens)")
     parser.add_argument("--world", default=None, metavar="FILE",
                         help="obstacles file (YAML/JSON, polygons in local metres about home)")
     parser.add_argument("--external", choices=("px4", "ardupilot"), default=None,
@@ -104,7 +107,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _config(args: argparse.Namespace):
-    from .sim.config import DEFAULT_HOME, SimConfig, parse_home, parse_link_drop, parse_param, parse_wind
+    from .sim.config import DEFAULT_HOME, SimConfig, parse_fov, parse_home, parse_link_drop, parse_param, parse_wind
     from .sim.flavour import make_flavour
     from .sim.world import load_world
 
@@ -158,7 +161,8 @@ def _config(args: argparse.Namespace):
                      latency_ms=args.latency, link_drops=drops,
                      uplink_drop_on_upload_s=args.uplink_drop_on_upload,
                      mission_check_s=args.px4_mission_check, battery_model=args.battery, params=params,
-                     battery_sag=args.battery_sag / 100.0)
+                     battery_sag=args.battery_sag / 100.0,
+                     camera_fov_deg=parse_fov(args.camera_fov) if args.camera_fov else SimConfig.camera_fov_deg)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -27,12 +27,15 @@ def check_before_upload(spec: MissionSpec, plan: Plan) -> None:
     start = plan.route.start
     pending = [t.id for t in plan.spec.targets if t.id not in plan.situation.done_stops]
     escaping = plan.reach.escape.inside if plan.reach.escape else ()
+    passes = {a: p.pass_ids for a, p in plan.areas.items()}
     validate_items(spec if not plan.dropped else plan.spec, plan.flight.items, start=start,
-                   on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
+                   on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping,
+                   pending_passes=passes)
     if plan.dropped:
-        # Also against the full world: dropped targets change no keep-outs.
-        validate_items(dataclasses.replace(spec, targets=plan.spec.targets), plan.flight.items, start=start,
-                       on_ground=not plan.situation.airborne, pending_targets=pending, escaping=escaping)
+        # Also against the full world: dropped targets and areas change no keep-outs.
+        validate_items(dataclasses.replace(spec, targets=plan.spec.targets, areas=plan.spec.areas), plan.flight.items,
+                       start=start, on_ground=not plan.situation.airborne, pending_targets=pending,
+                       escaping=escaping, pending_passes=passes)
 
 
 def beyond_reach(settings: Settings, plan: Plan, spec: MissionSpec, vehicle: VehicleState) -> str | None:

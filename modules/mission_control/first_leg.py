@@ -29,7 +29,8 @@ def flying_from(state: MissionState, vehicle: VehicleState) -> VehicleSituation:
     return VehicleSituation(position=vehicle.position, airborne=True,
                             velocity=vehicle.velocity if moving else (0.0, 0.0),
                             upload_travel_m=state.upload_travel_m,
-                            path_ahead=_path_ahead(state, vehicle) if moving else ())
+                            path_ahead=_path_ahead(state, vehicle) if moving else (),
+                            areas_in_force=state.plan.areas if state.plan is not None else {})
 
 
 PATH_AHEAD_OFFSET_M = 10.0  # farther off the confirmed plan's legs, the vehicle is not following them

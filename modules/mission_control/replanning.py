@@ -10,7 +10,7 @@ from collections.abc import Mapping
 from dataclasses import replace
 
 from umca.modules.contract import Result
-from umca.modules.mission import MissionSpec
+from umca.modules.mission import MissionSpec, area_kind
 from umca.modules.mission_control.assessment import beyond_reach, check_before_upload, current_plan_blocked
 from umca.modules.mission_control.first_leg import flying_from, judge_first_leg, travel
 from umca.modules.mission_control.messages import (
@@ -299,7 +299,9 @@ def _answer_upload(state: MissionState, new: MissionState, job: PlanJob, in_flig
     """The event's answer: now, or for a launch once the vehicle has taken the mission (or has not)."""
     if job.event_id is None:
         return new, []
-    replanned = Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED, dropped=dropped)
+    lost = area_losses(new.plan) if new.plan is not None else ""
+    replanned = Reply(job.event_id, Result.REPLANNED_WITH_DROPS if dropped else Result.REPLANNED,
+                      reason=lost or None, dropped=dropped)
     if in_flight and new.authority.pilot_has_control:
         # Uploaded, so a pilot who hands back finds it current; not started: not our mode to choose.
         left_out = f"; left out: {', '.join(sorted(dropped))}" if dropped else ""
@@ -311,6 +313,17 @@ def _answer_upload(state: MissionState, new: MissionState, job: PlanJob, in_flig
         earlier: Out = [state.launch_reply] if state.launch_reply is not None else []
         return replace(new, launch_reply=replanned), earlier
     return new, [replanned]
+
+
+def area_losses(plan: Plan) -> str:
+    """What of its areas this plan newly gives up (a zone over the part not yet flown), for the reply."""
+    parts = []
+    for p in plan.areas.values():
+        if p.newly_lost_m2 > 0 and p.coverage.area_m2 > 0:
+            share = 100.0 * p.newly_lost_m2 / p.coverage.area_m2
+            parts.append(f"{area_kind(p.area)} {p.area.id}: {share:.1f} % of the area lost to "
+                         f"{', '.join(sorted(p.newly_lost_by))}")
+    return "; ".join(parts)
 
 
 def _plan_again_for_retry(state: MissionState, u: Uploaded) -> tuple[MissionState, Out]:

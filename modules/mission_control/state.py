@@ -154,4 +154,4 @@ def persisted(state: MissionState, mission: Mapping[str, Any]) -> dict[str, Any]
 
 def home_only(spec: MissionSpec) -> MissionSpec:
     """The mission reduced to its way home: same world, no stops left."""
-    return dataclasses.replace(spec, waypoints=(), targets=(), finish=Finish.RETURN_HOME)
+    return dataclasses.replace(spec, waypoints=(), targets=(), areas=(), finish=Finish.RETURN_HOME)

@@ -8,6 +8,7 @@ import math
 from dataclasses import replace
 
 from umca.modules.contract import Result
+from umca.modules.mission import Point
 from umca.modules.mission_control.messages import (
     CancelReplan,
     FenceRestored,
@@ -74,7 +75,7 @@ def _nothing_left(state: MissionState) -> bool:
     world = state.world
     if world is None:
         return False
-    return not set(stop_positions(world.spec)) - world.done - set(world.dropped)
+    return not {*stop_positions(world.spec), *world.spec.area_ids()} - world.done - set(world.dropped)
 
 
 def _observe_control(state: MissionState, s: Status, now: float) -> tuple[MissionState, Out]:
@@ -133,13 +134,26 @@ def _visited_now(state: MissionState) -> frozenset[str]:
     """The stops of the world in force whose position the track came within reach of."""
     if state.world is None:
         return frozenset()
-    positions = stop_positions(state.world.spec)
+    positions = positions_in_force(state)
     return frozenset(s for s, at in positions.items() if (s, at) in state.visited)
+
+
+def positions_in_force(state: MissionState) -> dict[str, Point]:
+    """Where each stop is, the passes of the plan in force's areas by their ends: where the track
+    must have been for a stop to be done."""
+    assert state.world is not None
+    positions = stop_positions(state.world.spec)
+    if state.plan is not None:
+        positions |= {pid: end for pid, (_, end) in state.plan.flight.pass_positions.items()}
+    return positions
 
 
 def _mark_done(state: MissionState, stops: frozenset[str], how: str) -> tuple[MissionState, Out]:
     if state.world is None or not stops - state.world.done:
         return state, []
+    # An area is done with the last pass of it the plan in force flies.
+    areas = state.plan.areas if state.plan is not None else {}
+    stops |= frozenset(a for a, p in areas.items() if set(p.pass_ids) <= state.world.done | stops)
     world = state.world.with_done(stops)
     return replace(state, world=world, reached_pending=state.reached_pending - stops), [
         Log("info", f"{how}: done " + ", ".join(sorted(world.done - state.world.done))), Persist()]
@@ -155,7 +169,7 @@ def on_item_reached(state: MissionState, r: ItemReached, now: float) -> tuple[Mi
     named = reached_stops(missions_held(state), r.index) - world.done
     if not named:
         return state, []
-    positions = stop_positions(world.spec)
+    positions = positions_in_force(state)
     reach = arrival_tolerance_m(world.spec) + r.speed_m_s * REACHED_LATENCY_S
     here = frozenset() if r.position is None else \
         frozenset(s for s in named if s in positions and math.dist(positions[s], r.position) <= reach)
@@ -172,7 +186,7 @@ def on_position_fix(state: MissionState, f: PositionFix, now: float) -> tuple[Mi
     new = replace(state, last_fix=f.position)
     if world is None or not state.in_air:
         return new, []
-    positions = {s: at for s, at in stop_positions(world.spec).items()
+    positions = {s: at for s, at in positions_in_force(state).items()
                  if s not in world.done and (s, at) not in state.visited}
     if not positions:
         return new, []

@@ -36,6 +36,10 @@ class SimConfig:
     battery_model: str = "physics"  # or "px4-sitl": PX4 SITL's linear simulator (SIM_BAT_DRAIN)
     params: tuple[tuple[str, float], ...] = ()  # parameter values at boot (--param NAME=VALUE)
     battery_sag: float = 0.0  # fraction the reported charge reads low at take-off, recovering over 10 s
+    # The camera's field of view, degrees (across the track, along it): a nadir camera on a gimbal
+    # that holds it level, as survey drones carry. Default: a 1" sensor (13.2 x 8.8 mm) behind an
+    # 8.8 mm lens, the usual mapping camera.
+    camera_fov_deg: tuple[float, float] = (73.7, 53.1)
     physics_hz: float = 50.0
     trace_hz: float = 5.0
     world: tuple[Obstacle, ...] = field(default_factory=tuple)
@@ -60,6 +64,16 @@ def parse_wind(text: str) -> tuple[float, float]:
     if speed < 0 or speed > 30:
         raise ValueError(f"--wind speed must be within 0..30 m/s, got {speed}")
     return speed, direction % 360.0
+
+
+def parse_fov(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise ValueError(f"--camera-fov wants ACROSS_DEG,ALONG_DEG, got {text!r}")
+    across, along = float(parts[0]), float(parts[1])
+    if not (0 < across < 170 and 0 < along < 170):
+        raise ValueError(f"--camera-fov angles must be within (0, 170) degrees, got {text!r}")
+    return across, along
 
 
 def parse_link_drop(text: str) -> tuple[float, float]:

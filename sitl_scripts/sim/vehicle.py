@@ -497,8 +497,21 @@ class Vehicle(MissionExecutor, Physics):
 
     # camera, payload, roi -------------------------------------------------------------------
     def take_photo(self, source: str) -> None:
+        """A photo: where, the vehicle's attitude (roll, pitch, yaw degrees), and the ground the
+        nadir camera saw (its gimbal holds it level: a rectangle of the field of view at the height
+        above home, long side across the heading), as local (x, y) corners."""
         self.camera.photos += 1
-        self.record("photo", n=self.camera.photos, source=source, **self.where())
+        roll, pitch, yaw = self.attitude()
+        height = max(self.pos[2], 0.0)
+        across, along = (2.0 * height * math.tan(math.radians(f) / 2.0) for f in self.cfg.camera_fov_deg)
+        ex, ey = math.cos(yaw), -math.sin(yaw)  # across the heading (yaw: bearing from north)
+        fx, fy = math.sin(yaw), math.cos(yaw)  # along it
+        corners = [(self.pos[0] + sa * across / 2 * ex + sf * along / 2 * fx,
+                    self.pos[1] + sa * across / 2 * ey + sf * along / 2 * fy)
+                   for sa, sf in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+        self.record("photo", n=self.camera.photos, source=source, **self.where(),
+                    attitude=[round(math.degrees(a), 2) for a in (roll, pitch, yaw)],
+                    footprint=[[round(x, 2), round(y, 2)] for x, y in corners])
 
     def image_start(self, interval: float, count: int, source: str) -> None:
         if interval <= 0 or count == 1:

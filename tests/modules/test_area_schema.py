@@ -1,18 +1,16 @@
 """``areas:`` in the mission file: surveys, searches and corridors parsed, round-tripped, and every
-problem one line naming the field; a mission with areas is refused by the chain by name (not yet
-flown), never planned without them."""
+problem one line naming the field."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import pytest
-from chain_helpers import ORIGIN, load_domain, mission_data, square
+from chain_helpers import ORIGIN, mission_data, square
 
 from umca.modules.coverage import plan_area
 from umca.modules.mission import Camera, CorridorArea, SearchArea, SurveyArea
 from umca.modules.mission_schema import MissionError, mission_to_dict, parse_mission
-from umca.modules.planning import PlanningFailure, plan_mission
 from umca.modules.routing import world_of
 
 CAMERA = {"sensor_width": 13.2, "sensor_height": 8.8, "focal_length": 8.8, "image_width": 5472, "image_height": 3648}
@@ -63,13 +61,6 @@ def test_the_parsed_areas_are_what_the_coverage_planner_plans() -> None:
     for area in spec.areas:
         coverage = plan_area(area, space, altitude_m=spec.cruise_altitude_m)
         assert coverage.passes, area.id
-
-
-def test_the_chain_refuses_areas_by_name_instead_of_dropping_them() -> None:
-    spec = spec_with(SURVEY, CORRIDOR)
-    with pytest.raises(PlanningFailure) as info:
-        plan_mission(spec, load_domain())
-    assert "areas S1, C1" in info.value.reason and "not flown" in info.value.reason
 
 
 @pytest.mark.parametrize(("area", "field", "problem"), [
