@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
                   "pip install 'umca[demo]')",
                   file=sys.stderr)
         else:
-            render_map(out / "map.png", spec, plan.route)
+            render_map(out / "map.png", spec, plan.route, coverages={a: p.coverage for a, p in plan.areas.items()})
             render_tree(out / "tree.png", plan.tree)
     if not args.quiet:
         s = plan.route
@@ -105,6 +105,13 @@ def run(args: argparse.Namespace) -> int:
               f"{len(plan.flight.items)} mission items, {len(plan.flight.fence)} fence items")
         print(f"  goal tree {plan.tree.size} nodes / {plan.tree.levels} levels; "
               f"order {'optimal' if s.exact else 'near-optimal (local search)'}")
+        for area_id, area in plan.areas.items():
+            c = area.coverage
+            print(f"  {c.kind} {area_id}: {len(c.passes)} passes {c.spacing_m:.1f} m apart, {c.length_m:.0f} m, "
+                  f"camera every {c.trigger_m:.1f} m" if c.trigger_m > 0 else
+                  f"  {c.kind} {area_id}: {len(c.passes)} legs, {c.length_m:.0f} m, no camera triggering")
+            for loss in area.losses():
+                print(f"  warning: {loss}")
         print("  planning " + ", ".join(f"{k} {v:.2f} ms" for k, v in times.as_dict().items()))
         print(f"  wrote {', '.join(n for n in OUTPUTS if (out / n).exists())} in {out}")
     return 0

@@ -20,8 +20,8 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any
 
-CAMPAIGN_RUNS = {"paper": 50, "large": 1000}
-CAMPAIGN_STRATEGIES = {"paper": "ours,fixed,regenerate,distance", "large": "ours"}
+CAMPAIGN_RUNS = {"paper": 50, "large": 1000, "areas": 12}
+CAMPAIGN_STRATEGIES = {"paper": "ours,fixed,regenerate,distance", "large": "ours", "areas": "ours"}
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -29,7 +29,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "--campaign",
         choices=tuple(CAMPAIGN_RUNS),
         default="paper",
-        help="paper: Table 1 (basic 20, complex 20, dynamic 10); large: the same proportions, 1000 missions by default",
+        help="paper: Table 1 (basic 20, complex 20, dynamic 10); large: the same proportions, 1000 missions by "
+        "default; areas: surveys with holes, searches, corridors, surveys with a zone announced mid-flight (12)",
     )
     parser.add_argument("--runs", type=int, help="missions to draw (default: 50 for paper, 1000 for large)")
     parser.add_argument(
@@ -167,6 +168,7 @@ def _invocation(meta: dict) -> dict:
 
 async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]) -> int:
     from umca.agent.mission_io import load_domain
+    from umca.experiments.areas import build_area_campaign
     from umca.experiments.campaign import build_campaign, table1_subset
     from umca.experiments.flight import Disturbances, flavour_speedup
     from umca.experiments.report import write_outputs
@@ -175,7 +177,8 @@ async def _experiment(args: argparse.Namespace, runs: int, strategies: list[str]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    cases = build_campaign(runs, args.seed, load_domain())
+    build = build_area_campaign if args.campaign == "areas" else build_campaign
+    cases = build(runs, args.seed, load_domain())
     if args.missions:
         wanted = {m.strip() for m in args.missions.split(",") if m.strip()}
         missing = wanted - {c.id for c in cases}

@@ -10,6 +10,12 @@
 - energy used: the simulated battery's charge (``battery_wh`` of the track samples) at the first
   sample less that at the last.
 
+- areas: an area with a camera is covered by the union of the ground footprints of the photos
+  the trace has (the simulator writes each one's), over its surveyable part (the area, holes left
+  out, less every keep-out's margin, the zones sent in flight included); short of
+  ``AREA_COVERED`` it is a failure, as is a photo taken inside a zone. A search without a camera is
+  flown when the track passed every turning point of its pattern (within 5 m).
+
 Obstacle proximity (track samples within the margin less 1 m of a blocking obstacle, and the
 closest approach) is reported beside the verdict, not in it: the issue's criterion is the zones.
 
@@ -18,6 +24,7 @@ Every failure is named: which target, which waypoint, which zone, and when.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,13 +33,16 @@ import numpy as np
 import shapely
 
 from umca.agent.dialect import DIALECTS
+from umca.modules.coverage import CoverageFailure, covered_fraction, plan_area, surveyable
 from umca.modules.geodesy import LocalFrame
-from umca.modules.mission import MissionSpec
+from umca.modules.mission import MissionSpec, NoFlyZone, area_kind
+from umca.modules.routing import world_of
 
 SERVICE_RADIUS_M = 5.0
 HOME_RADIUS_M = 5.0
 WAYPOINT_RADIUS_M = 5.0
 MARGIN_SLACK_M = 1.0
+AREA_COVERED = 0.98  # of the surveyable area, from the photos: the issue's worst case
 SERVICE_EVENTS = {"photo": "photo", "video": "video", "drop": "drop", "inspect": "roi"}
 
 
@@ -57,6 +67,7 @@ class Verdict:
     landed_home: bool
     energy_wh: float | None = None  # drawn from the simulated battery over the flight (trace's battery_wh)
     notes: list[str] = field(default_factory=list)
+    coverage: dict[str, float] = field(default_factory=dict)  # area id -> share of its surveyable part covered
 
 
 def judge(
@@ -105,6 +116,8 @@ def judge(
         reasons.append("targets not serviced: " + ", ".join(missed))
     for zid, n in incursions.items():
         reasons.append(f"zone {zid} entered ({n} track samples inside its margin less 1 m)")
+    coverage, area_reasons = _areas(trace, track, frame, spec, zones)
+    reasons += area_reasons
     return Verdict(
         not reasons,
         "; ".join(reasons) or None,
@@ -119,7 +132,52 @@ def judge(
         _energy_wh(track),
         ["targets judged serviced where the track came within 5 m (no camera or servo in this trace)"] if from_track
         else [],
+        coverage,
     )
+
+
+def _areas(trace: list[dict[str, Any]], track: list[dict[str, Any]], frame: LocalFrame, spec: MissionSpec,
+           zones: list[KnownZone]) -> tuple[dict[str, float], list[str]]:
+    """Each area's coverage (camera: photos' footprints over its surveyable part; no camera: the
+    pattern's turning points the track passed), and the failures: short of AREA_COVERED, a leg's
+    end not flown, a photo inside a zone."""
+    if not spec.areas:
+        return {}, []
+    world = world_of(_with_zones(spec, zones))
+    photos = [e for e in trace if e["ev"] == "photo"]
+    footprints = [e["footprint"] for e in photos if "footprint" in e]
+    flown = np.array([frame.to_local(e["lat"], e["lon"]) for e in track if e.get("alt", 0.0) > 1.0]) \
+        if track else np.zeros((0, 2))
+    coverage: dict[str, float] = {}
+    reasons: list[str] = []
+    for area in spec.areas:
+        who = f"{area_kind(area)} {area.id}"
+        try:
+            planned = plan_area(area, world, altitude_m=spec.cruise_altitude_m)
+        except CoverageFailure:
+            continue  # nothing of it coverable in the final world: the plan said so, nothing to judge
+        if planned.trigger_m > 0:
+            share = covered_fraction(footprints, surveyable(planned, world))
+            coverage[area.id] = share
+            if share < AREA_COVERED:
+                reasons.append(f"{who} covered {share:.1%} of its surveyable area (< {AREA_COVERED:.0%})")
+            continue
+        ends = [p.b for p in planned.passes] + [planned.entry]
+        seen = [bool(len(flown)) and float(np.hypot(*(flown - e).T).min()) <= WAYPOINT_RADIUS_M for e in ends]
+        coverage[area.id] = sum(seen) / len(seen)
+        if not all(seen):
+            reasons.append(f"{who}: {len(seen) - sum(seen)} of {len(seen)} turning points not flown")
+    inside = [e for e in photos for z in zones if shapely.Polygon(z.polygon).contains(shapely.Point(
+        frame.to_local(e["lat"], e["lon"]))) and e["t"] >= z.since_t]
+    if inside:
+        reasons.append(f"{len(inside)} photos taken inside a no-fly zone")
+    return coverage, reasons
+
+
+def _with_zones(spec: MissionSpec, zones: list[KnownZone]) -> MissionSpec:
+    known = {z.id for z in spec.no_fly_zones}
+    added = tuple(NoFlyZone(z.id, z.polygon) for z in zones if z.id not in known)
+    return dataclasses.replace(spec, no_fly_zones=(*spec.no_fly_zones, *added))
 
 
 def _serviced(

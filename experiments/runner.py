@@ -256,6 +256,7 @@ def build_record(
         "distance_sorting_m": case.distance_m,
         "planned_m": plan0.get("distance_m"),
         "targets_serviced": sorted(verdict.serviced),
+        "coverage": {a: round(v, 5) for a, v in verdict.coverage.items()},
         "targets_missed": verdict.missed,
         "zone_incursions": verdict.incursions,
         "obstacle_incursions": verdict.obstacle_incursions,

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from functools import cache
 from pathlib import Path
 
 import shapely
 from PIL import Image, ImageDraw, ImageFont
 
+from umca.modules.coverage import Coverage
 from umca.modules.decision import GoalNode, GoalTree, NodeState
 from umca.modules.mission import MissionSpec, Point
 from umca.modules.routing import Route
@@ -28,6 +29,7 @@ PLOT_BOX = (70, 40, 970, 820)  # left, top, right, bottom of the plotting area
 DIMGRAY, SILVER, RED, DARKRED = (105, 105, 105), (192, 192, 192), (220, 30, 30), (139, 0, 0)
 BLUE, ORANGE, GREEN, PURPLE = (31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189)
 GRID, INK = (225, 225, 225), (0, 0, 0)
+TEAL, OLIVE = (23, 190, 207), (120, 140, 30)
 
 
 @cache
@@ -120,8 +122,13 @@ def _star(x: float, y: float, r: float) -> list[tuple[float, float]]:
 
 def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
                earlier_routes: Sequence[Route] = (), track: Sequence[Point] = (),
-               title: str | None = None, extra_zones: Sequence[tuple[str, Sequence[Point]]] = ()) -> None:
-    """Draw the mission: obstacles, zones with their margins, the route and the numbered stops."""
+               title: str | None = None, extra_zones: Sequence[tuple[str, Sequence[Point]]] = (),
+               coverages: Mapping[str, Coverage] | None = None,
+               photos: Sequence[Sequence[Point]] = ()) -> None:
+    """Draw the mission: obstacles, zones with their margins, the areas (with their holes), the
+    route and the numbered stops; ``coverages``: the areas' passes and the ways between them as
+    planned; ``photos``: ground footprints of photos taken (a trace's), else the passes' swaths."""
+    coverages = coverages or {}
     blocking = {o.id for o in spec.blocking_obstacles()}
     margin = spec.safety_margin_m
     zones = [(z.id, z.polygon) for z in spec.no_fly_zones] + list(extra_zones)
@@ -134,6 +141,9 @@ def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
     extent = [spec.home, *positions.values(), *route_pts, *track, *(p for r in routes_pts for p in r)]
     extent += [p for o in spec.obstacles for p in o.polygon] + [p for _, poly in zones for p in poly]
     extent += [p for g, _ in margins for ring in _outlines(g) for p in ring]
+    area_shapes = [(a.id, c.outline) for a in spec.areas if (c := coverages.get(a.id)) is not None]
+    extent += [p for _, g in area_shapes for ring in _outlines(g) for p in ring]
+    extent += [p for c in coverages.values() for p in c.path()] + [p for f in photos for p in f]
     frame = _Frame(extent)
 
     image = Image.new("RGB", MAP_SIZE, "white")
@@ -147,6 +157,9 @@ def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
         fills.polygon(frame.many(o.polygon), fill=(*(DIMGRAY if tall else SILVER), 217 if tall else 128))
     for _, polygon in zones:
         fills.polygon(frame.many(polygon), fill=(*RED, 77))
+    swaths = [list(f) for f in photos] or [ring for c in coverages.values() for ring in _outlines(c.footprints())]
+    for footprint in swaths:
+        fills.polygon(frame.many(footprint), fill=(*OLIVE, 40))
     image.paste(layer, (0, 0), layer)
     draw = ImageDraw.Draw(image)
     small, label_font = _font(10), _font(11)
@@ -160,6 +173,11 @@ def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
     for geom, colour in margins:
         for ring in _outlines(geom):
             _dashed(draw, frame.many(ring), colour)
+    for area_id, outline in area_shapes:
+        for part in outline.geoms if hasattr(outline, "geoms") else [outline]:
+            for ring in [part.exterior, *part.interiors]:
+                draw.line(frame.many(list(ring.coords)), fill=OLIVE, width=2)
+        draw.text(frame(outline.representative_point().coords[0]), area_id, fill=OLIVE, font=label_font, anchor="mm")
     legend: list[tuple[str, Colour]] = []
     for k, pts in enumerate(routes_pts):
         if len(pts) > 1:
@@ -167,8 +185,15 @@ def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
             if k == 0:
                 legend.append(("earlier plan", ORANGE))
     if len(route_pts) > 1 and route is not None:
-        draw.line(frame.many(route_pts), fill=BLUE, width=3, joint="curve")
+        draw.line(frame.many(_with_areas(route, coverages)), fill=BLUE, width=3, joint="curve")
         legend.append((f"route {route.length_m:.0f} m", BLUE))
+    for c in coverages.values():
+        for p in c.passes:
+            draw.line(frame.many([p.a, p.b]), fill=TEAL, width=3)
+    if coverages:
+        legend.append(("passes (camera on)", TEAL))
+    if swaths:
+        legend.append(("photo footprints" if photos else "passes' swaths", OLIVE))
     if len(track) > 1:
         draw.line(frame.many(track), fill=GREEN, width=1)
         legend.append(("flown track", GREEN))
@@ -188,6 +213,16 @@ def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
     _legend(draw, legend)
     draw.text((MAP_SIZE[0] / 2, 20), title or spec.name, fill=INK, font=_font(14), anchor="mm")
     image.save(path, format="PNG", compress_level=3)
+
+
+def _with_areas(route: Route, coverages: Mapping[str, Coverage]) -> list[Point]:
+    """The route's points with each area's passes and ways between its entry and its exit."""
+    points = [route.start]
+    for leg in route.legs:
+        points += list(leg.path[1:])
+        if leg.to in coverages:
+            points += coverages[leg.to].path()
+    return points
 
 
 def _legend(draw: ImageDraw.ImageDraw, entries: Sequence[tuple[str, Colour]]) -> None:

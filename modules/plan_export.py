@@ -20,7 +20,7 @@ from umca.modules.mavlink_commands import (
     FRAME_GLOBAL_RELATIVE_ALT_INT,
     TYPE_QUADROTOR,
 )
-from umca.modules.planning import Plan
+from umca.modules.planning import AreaPlan, Plan
 from umca.modules.trajectory import MissionItem
 
 # QGroundControl writes the float frames in .plan files (it converts to *_INT on upload).
@@ -79,6 +79,15 @@ def qgc_plan(plan: Plan, *, firmware_type: int = AUTOPILOT_PX4) -> dict[str, Any
     }
 
 
+def _area_report(p: AreaPlan) -> dict[str, Any]:
+    c = p.coverage
+    return {"kind": c.kind, "passes": [[_xy(q.a), _xy(q.b)] for q in c.passes], "pass_ids": list(p.pass_ids),
+            "spacing_m": round(c.spacing_m, 3), "trigger_m": round(c.trigger_m, 3),
+            "altitude_m": c.altitude_m, "angle_deg": round(c.angle_deg, 2), "length_m": round(c.length_m, 2),
+            "turns": c.turns, "area_m2": round(c.area_m2, 1), "lost": p.losses(),
+            "newly_lost_m2": round(p.newly_lost_m2, 1)}
+
+
 def _xy(p: tuple[float, float]) -> list[float]:
     return [round(p[0], 3), round(p[1], 3)]
 
@@ -128,6 +137,8 @@ def plan_report(plan: Plan, timings_ms: Mapping[str, float] | None = None) -> di
         "items": [dict(i.to_dict(), name=COMMAND_NAMES.get(i.command, str(i.command))) for i in plan.flight.items],
         "fence": [i.to_dict() for i in plan.flight.fence],
     }
+    if plan.areas:
+        report["areas"] = {a: _area_report(p) for a, p in plan.areas.items()}
     if timings_ms is not None:
         report["timings_ms"] = {k: round(v, 3) for k, v in timings_ms.items()}
     return report

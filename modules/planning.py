@@ -324,16 +324,24 @@ def area_progress(spec: MissionSpec, done: frozenset[str], dropped: Mapping[str,
     return out
 
 
+def coverage_world(spec: MissionSpec) -> FreeSpace:
+    """The keep-outs grown, for passes and the turns between them, by the margin and the vehicle's
+    stopping distance at cruise speed: a pass ends in a U-turn, which the autopilot overshoots
+    (the simulator's 8 m/s turn went 6 m past a pass's end, into a new zone's margin, before this);
+    the last photos' footprints still reach over the band to the margin."""
+    stopping = _braking_m(spec, spec.cruise_speed_m_s)
+    return world_of(replace(spec, safety_margin_m=spec.safety_margin_m + stopping))
+
+
 def cover_areas(spec: MissionSpec, situation: VehicleSituation) -> tuple[dict[str, AreaPlan], dict[str, str]]:
-    """Each area still to cover, as passes in the world with the safety margin (the tracking
-    error's extra band is the routing's comfort; passes keep the margin the operator set): the
-    rest of the plan in force's coverage when it has one (passes flown never flown again, passes
-    cut where a new zone's margin crosses them), else planned afresh (after a restart: the
-    passes counted done are the first of it). And why an area yields nothing to fly."""
+    """Each area still to cover, as passes in the world of :func:`coverage_world`: the rest of the
+    plan in force's coverage when it has one (passes flown never flown again, passes cut where a
+    new zone's margin crosses them), else planned afresh (after a restart: the passes counted
+    done are the first of it). And why an area yields nothing to fly."""
     pending = [a for a in spec.areas if a.id not in situation.done_stops]
     if not pending:
         return {}, {}
-    space = world_of(spec)
+    space = coverage_world(spec)
     plans: dict[str, AreaPlan] = {}
     failures: dict[str, str] = {}
     for area in pending:
