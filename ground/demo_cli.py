@@ -278,22 +278,24 @@ async def _operate(operator: Operator, script: _Script, agent: AgentProcess, arg
 
 class _Script:
     """The operator: a new target after the first stop, a zone across the route ahead after the
-    second, a priority change after the third."""
+    second, a priority change after the third, and a survey to photograph after the fourth."""
 
     def __init__(self, spec) -> None:  # type: ignore[no-untyped-def]
         self.spec = spec
         self.step = 0
         self.added_targets: list[dict[str, Any]] = []
+        self.added_area: dict[str, Any] | None = None
 
     def mission_now(self):  # type: ignore[no-untyped-def]
         """The mission with the targets the operator added (for the report's map)."""
         import dataclasses
 
         from umca.modules.geodesy import LocalFrame
-        from umca.modules.mission_schema import parse_target
+        from umca.modules.mission_schema import parse_area, parse_target
         frame = LocalFrame(self.spec.origin)
         extra = tuple(parse_target(t, "target", frame) for t in self.added_targets)
-        return dataclasses.replace(self.spec, targets=self.spec.targets + extra)
+        areas = (parse_area(self.added_area, "area", frame),) if self.added_area is not None else ()
+        return dataclasses.replace(self.spec, targets=self.spec.targets + extra, areas=self.spec.areas + areas)
 
     def next_event(self, observer: Operator) -> dict[str, Any] | None:
         done = observer.progress().get("done", [])
@@ -319,6 +321,40 @@ class _Script:
                 return None
             self.step = 3
             return contract.envelope("demo-priority", "set_priority", priorities={pending[-1]: 10})
+        if self.step == 3 and len(done) >= 4:
+            self.step = 4
+            area = self._survey_beside(plan)
+            if area is None:
+                return None
+            self.added_area = area
+            return contract.envelope("demo-survey", "add_area", area=area)
+        return None
+
+    def _survey_beside(self, plan: dict[str, Any]) -> dict[str, Any] | None:
+        """A 100 x 70 m survey with the simulator's camera, beside a leg of the route, clear of
+        every keep-out and stop (30 m of room)."""
+        import shapely
+        shapes = [shapely.Polygon(o.polygon) for o in self.spec.obstacles]
+        shapes += [shapely.Polygon(z.polygon) for z in self.spec.no_fly_zones]
+        shapes += [shapely.Point(p) for p in [self.spec.home, *(w.at for w in self.spec.waypoints),
+                                              *(t.at for t in self.spec.targets)]]
+        blocked = shapely.union_all([s.buffer(self.spec.safety_margin_m + 30) for s in shapes])
+        for leg in plan.get("route", {}).get("legs", []):
+            path = leg.get("path", [])
+            if len(path) < 2:
+                continue
+            (ax, ay), (bx, by) = path[0], path[-1]
+            mx, my = (ax + bx) / 2, (ay + by) / 2
+            dx, dy = bx - ax, by - ay
+            norm = max((dx * dx + dy * dy) ** 0.5, 1e-6)
+            for offset in (110, -110, 160, -160):
+                cx, cy = mx - dy / norm * offset, my + dx / norm * offset
+                box = shapely.box(cx - 50, cy - 35, cx + 50, cy + 35)
+                if not box.intersects(blocked):
+                    corners = [[round(x, 1), round(y, 1)] for x, y in list(box.exterior.coords)[:-1]]
+                    return {"id": "S-demo", "type": "survey", "polygon": corners, "altitude": 40,
+                            "camera": {"sensor_width": 13.2, "sensor_height": 8.8, "focal_length": 8.8,
+                                       "image_width": 5472, "image_height": 3648}}
         return None
 
     def _free_point(self, plan: dict[str, Any]) -> list[float]:
@@ -367,6 +403,25 @@ class _Script:
         return None
 
 
+def _area_coverage(spec, zones, events):  # type: ignore[no-untyped-def]
+    """Each area's share of its surveyable part the photos' footprints cover, and its coverage as
+    planned in the final world (for the map)."""
+    import dataclasses
+
+    from umca.modules.coverage import CoverageFailure, covered_fraction, plan_area, surveyable
+    from umca.modules.routing import world_of
+    world = world_of(dataclasses.replace(spec, no_fly_zones=tuple(zones)))
+    footprints = [e["footprint"] for e in events if e["ev"] == "photo" and "footprint" in e]
+    covered, coverages = {}, {}
+    for area in spec.areas:
+        try:
+            coverages[area.id] = plan_area(area, world, altitude_m=spec.cruise_altitude_m)
+        except CoverageFailure:
+            continue
+        covered[area.id] = covered_fraction(footprints, surveyable(coverages[area.id], world))
+    return covered, coverages
+
+
 def _report(out: Path, spec, observer: Operator, trace_path: Path | None, completed: bool) -> int:  # type: ignore[no-untyped-def]
     import shapely
 
@@ -395,7 +450,9 @@ def _report(out: Path, spec, observer: Operator, trace_path: Path | None, comple
     actions += [frame.to_local(*e["roi"][:2]) for e in events if e["ev"] == "roi" and e.get("roi")]
     serviced = {t.id for t in spec.targets if any(math.dist(t.at, p) < 5.0 for p in actions)}
     missed = sorted({t.id for t in spec.targets} - serviced - dropped)
-    ok = completed and complete and not entered and not breaches and not missed
+    covered, coverages = _area_coverage(spec, zones, events)
+    short = sorted(a for a, share in covered.items() if share < 0.98)
+    ok = completed and complete and not entered and not breaches and not missed and not short
 
     from umca.modules.routing import Leg, Route
     routes = []
@@ -407,7 +464,8 @@ def _report(out: Path, spec, observer: Operator, trace_path: Path | None, comple
     extra = [(z.id, z.polygon) for z in zones if z.id not in {q.id for q in spec.no_fly_zones}]
     if routes:
         render_map(out / "report.png", spec, routes[-1], earlier_routes=routes[:-1], track=track,
-                   title=f"{spec.name}: {'COMPLETED' if ok else 'NOT COMPLETED'}", extra_zones=extra)
+                   title=f"{spec.name}: {'COMPLETED' if ok else 'NOT COMPLETED'}", extra_zones=extra,
+                   coverages=coverages, photos=[e["footprint"] for e in events if "footprint" in e])
     lines = [f"# UMCA demo: {spec.name}", "",
              f"Result: **{'mission completed, no zone entered' if ok else 'FAILED'}**", "",
              f"- mission complete in the vehicle's trace: {complete}; landed at home: {landed_home}",
@@ -416,6 +474,8 @@ def _report(out: Path, spec, observer: Operator, trace_path: Path | None, comple
              f"missed: {', '.join(missed) or 'none'}; dropped as unreachable: {', '.join(sorted(dropped)) or 'none'}",
              f"- plans published: {len(observer.plans)}; payload errors: {len(observer.errors)}",
              f"- task actions in the trace: {len(photos)} ({', '.join(sorted({e['ev'] for e in photos}))})",
+             *(f"- {a}: the photos' footprints cover {100 * share:.1f} % of its surveyable area"
+               for a, share in covered.items()),
              "", "## Operator events", "",
              "| event | result | reply latency (ms) | dropped | reason |", "|---|---|---|---|---|"]
     for event_id, reply in observer.replies.items():
