@@ -28,11 +28,15 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+import dataclasses  # noqa: E402
+
 import numpy as np  # noqa: E402
 import shapely  # noqa: E402
 
+from umca.agent.mission_io import load_domain  # noqa: E402
 from umca.modules.coverage import plan_area, remaining  # noqa: E402
-from umca.modules.mission import Camera, SurveyArea  # noqa: E402
+from umca.modules.mission import Camera, GeoPoint, MissionSpec, NoFlyZone, SurveyArea  # noqa: E402
+from umca.modules.planning import plan_mission  # noqa: E402
 from umca.modules.path_planning import Keepout, build_free_space, with_keepouts  # noqa: E402
 
 CAMERA = Camera(13.2, 8.8, 8.8, 5472, 3648)
@@ -113,6 +117,13 @@ def bench(seed: int, repeats: int) -> dict:
         "replan_passes_left": len(left.coverage.passes) if left.coverage else 0,
         "replan_newly_lost_m2": left.newly_lost_m2,
     }
+    # The whole planning chain on a mission of this survey alone (coverage, world, goal tree with a
+    # sub-goal per pass, tour, items with the camera triggering, validation): what `umca plan` costs.
+    spec = MissionSpec(origin=GeoPoint(47.397742, 8.545594, 488.0), name=f"survey-{seed}", home=(-700.0, -700.0),
+                       no_fly_zones=tuple(NoFlyZone(z.id, z.polygon) for z in zones), areas=(area,),
+                       vehicle=dataclasses.replace(MissionSpec(GeoPoint(0, 0)).vehicle, max_mission_items=5000))
+    domain = load_domain()
+    row["chain_ms"] = timed(lambda: plan_mission(spec, domain), max(3, repeats // 3))
     row.update(fields2cover(area, zones, coverage))
     return row
 
@@ -146,6 +157,9 @@ def main() -> int:
     for key, goal in (("plan_ms", 50.0), ("replan_ms", 20.0)):
         xs = [r[key] for r in rows]
         print(f"{key}: median {statistics.median(xs):.1f} ms, worst {max(xs):.1f} ms (goal <= {goal:.0f} ms)")
+    chain = [r["chain_ms"] for r in rows]
+    print(f"chain_ms (plan_mission: the survey through the whole chain, items and validation): median "
+          f"{statistics.median(chain):.1f} ms, worst {max(chain):.1f} ms")
     cover = [r["coverage_of_surveyable"] for r in rows]
     print(f"coverage of the surveyable area (footprints of the passes): median {100 * statistics.median(cover):.2f} %, "
           f"worst {100 * min(cover):.2f} %")
