@@ -1045,6 +1045,9 @@ class Agent:
             summary["zones"] = [{"id": z.id, "polygon": [list(p) for p in z.polygon]}
                                 for z in self.plan.spec.no_fly_zones]
             summary["map"] = _map_summary(self.world.spec if self.world is not None else self.plan.spec)
+            if "areas" in report:  # each area's passes as planned (local metres), for a map
+                summary["areas"] = {a: {k: r[k] for k in ("kind", "passes", "pass_ids", "trigger_m", "lost")}
+                                    for a, r in report["areas"].items()}
         return summary
 
     def _vehicle_status(self) -> dict[str, Any]:
