@@ -162,7 +162,8 @@ def _check_passes(items: Sequence[MissionItem], passes: Mapping[str, Sequence[st
     for k, item in enumerate(items):
         if item.command == TRIGGER_DIST:
             on_since = k if item.param1 > 0 else None
-        elif on_since is not None and item.command in NAVIGATION and item.role not in (ItemRole.STOP, ItemRole.PASS):
+        elif on_since is not None and item.command in NAVIGATION and item.role is not ItemRole.STOP:
+            # On only along a pass: from its start (the item before the trigger) to its end (a STOP).
             out.append(f"item {k}: the camera triggers (since item {on_since}) on a way off the passes")
             on_since = None
     if on_since is not None:

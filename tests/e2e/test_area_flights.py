@@ -104,3 +104,21 @@ async def test_a_zone_announced_mid_survey_is_flown_around_without_reflying_a_pa
     assert covered_fraction(footprints(f.trace), region) >= 0.99
     assert not [e for e in of(f.trace, "photo") if shapely.Polygon(zone["polygon"]).contains(
         shapely.Point(e["x"], e["y"]))]
+
+
+async def test_an_area_added_in_flight_is_flown_in_the_tour(tmp_path, flights) -> None:
+    """add_area while the vehicle flies to a target: replanned, the survey flown and covered, home."""
+    targets = [{"id": "T1", "at": [0, 250], "task": "photo"}, {"id": "T2", "at": [200, 380], "task": "photo"}]
+    mission = {**MISSION, "areas": [], "targets": targets}
+    survey = {**SURVEY, "id": "S2", "holes": []}
+    async with flight(tmp_path, "px4", mission, registry=flights) as f:
+        await f.wait_airborne()
+        reply = await f.send({"type": "add_area", "area": survey}, timeout=60)
+        assert reply["result"] == "replanned", reply
+        assert "S2" in f.current_plan()["route"]["order"]
+        status = await f.wait_finished(timeout=200)
+    assert_completed_at_home(f, targets)
+    assert progress(status)["areas"]["S2"]["state"] == "done"
+    spec = parse_mission({**mission, "areas": [survey]})
+    region = surveyable(plan_area(spec.areas[0], world_of(spec), altitude_m=30), world_of(spec))
+    assert covered_fraction(footprints(f.trace), region) >= 0.99

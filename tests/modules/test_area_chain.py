@@ -177,3 +177,42 @@ def test_passes_stay_in_the_area_out_of_every_margin_and_a_replan_never_reflies_
         assert area.contains(line) and line.distance(keepout) >= 5.0 - 0.05
         assert all(line.intersection(f).length < 0.5 for f in flown_lines)
     assert math.isfinite(again.route.length_m)
+
+
+def test_the_validator_refuses_a_camera_left_on_between_passes_or_after_them() -> None:
+    import dataclasses
+
+    from umca.modules.validation import ValidationError, validate_items
+
+    plan = plan_mission(spec(SURVEY), DOMAIN)
+    items = plan.flight.items
+    passes = {a: p.pass_ids for a, p in plan.areas.items()}
+    validate_items(plan.spec, items, start=plan.spec.home, on_ground=True, pending_passes=passes)
+    offs = [k for k, i in enumerate(items) if i.command == TRIGG and i.param1 == 0]
+    for k in (offs[0], offs[-1]):  # the camera not turned off after a pass (the first, the last)
+        broken = tuple(dataclasses.replace(i, seq=n) for n, i in enumerate(j for m, j in enumerate(items) if m != k))
+        with pytest.raises(ValidationError) as info:
+            validate_items(plan.spec, broken, start=plan.spec.home, on_ground=True, pending_passes=passes)
+        assert "camera" in str(info.value)
+    end = next(k for k, i in enumerate(items) if i.role is ItemRole.STOP and i.subject == passes["S1"][2])
+    skipped = tuple(dataclasses.replace(i, seq=n) for n, i in enumerate(j for m, j in enumerate(items) if m != end))
+    with pytest.raises(ValidationError) as info:
+        validate_items(plan.spec, skipped, start=plan.spec.home, on_ground=True, pending_passes=passes)
+    assert f"pass {passes['S1'][2]} flown 0 times" in str(info.value)
+
+
+def test_an_area_added_and_a_priority_set_in_flight_change_the_world() -> None:
+    from umca.modules.geodesy import LocalFrame
+    from umca.modules.mission_schema import parse_area
+    from umca.modules.perception import AddArea, SetPriorities, World, apply_change
+
+    mission = spec(SEARCH)
+    area = parse_area(SURVEY, "area", LocalFrame(mission.origin))
+    world, geometry = apply_change(World(mission), AddArea(area))
+    assert [a.id for a in world.spec.areas] == ["R1", "S1"] and not geometry
+    world, _ = apply_change(world, SetPriorities({"S1": 7, "T1": 2}))
+    assert world.spec.area("S1").priority == 7 and world.spec.target("T1").priority == 2
+    order = plan_mission(world.spec, DOMAIN).route.order
+    assert order.index("S1") < order.index("T1") < order.index("R1")
+    with pytest.raises(Exception, match="duplicate id 'S1'"):
+        apply_change(world, AddArea(area))
