@@ -36,8 +36,8 @@ import shapely  # noqa: E402
 from umca.agent.mission_io import load_domain  # noqa: E402
 from umca.modules.coverage import plan_area, remaining  # noqa: E402
 from umca.modules.mission import Camera, GeoPoint, MissionSpec, NoFlyZone, SurveyArea  # noqa: E402
-from umca.modules.planning import plan_mission  # noqa: E402
 from umca.modules.path_planning import Keepout, build_free_space, with_keepouts  # noqa: E402
+from umca.modules.planning import plan_mission  # noqa: E402
 
 CAMERA = Camera(13.2, 8.8, 8.8, 5472, 3648)
 MARGIN_M = 5.0
