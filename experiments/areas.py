@@ -9,9 +9,12 @@ part, the search patterns' turning points, the zones never entered, no photo ins
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import json
 import math
 import statistics
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -204,6 +207,51 @@ def render_area_markdown(meta: dict[str, Any], records: list[dict[str, Any]], s:
                             for e in r["replans"])
         lines.append(f"| {r['id']} | {'yes' if r['completed'] else 'no'} | {cov} | {replies or '—'} | "
                      f"{r['failure'] or ''} |")
+    flavour = "both" if len(meta["flavours"]) > 1 else meta["flavours"][0]
     lines += ["", f"Command: `umca experiment --campaign areas --runs {meta['runs_requested']} "
-                  f"--seed {meta['seed']} --speedup {meta['speedup']:g} --jobs {meta['jobs']} --out DIR`", ""]
+                  f"--seed {meta['seed']} --flavour {flavour} --speedup {meta['speedup']:g} --jobs {meta['jobs']} "
+                  f"--out DIR`", ""]
     return "\n".join(lines)
+
+
+def draw_area_maps(out: Path, records: list[dict[str, Any]]) -> list[str]:
+    """A map of the first run of each kind (the area, its passes as planned in the final world,
+    the flown track and every photo's ground footprint), if the ground side's pictures are here.
+    Returns the file names drawn."""
+    try:
+        from umca.ground.render import render_map
+    except ImportError:
+        return []
+    from umca.agent.mission_io import load_mission
+    from umca.modules.coverage import CoverageFailure, plan_area
+    from umca.modules.geodesy import LocalFrame
+    from umca.modules.routing import world_of
+    from umca.sitl_scripts.sim.trace import read_trace
+
+    drawn = []
+    for kind in KINDS:
+        record = next((r for r in records if r["category"] == kind), None)
+        if record is None or not (out / record["trace_file"]).exists():
+            continue
+        spec = load_mission(out / record["mission_file"])
+        zones = [json.loads(line)["payload"]["zone"] for line in (out / record["events_file"]).read_text().splitlines()
+                 if line.strip() and json.loads(line)["payload"]["type"] == "add_no_fly_zone"]
+        spec = dataclasses.replace(spec, no_fly_zones=(*spec.no_fly_zones, *(
+            NoFlyZone(z["id"], tuple(tuple(p) for p in z["polygon"])) for z in zones)))
+        trace = read_trace(str(out / record["trace_file"]))
+        frame = LocalFrame(spec.origin)
+        track = [frame.to_local(e["lat"], e["lon"]) for e in trace if e["ev"] == "track" and e.get("alt", 0) > 1]
+        world = world_of(spec)
+        coverages = {}
+        for area in spec.areas:
+            try:
+                coverages[area.id] = plan_area(area, world, altitude_m=spec.cruise_altitude_m)
+            except CoverageFailure:
+                continue
+        name = f"{record['id']}.png"
+        cov = ", ".join(f"{a} {100 * v:.2f} %" for a, v in (record.get("coverage") or {}).items())
+        render_map(out / name, spec, None, track=track, coverages=coverages,
+                   photos=[e["footprint"] for e in trace if e["ev"] == "photo" and "footprint" in e],
+                   title=f"{record['id']}: covered {cov}")
+        drawn.append(name)
+    return drawn

@@ -236,10 +236,12 @@ def write_outputs(out: Path, meta: dict[str, Any], records: list[dict[str, Any]]
     results = {"version": 1, "campaign": meta["campaign"], "seed": meta["seed"], "meta": meta, "runs": records}
     (out / "results.json").write_text(json.dumps(results, indent=1))
     if meta["campaign"] == "areas":
-        from umca.experiments.areas import render_area_markdown, summarise_areas
+        from umca.experiments.areas import draw_area_maps, render_area_markdown, summarise_areas
 
         areas = summarise_areas(records)
-        (out / "report.md").write_text(render_area_markdown(meta, records, areas))
+        maps = draw_area_maps(out, records)
+        (out / "report.md").write_text(render_area_markdown(meta, records, areas)
+                                       + "".join(f"\n![{m}]({m})\n" for m in maps))
         compact = {"version": 1, "campaign": "areas", "seed": meta["seed"], "meta": meta, "summary": areas}
         (out / "summary.json").write_text(json.dumps(_finite(compact), indent=1))
         write_runs_csv(out / "runs.csv", records)

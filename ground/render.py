@@ -155,11 +155,14 @@ def render_map(path: Path, spec: MissionSpec, route: Route | None = None, *,
     for o in spec.obstacles:
         tall = o.id in blocking
         fills.polygon(frame.many(o.polygon), fill=(*(DIMGRAY if tall else SILVER), 217 if tall else 128))
+    swaths = [list(f) for f in photos] or [ring for c in coverages.values() for ring in _outlines(c.footprints())]
+    for footprint in swaths:  # under the zones: a zone over photographed ground stays visible
+        fills.polygon(frame.many(footprint), fill=(*OLIVE, 40))
+    image.paste(layer, (0, 0), layer)
+    layer = Image.new("RGBA", MAP_SIZE, (0, 0, 0, 0))
+    fills = ImageDraw.Draw(layer)
     for _, polygon in zones:
         fills.polygon(frame.many(polygon), fill=(*RED, 77))
-    swaths = [list(f) for f in photos] or [ring for c in coverages.values() for ring in _outlines(c.footprints())]
-    for footprint in swaths:
-        fills.polygon(frame.many(footprint), fill=(*OLIVE, 40))
     image.paste(layer, (0, 0), layer)
     draw = ImageDraw.Draw(image)
     small, label_font = _font(10), _font(11)
