@@ -317,9 +317,10 @@ def area_progress(spec: MissionSpec, done: frozenset[str], dropped: Mapping[str,
     for area in spec.areas:
         flown = passes_flown(area.id, done)
         plan = areas.get(area.id)
-        left = len(plan.coverage.passes) if plan is not None and area.id not in done else 0
+        # The plan in force flies passes first.. of the flight's count (those before it were flown).
+        total = plan.first + len(plan.coverage.passes) if plan is not None and area.id not in done else flown
         state = "done" if area.id in done else "dropped" if area.id in dropped else "pending"
-        out[area.id] = {"kind": area_kind(area), "state": state, "passes_done": flown, "passes": flown + left,
+        out[area.id] = {"kind": area_kind(area), "state": state, "passes_done": flown, "passes": max(total, flown),
                         "lost": plan.losses() if plan is not None else []}
     return out
 

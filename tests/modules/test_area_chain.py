@@ -216,3 +216,22 @@ def test_an_area_added_and_a_priority_set_in_flight_change_the_world() -> None:
     assert order.index("S1") < order.index("T1") < order.index("R1")
     with pytest.raises(Exception, match="duplicate id 'S1'"):
         apply_change(world, AddArea(area))
+
+
+def test_the_status_counts_each_pass_once_before_during_and_after_a_replan() -> None:
+    from umca.modules.planning import area_progress
+
+    mission = spec(SURVEY)
+    plan = plan_mission(mission, DOMAIN)
+    ids = plan.areas["S1"].pass_ids
+    n = len(ids)
+    assert area_progress(mission, frozenset(), {}, plan.areas)["S1"]["passes"] == n
+    flown = frozenset(ids[:3])
+    assert area_progress(mission, flown, {}, plan.areas)["S1"] == {
+        "kind": "survey", "state": "pending", "passes_done": 3, "passes": n, "lost": []}
+    here = plan.areas["S1"].coverage.passes[3].a
+    again = plan_mission(mission, DOMAIN, VehicleSituation(position=here, airborne=True, done_stops=flown,
+                                                           areas_in_force=plan.areas))
+    assert area_progress(mission, flown, {}, again.areas)["S1"]["passes"] == n
+    finished = area_progress(mission, frozenset({*ids, "S1"}), {}, again.areas)["S1"]
+    assert (finished["state"], finished["passes_done"], finished["passes"]) == ("done", n, n)
