@@ -35,16 +35,7 @@ MISSION = {"version": 1, "name": "sitl-areas", "origin": {"lat": 47.397742, "lon
            "areas": [SURVEY, SEARCH]}
 
 
-def _flavours() -> list[object]:
-    return [pytest.param("px4", marks=pytest.mark.skipif(not HAS_PX4, reason="PX4 SITL: set PX4_AUTOPILOT_DIR")),
-            pytest.param("ardupilot", marks=pytest.mark.skipif(
-                not HAS_ARDUPILOT, reason="ArduPilot SITL: set ARDUPILOT_DIR or ARDUPILOT_BIN"))]
-
-
-@pytest.mark.parametrize("flavour", _flavours())
-async def test_a_survey_with_two_holes_and_a_search_on_the_real_sitl(flavour, request, tmp_path, flights) -> None:
-    sitl = request.getfixturevalue(f"{flavour}_sitl")
-    gcs = request.getfixturevalue(f"{flavour}_gcs")
+async def _fly_the_areas(flavour: str, sitl, gcs, tmp_path, flights) -> None:  # type: ignore[no-untyped-def]
     plan = plan_mission(parse_mission(MISSION), load_domain())
     async with flight(tmp_path, flavour, MISSION, registry=flights, vehicle=sitl, agent_config=CONFIG) as f:
         await f.wait_airborne(timeout=120)
@@ -63,3 +54,14 @@ async def test_a_survey_with_two_holes_and_a_search_on_the_real_sitl(flavour, re
     for p in plan.areas["R1"].coverage.passes:
         assert gcs.closest(p.b) <= 5.0, f"search turning point {p.b}: closest {gcs.closest(p.b):.1f} m"
     assert_flown_home(f, gcs, [])
+
+
+@pytest.mark.skipif(not HAS_PX4, reason="PX4 SITL: set PX4_AUTOPILOT_DIR")
+async def test_a_survey_with_two_holes_and_a_search_on_px4(px4_sitl, px4_gcs, tmp_path, flights) -> None:
+    await _fly_the_areas("px4", px4_sitl, px4_gcs, tmp_path, flights)
+
+
+@pytest.mark.skipif(not HAS_ARDUPILOT, reason="ArduPilot SITL: set ARDUPILOT_DIR or ARDUPILOT_BIN")
+async def test_a_survey_with_two_holes_and_a_search_on_ardupilot(ardupilot_sitl, ardupilot_gcs, tmp_path,
+                                                                  flights) -> None:
+    await _fly_the_areas("ardupilot", ardupilot_sitl, ardupilot_gcs, tmp_path, flights)
