@@ -111,9 +111,10 @@ class Coverage:
             points += [*way[1:-1], nxt.a, nxt.b]
         return points
 
-    def footprints(self) -> shapely.Geometry:
-        """The ground the camera sees along the passes (each pass's swath, one footprint longer)."""
-        return _footprints(self.passes, self.footprint_m)
+    def footprints(self, first: int = 0, last: int | None = None) -> shapely.Geometry:
+        """The ground the camera sees along the passes ``first:last`` (each pass's swath, one
+        footprint longer)."""
+        return _footprints(self.passes[first:last], self.footprint_m)
 
 
 def surveyable(coverage: Coverage, space: FreeSpace) -> shapely.Geometry:

@@ -17,6 +17,7 @@ from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+import shapely
 
 from umca.modules.coverage import SHUT_IN, Coverage, CoverageFailure, plan_area, remaining
 from umca.modules.decision import DecisionContext, GoalTree, build_goal_tree
@@ -84,6 +85,17 @@ class AreaPlan:
     first: int = 0  # passes flown before this plan
     newly_lost_m2: float = 0.0  # of the area, not yet photographed, lost to a keep-out new since the last plan
     newly_lost_by: Mapping[str, float] = field(default_factory=dict)
+    # The ground the passes flown before this plan saw (their swaths): for "covered so far".
+    seen_before: shapely.Geometry = field(default_factory=shapely.Polygon)
+
+    def covered(self, flown: int) -> float:
+        """The share of the area (holes left out) the first ``flown`` passes of the flight saw, by
+        their planned swaths (the agent has no camera feedback: the trace's photos are the judge's)."""
+        c = self.coverage
+        if c.area_m2 <= 0 or c.trigger_m <= 0:
+            return 0.0
+        seen = shapely.union_all([self.seen_before, c.footprints(0, max(0, flown - self.first))])
+        return float(shapely.intersection(seen, c.outline).area / c.area_m2)
 
     @property
     def pass_ids(self) -> tuple[str, ...]:
@@ -321,6 +333,7 @@ def area_progress(spec: MissionSpec, done: frozenset[str], dropped: Mapping[str,
         total = plan.first + len(plan.coverage.passes) if plan is not None and area.id not in done else flown
         state = "done" if area.id in done else "dropped" if area.id in dropped else "pending"
         out[area.id] = {"kind": area_kind(area), "state": state, "passes_done": flown, "passes": max(total, flown),
+                        "covered": round(plan.covered(flown), 4) if plan is not None else None,
                         "lost": plan.losses() if plan is not None else []}
     return out
 
@@ -363,7 +376,9 @@ def cover_areas(spec: MissionSpec, situation: VehicleSituation) -> tuple[dict[st
             failures[area.id] = f"{area_kind(area)} {area.id}: nothing left to fly (the rest lies inside " \
                                 f"{', '.join(sorted(rest.lost_by)) or 'flown passes'})"
         else:
-            plans[area.id] = AreaPlan(area, rest.coverage, flown, rest.newly_lost_m2, rest.lost_by)
+            seen = in_force.seen_before if in_force is not None and coverage is in_force.coverage else shapely.Polygon()
+            seen = shapely.union_all([seen, coverage.footprints(0, flown - first)])
+            plans[area.id] = AreaPlan(area, rest.coverage, flown, rest.newly_lost_m2, rest.lost_by, seen)
     return plans, failures
 
 

@@ -225,13 +225,18 @@ def test_the_status_counts_each_pass_once_before_during_and_after_a_replan() -> 
     plan = plan_mission(mission, DOMAIN)
     ids = plan.areas["S1"].pass_ids
     n = len(ids)
-    assert area_progress(mission, frozenset(), {}, plan.areas)["S1"]["passes"] == n
+    start = area_progress(mission, frozenset(), {}, plan.areas)["S1"]
+    assert (start["passes"], start["covered"]) == (n, 0.0)
     flown = frozenset(ids[:3])
-    assert area_progress(mission, flown, {}, plan.areas)["S1"] == {
+    mid = area_progress(mission, flown, {}, plan.areas)["S1"]
+    assert {k: mid[k] for k in ("kind", "state", "passes_done", "passes", "lost")} == {
         "kind": "survey", "state": "pending", "passes_done": 3, "passes": n, "lost": []}
+    assert 0.0 < mid["covered"] < 1.0
     here = plan.areas["S1"].coverage.passes[3].a
     again = plan_mission(mission, DOMAIN, VehicleSituation(position=here, airborne=True, done_stops=flown,
                                                            areas_in_force=plan.areas))
-    assert area_progress(mission, flown, {}, again.areas)["S1"]["passes"] == n
+    after = area_progress(mission, flown, {}, again.areas)["S1"]
+    assert after["passes"] == n and after["covered"] == pytest.approx(mid["covered"])  # what was seen is kept
     finished = area_progress(mission, frozenset({*ids, "S1"}), {}, again.areas)["S1"]
     assert (finished["state"], finished["passes_done"], finished["passes"]) == ("done", n, n)
+    assert finished["covered"] > 0.99
