@@ -180,7 +180,8 @@ def _improve(local: np.ndarray, order: np.ndarray, pf: np.ndarray, pt: np.ndarra
     n = len(order)
     # An area is left from another point than it is entered at (its last pass's end): its costs
     # are not symmetric, and a reversed part's cost must be counted, not assumed.
-    symmetric = bool(np.array_equal(local, local.T))
+    # (Shortest-path rows solved from each end differ in the last bits: symmetric within rounding.)
+    symmetric = bool(np.allclose(local, local.T, rtol=1e-9, atol=1e-6))
     while True:
         full = np.concatenate([[n], order, [n + 1]])
         moved = _two_opt_step(local, full, pf, pt, symmetric)

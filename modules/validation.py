@@ -151,9 +151,13 @@ def _check_passes(items: Sequence[MissionItem], passes: Mapping[str, Sequence[st
     after its start, off at its end) and off when the mission ends."""
     out: list[str] = []
     starts = {i.subject: k for k, i in enumerate(items) if i.role is ItemRole.PASS}
+    stops: dict[str, list[int]] = {}
+    for k, i in enumerate(items):
+        if i.role is ItemRole.STOP:
+            stops.setdefault(i.subject, []).append(k)
     for area, ids in passes.items():
         for pid in ids:
-            ends = [k for k, i in enumerate(items) if i.role is ItemRole.STOP and i.subject == pid]
+            ends = stops.get(pid, [])
             if pid not in starts or len(ends) != 1:
                 out.append(f"area {area}: pass {pid} flown {len(ends)} times, expected once from its start")
             elif ends[0] < starts[pid]:
