@@ -119,3 +119,38 @@ def test_distance_sorting_is_nearest_feasible_first_and_never_better_than_optima
     assert best.order == (2, 1, 3) and best.length_m == pytest.approx(6.0)
     with pytest.raises(ValueError, match="unknown ordering"):
         order_stops(dist, 0, [1], None, method="random")
+
+
+def _area_like(n: int, seed: int) -> tuple[np.ndarray, list[int]]:
+    """Visits entered at one point and left at another (areas): the leaving row is another point's."""
+    rng = np.random.default_rng(seed)
+    entry, leave = rng.uniform(0, 1000, (n + 2, 2)), rng.uniform(0, 1000, (n + 2, 2))
+    leave[0] = entry[0]
+    dist = np.hypot(*(leave[:, None, :] - entry[None, :, :]).transpose(2, 0, 1))
+    np.fill_diagonal(dist, 0.0)
+    return dist, list(range(1, n + 1))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_asymmetric_costs_are_ordered_by_their_true_cost(seed: int) -> None:
+    """Exact for few (Held-Karp takes any matrix); for many, local search never reports a tour
+    costlier than its own construction, measured with the asymmetric costs themselves."""
+    dist, visits = _area_like(7, seed)
+    exact = order_stops(dist, 0, visits, len(dist) - 1)
+    assert exact.exact and exact.length_m == pytest.approx(brute_force(dist, 0, visits, len(dist) - 1, {}))
+    dist, visits = _area_like(30, seed)
+    near = order_stops(dist, 0, visits, len(dist) - 1, perturbation_rounds=5)
+    greedy = order_stops(dist, 0, visits, len(dist) - 1, method="distance")
+    assert sorted(near.order) == visits
+    assert near.length_m == pytest.approx(tour_length(dist, 0, near.order, len(dist) - 1))
+    assert near.length_m <= greedy.length_m + 1e-6
+
+
+def test_costs_symmetric_within_rounding_order_as_symmetric_ones() -> None:
+    """Shortest-path rows solved from either end differ in the last bits: the same order."""
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0, 1000, (32, 2))
+    dist = np.hypot(*(pts[:, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    noisy = dist * (1 + rng.uniform(-1e-13, 1e-13, dist.shape))
+    visits = list(range(1, 31))
+    assert order_stops(noisy, 0, visits, 31).order == order_stops(dist, 0, visits, 31).order
