@@ -344,6 +344,8 @@ class Agent:
             self._launch(command.altitude_m)
         elif isinstance(command, mc.SetSpeed):
             await self._set_speed(command.m_s)
+        elif isinstance(command, mc.CameraOff):
+            await self._camera_off()
         elif isinstance(command, mc.SetCurrent):
             await self._set_current(command)
         elif isinstance(command, mc.CancelReplan):
@@ -711,6 +713,17 @@ class Agent:
         except (LinkError, CommandRejected) as exc:
             # Not fatal: ArduPilot refuses it outside AUTO/GUIDED, and the mission keeps its own.
             self.log.warning("upload: speed command refused (%s); the mission keeps its own", exc)
+
+    async def _camera_off(self) -> None:
+        if self.vehicle is None:
+            return
+        try:
+            result = await self.vehicle.camera_off()  # 1 s: it goes before an upload
+        except LinkError as exc:
+            self.log.warning("camera: the trigger-off command was not acknowledged (%s)", exc)
+            return
+        if result != 0:  # MAV_RESULT_ACCEPTED; a vehicle without a camera trigger may refuse it
+            self.log.warning("camera: the trigger-off command was refused (MAV_RESULT %d)", result)
 
     async def _restore_previous(self, command: mc.Upload, resume_now: Callable[[], int] | None) -> None:
         """Put the previous mission back after a failed upload; mission control hears how it went (a

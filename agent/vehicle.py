@@ -565,6 +565,10 @@ class VehicleLink:
     async def set_speed(self, speed_m_s: float) -> None:
         await self._call("set_current_speed", self.action.set_current_speed(speed_m_s))
 
+    async def camera_off(self) -> int:
+        """Stop distance triggering (MAV_CMD_DO_SET_CAM_TRIGG_DIST, distance 0); the MAV_RESULT."""
+        return await self.command_long(MAV_CMD["MAV_CMD_DO_SET_CAM_TRIGG_DIST"], 0.0, 0.0, 0.0, timeout_s=1.0)
+
     async def set_current(self, index: int) -> None:
         """Make our item ``index`` the current one (autopilot numbering handled here)."""
         await self._call("set_current_mission_item", self.mission.set_current_mission_item(index + self.dialect.offset))

@@ -247,7 +247,15 @@ class MissionSpec:
                 return t
         raise KeyError(target_id)
 
+    def lowest_altitude_m(self) -> float:
+        """The lowest the mission flies: the cruise altitude, or an area's own if lower."""
+        own = [a.altitude_m if isinstance(a, SearchArea) else a.flight_altitude(self.cruise_altitude_m)
+               for a in self.areas]
+        return min([self.cruise_altitude_m, *(h for h in own if h is not None)])
+
     def blocking_obstacles(self) -> tuple[Obstacle, ...]:
-        """Obstacles the route must go around: unknown height, or not cleared with the margin."""
-        ceiling = self.cruise_altitude_m - self.safety_margin_m
+        """Obstacles the route must go around: unknown height, or not cleared with the margin at the
+        lowest altitude the mission flies (an area flown below the cruise altitude lowers it for all:
+        routing and the validator judge every leg against the same obstacles)."""
+        ceiling = self.lowest_altitude_m() - self.safety_margin_m
         return tuple(o for o in self.obstacles if o.height_m is None or o.height_m > ceiling)

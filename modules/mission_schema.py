@@ -193,6 +193,8 @@ def _stop_identifier(value: Any, field: str) -> str:
     stop_id = _identifier(value, field)
     if stop_id in RESERVED_STOP_IDS:
         raise MissionError(field, f"{stop_id!r} is reserved (the planner's own name for a route part)")
+    if "#" in stop_id:
+        raise MissionError(field, f"{stop_id!r}: '#' is reserved (it names an area's passes: S1#0, S1#1 ...)")
     return stop_id
 
 

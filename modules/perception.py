@@ -72,6 +72,14 @@ class World:
     def pending_targets(self) -> list[str]:
         return [t.id for t in self.spec.targets if t.id not in self.done]
 
+    def pending_areas(self) -> list[str]:
+        return [a for a in self.spec.area_ids() if a not in self.done]
+
+    def waiting_home(self, note: str) -> dict[str, str]:
+        """What the way home leaves out: every target and area not done (earlier reasons kept)."""
+        return {**self.dropped, **{s: self.dropped.get(s, note) for s in (*self.pending_targets(),
+                                                                             *self.pending_areas())}}
+
     def with_done(self, stops: frozenset[str]) -> World:
         new = self.done | stops
         return self if new == self.done else replace(self, done=new, version=self.version + 1)

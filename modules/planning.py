@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field, replace
 
@@ -72,8 +72,18 @@ def pass_id(area_id: str, k: int) -> str:
 
 
 def passes_flown(area_id: str, done: frozenset[str]) -> int:
-    prefix = area_id + PASS_SEPARATOR
-    return sum(1 for s in done if s.startswith(prefix) and s[len(prefix):].isdigit())
+    """How many of the area's passes are flown: the first not done (passes are flown in order; a
+    later one counted done before an earlier, e.g. a report that outran the track, does not skip it)."""
+    k = 0
+    while pass_id(area_id, k) in done:
+        k += 1
+    return k
+
+
+def is_pass_of(stop_id: str, area_ids: Iterable[str]) -> bool:
+    """Whether ``stop_id`` names a pass (``S1#3``) of one of ``area_ids``."""
+    area, sep, k = stop_id.rpartition(PASS_SEPARATOR)
+    return bool(sep) and k.isdigit() and area in set(area_ids)
 
 
 @dataclass(frozen=True, slots=True)

@@ -223,8 +223,9 @@ TRIGGER_ONCE = 1.0  # DO_SET_CAM_TRIGG_DIST param3: one photo at once, then ever
 
 def _passes(b: _Builder, spec: MissionSpec, coverage: Coverage, ids: tuple[str, ...], area_id: str) -> int:
     """An area's passes: each a waypoint at its start (PASS), the camera on, a waypoint at its end
-    (STOP: the pass is done there), the camera off; the ways between them as corners. A pass
-    shorter than the trigger distance takes one photo (IMAGE_START_CAPTURE, one image) instead.
+    (STOP: the pass is done there), the camera off and one last photo there; the ways between them
+    as corners. A pass shorter than the trigger distance takes one photo (IMAGE_START_CAPTURE, one
+    image) instead.
     MAV_CMD_DO_SET_CAM_TRIGG_DIST (MAVLink common.xml): param1 the distance (0 stops it), param3 1
     a photo at once; ArduPilot's AP_Camera and PX4's camera_trigger both run it from a mission.
     Returns the seq of the last pass's end."""
@@ -246,6 +247,9 @@ def _passes(b: _Builder, spec: MissionSpec, coverage: Coverage, ids: tuple[str, 
         last = b.waypoint_at(p.b, altitude, acceptance_m=CORNER_ACCEPTANCE_M, role=ItemRole.STOP, subject=pid)
         if trigger > 0 and not short:
             b.add(MAV_CMD["MAV_CMD_DO_SET_CAM_TRIGG_DIST"], (0.0, 0.0, 0.0, 0.0), role=ItemRole.TASK, subject=pid)
+            # One photo at the very end: the last by distance may be up to a trigger distance short of
+            # it, and a pass cut where a keep-out's band begins ends where the ground still counts.
+            b.add(MAV_CMD["MAV_CMD_IMAGE_START_CAPTURE"], (0.0, 0.0, 1.0, 0.0), role=ItemRole.TASK, subject=pid)
     return last
 
 

@@ -311,6 +311,13 @@ class SetSpeed:
 
 
 @dataclass(frozen=True, slots=True)
+class CameraOff:
+    """MAV_CMD_DO_SET_CAM_TRIGG_DIST 0 as a command, before an in-flight upload replaces a plan whose
+    passes trigger the camera: the autopilot keeps a trigger distance across uploads, and an
+    in-flight upload resumes at its first navigation item, past any DO item before it."""
+
+
+@dataclass(frozen=True, slots=True)
 class SetCurrent:
     """Make ``index`` the autopilot's current item, if plan ``generation`` is still the one flown."""
 

@@ -29,6 +29,7 @@ from umca.modules.mission_control.state import RETURNING_NOTE, Flight, MissionSt
 from umca.modules.mission_schema import MissionError, parse_mission
 from umca.modules.perception import World, apply_change
 from umca.modules.pilot_authority import HOLD, MISSION, Authority
+from umca.modules.planning import is_pass_of
 
 
 def on_restore(state: MissionState, r: Restore, now: float) -> tuple[MissionState, Out]:
@@ -53,8 +54,8 @@ def on_restore(state: MissionState, r: Restore, now: float) -> tuple[MissionStat
         flight = Flight(saved["phase"])
     except (MissionError, KeyError, ValueError, TypeError) as exc:
         return fresh, [Log("error", f"state: saved mission unusable ({exc}); ignored")]
-    known = set(spec.stop_ids())
-    done = frozenset(s for s in saved.get("done", []) if s in known)
+    known = {*spec.stop_ids(), *spec.area_ids()}
+    done = frozenset(s for s in saved.get("done", []) if s in known or is_pass_of(s, spec.area_ids()))
     paused = bool(saved.get("paused", False))
     restored = replace(fresh, world=World(spec, done, dict(saved.get("dropped", {}))), flight=flight,
                        returning=bool(saved.get("returning_home", False)), paused=paused,
@@ -113,7 +114,7 @@ def _record_while_returning(state: MissionState, e: ChangeGoals) -> tuple[Missio
         world, _ = apply_change(state.world, e.change)
     except MissionError as exc:
         return state, [Reply(e.event_id, Result.REJECTED, str(exc))]
-    waiting = {t: world.dropped.get(t, RETURNING_NOTE) for t in world.pending_targets()}
+    waiting = world.waiting_home(RETURNING_NOTE)
     return replace(state, world=world.with_dropped(waiting)), [
         Persist(), Reply(e.event_id, Result.ACCEPTED, "returning home: recorded, not flown; send resume to fly it")]
 

@@ -14,6 +14,7 @@ from umca.modules.mission import MissionSpec, area_kind
 from umca.modules.mission_control.assessment import beyond_reach, check_before_upload, current_plan_blocked
 from umca.modules.mission_control.first_leg import flying_from, judge_first_leg, travel
 from umca.modules.mission_control.messages import (
+    CameraOff,
     GoHome,
     Log,
     MakePlan,
@@ -55,7 +56,9 @@ def go_home(state: MissionState, reason: str, event_id: str | None, vehicle: Veh
         then = _home_reply(state, event_id, reply, "returning to launch") \
             if event_id is not None and reply is not None else None
         return select_mode(state, RETURN, event_id=event_id, then=then)
-    world = state.world.with_dropped({t: f"returned home: {reason}" for t in state.world.pending_targets()})
+    world = state.world.with_dropped({**state.world.dropped,
+                                      **{s: f"returned home: {reason}"
+                                         for s in (*state.world.pending_targets(), *state.world.pending_areas())}})
     new = replace(state, returning=True, world=world)
     job = PlanJob(reason=f"return home: {reason}", event_id=event_id, event_type="return_home", received=now,
                   world=world, spec=home_only(world.spec),
@@ -173,8 +176,16 @@ def _upload(state: MissionState, job: PlanJob, plan: Plan) -> tuple[MissionState
     escaping = _escaping(plan)
     fence = tuple(i for i in plan.flight.fence if i.subject not in escaping)
     unconfirmed = (*state.unconfirmed, items) if in_flight and not state.atomic_upload else state.unconfirmed
+    # The plan in force may be triggering the camera along a pass: off before the new one goes up.
+    # Its passes turn it on where they start (the pass being flown is not done: flown again whole);
+    # off after the upload would race the new plan's own trigger-on.
+    camera: Out = [CameraOff()] if in_flight and _triggers_camera(state.plan) else []
     return replace(state, uploading=True, unconfirmed=unconfirmed, sending=items), [
-        Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
+        *camera, Upload(job, plan, items, fence, resume if in_flight else None, in_flight)]
+
+
+def _triggers_camera(plan: Plan | None) -> bool:
+    return plan is not None and any(p.coverage.trigger_m > 0 for p in plan.areas.values())
 
 
 def on_uploaded(state: MissionState, u: Uploaded, now: float) -> tuple[MissionState, Out]:
@@ -268,11 +279,12 @@ def _world_after_upload(state: MissionState, new: MissionState, job: PlanJob,
     (they must not be flown again): the state, those of them the plan flies, the targets left out."""
     during = done_in_force(state, job.new_mission) - job.world.done
     world = replace(job.world, done=job.world.done | during) if during else job.world
-    passed = sorted(during & set(plan.route.order))
+    flown_by_plan = set(plan.route.order) | {pid for p in plan.areas.values() for pid in p.pass_ids}
+    passed = sorted(during & flown_by_plan)
     dropped = {k: v for k, v in plan.dropped.items() if k not in world.done}
     if new.returning:
         # The way home is flown; every target waits (the reply must not claim them kept).
-        dropped = {t: world.dropped.get(t, RETURNING_NOTE) for t in world.pending_targets()}
+        dropped = world.waiting_home(RETURNING_NOTE)
     world = world.with_dropped(dropped) if dropped != dict(world.dropped) else world
     return replace(new, world=world), passed, dropped
 

@@ -161,6 +161,10 @@ class FakeVehicle:
     async def set_speed(self, speed_m_s: float) -> None:
         self._record("set_speed", speed_m_s)
 
+    async def camera_off(self) -> int:
+        self._record("camera_off")
+        return 0
+
 
 @dataclass
 class _LinkState:

@@ -5,6 +5,7 @@ the passes not flown (never one again)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -180,7 +181,6 @@ def test_passes_stay_in_the_area_out_of_every_margin_and_a_replan_never_reflies_
 
 
 def test_the_validator_refuses_a_camera_left_on_between_passes_or_after_them() -> None:
-    import dataclasses
 
     from umca.modules.validation import ValidationError, validate_items
 
@@ -240,3 +240,78 @@ def test_the_status_counts_each_pass_once_before_during_and_after_a_replan() -> 
     finished = area_progress(mission, frozenset({*ids, "S1"}), {}, again.areas)["S1"]
     assert (finished["state"], finished["passes_done"], finished["passes"]) == ("done", n, n)
     assert finished["covered"] > 0.99
+
+
+# -- from review: restart, camera, ids, order of passes, drops, low areas ------------------------------
+
+
+def test_a_restart_keeps_the_areas_and_passes_done() -> None:
+    from umca.modules import mission_control as mc
+    from umca.modules.mission_schema import mission_to_dict
+
+    mission = spec(SURVEY, SEARCH)
+    saved = {"phase": "airborne", "mission": mission_to_dict(mission), "done": ["W1", "R1", "S1#0", "S1#1", "X#0"],
+             "dropped": {}, "generation": 4, "source": None, "returning_home": False, "paused": False}
+    new, _ = mc.step(mc.MissionState(), mc.Restore(saved, None, None), 0.0)
+    assert new.world is not None and new.world.done == {"W1", "R1", "S1#0", "S1#1"}  # X is no area of it
+
+
+def test_an_upload_in_flight_after_a_plan_with_a_camera_turns_the_camera_off_before_it() -> None:
+    from umca.modules import mission_control as mc
+    from umca.modules.mission_control.state import MissionState
+    from umca.modules.perception import World
+    from umca.modules.pilot_authority import MISSION, Authority
+    from umca.modules.state_estimation import VehicleState
+
+    def upload_after(before_spec, after_spec):  # type: ignore[no-untyped-def]
+        before = plan_mission(before_spec, DOMAIN)
+        here = (-50.0, 150.0)
+        flying = VehicleSituation(position=here, airborne=True, areas_in_force=before.areas)
+        after = plan_mission(after_spec, DOMAIN, flying)
+        vehicle = VehicleState(t_s=0.0, position=here, altitude_m=30.0, velocity=(0.0, 0.0), climb_m_s=0.0,
+                               position_sigma_m=1.0, battery_fraction=0.9, battery_drain_per_s=0.0, armed=True,
+                               in_air=True, mode=MISSION, mission_seq=None, position_stale=False,
+                               battery_stale=False, link_stale=False)
+        state = MissionState(world=World(before_spec), flight=mc.Flight.AIRBORNE, linked=True, in_air=True,
+                             armed=True, plan=before, items=before.flight.items, reported=True, current_index=5,
+                             authority=Authority(commanded=MISSION, mode=MISSION), generation=3)
+        job = mc.PlanJob("supervision", None, None, 0.0, World(after_spec), after_spec, flying, vehicle)
+        _, out = mc.step(state, mc.Planned(job, after), 0.0)
+        return [type(c).__name__ for c in out if isinstance(c, mc.CameraOff | mc.Upload)]
+
+    assert upload_after(spec(SURVEY), spec(SURVEY)) == ["CameraOff", "Upload"]  # off first, then the upload
+    assert upload_after(spec(SEARCH), spec(SEARCH)) == ["Upload"]  # no camera in force: no command
+
+
+def test_an_id_with_the_pass_separator_is_refused() -> None:
+    from umca.modules.mission_schema import MissionError
+
+    with pytest.raises(MissionError, match=r"waypoints\[0\].id: 'S1#0': '#' is reserved"):
+        spec(SURVEY, waypoints=[{"id": "S1#0", "at": [0, 50]}])
+
+
+def test_a_pass_counted_done_out_of_order_does_not_skip_the_one_before() -> None:
+    from umca.modules.planning import passes_flown
+
+    assert passes_flown("S1", frozenset({"S1#0", "S1#2"})) == 1
+    assert passes_flown("S1", frozenset({"S10#0"})) == 0
+
+
+def test_going_home_keeps_why_an_area_was_dropped_and_leaves_the_rest_waiting() -> None:
+    from umca.modules.perception import World
+
+    world = World(spec(SURVEY, SEARCH), dropped={"R1": "all of it inside Z9"})
+    waiting = world.waiting_home("returning home")
+    assert waiting == {"R1": "all of it inside Z9", "T1": "returning home", "S1": "returning home"}
+
+
+def test_an_area_flown_below_the_cruise_altitude_goes_round_obstacles_overflown_at_cruise() -> None:
+    low = {**SURVEY, "holes": [], "altitude": 15}
+    obstacle = {"id": "O1", "polygon": square(300, 300, 12), "height": 20}  # below 30 - 5, above 15 - 5
+    mission = spec(low, cruise_altitude=30, obstacles=[obstacle])
+    assert [o.id for o in mission.blocking_obstacles()] == ["O1"]
+    plan = plan_mission(mission, DOMAIN)
+    block = shapely.Polygon(square(300, 300, 12))
+    for _, a, b in passes_of(plan, "S1"):
+        assert shapely.LineString([a, b]).distance(block) >= 5.0 - 0.05
+    assert not spec(SURVEY, obstacles=[obstacle]).blocking_obstacles()  # at 60 m it is overflown
