@@ -38,7 +38,7 @@ ARGS = [
     "--jobs",
     "2",
     "--speedup",
-    "30",
+    "15",  # not 30: see test_cluster.py (a stalled upload at 30x on a loaded CI machine, PX4 turning back)
     "--flavour",
     "px4",
 ]
