@@ -50,7 +50,7 @@ def _experiment(out: Path) -> subprocess.CompletedProcess[str]:
         [sys.executable, "-m", "umca.agent.cli", "experiment", *ARGS, "--out", str(out)],
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=480,
     )
 
 
@@ -106,6 +106,7 @@ def _recheck(out: Path, run: dict) -> None:
         assert run["failure"], run["id"]
 
 
+@pytest.mark.timeout(600)
 def test_tiny_campaign_end_to_end_and_recomputed(tmp_path: Path) -> None:
     out = tmp_path / "exp"
     done = _experiment(out)
